@@ -1,0 +1,62 @@
+"""Build script: compiles every Cython kernel in granstoch/_core.
+
+Optimisation flags are always on; OpenMP is used when the compiler accepts
+``-fopenmp`` (set ``GRANSTOCH_NO_OPENMP=1`` to build without it).
+"""
+import glob
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+
+import numpy as np
+from Cython.Build import cythonize
+from setuptools import Extension, setup
+
+
+def _openmp_flags():
+    if os.environ.get("GRANSTOCH_NO_OPENMP") or sys.platform == "win32":
+        return [], []
+    cc = os.environ.get("CC", "cc")
+    if shutil.which(cc) is None:
+        return [], []
+    src = "#include <omp.h>\nint main(void){return omp_get_max_threads() > 0 ? 0 : 1;}\n"
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "t.c")
+        with open(path, "w") as fh:
+            fh.write(src)
+        try:
+            subprocess.run([cc, "-fopenmp", path, "-o", os.path.join(tmp, "t")],
+                           check=True, capture_output=True)
+        except (OSError, subprocess.CalledProcessError):
+            return [], []
+    return ["-fopenmp"], ["-fopenmp"]
+
+
+omp_c, omp_l = _openmp_flags()
+compile_args = ["-O3", "-fno-math-errno"] + omp_c
+extensions = [
+    Extension(
+        "granstoch._core." + os.path.splitext(os.path.basename(p))[0],
+        [p],
+        include_dirs=[np.get_include()],
+        extra_compile_args=compile_args,
+        extra_link_args=omp_l,
+        define_macros=[("NPY_NO_DEPRECATED_API", "NPY_1_7_API_VERSION")],
+    )
+    for p in sorted(glob.glob(os.path.join("granstoch", "_core", "*.pyx")))
+]
+
+setup(
+    ext_modules=cythonize(
+        extensions,
+        compiler_directives={
+            "language_level": 3,
+            "boundscheck": False,
+            "wraparound": False,
+            "cdivision": True,
+            "initializedcheck": False,
+        },
+    ),
+)
