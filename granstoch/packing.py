@@ -41,7 +41,7 @@ def _float_array(name, value, shape):
     bad = ~np.isfinite(a)
     if bad.any():
         idx = np.argwhere(bad)[0]
-        raise ValueError(f"{name} must be finite, got {a[tuple(idx)]!r} at index {tuple(idx)}")
+        raise ValueError(f"{name} must be finite, got {float(a[tuple(idx)])!r} at index {tuple(idx)}")
     return a
 
 
@@ -101,7 +101,7 @@ class Packing:
         radii = _float_array("radii", radii, (n,))
         if (radii <= 0).any():
             k = int(np.argmax(radii <= 0))
-            raise ValueError(f"radii must be > 0, got {radii[k]!r} at index {k}")
+            raise ValueError(f"radii must be > 0, got {float(radii[k])!r} at index {k}")
         try:
             box = float(box)
         except (TypeError, ValueError):
@@ -110,7 +110,7 @@ class Packing:
             raise ValueError(f"box must be finite and > 0, got {box!r}")
         if 2 * radii.max() >= box:
             raise ValueError(
-                f"box = {box!r} is too small: the largest diameter is {2 * radii.max()!r} "
+                f"box = {box!r} is too small: the largest diameter is {float(2 * radii.max())!r} "
                 f"(a disk would overlap its own periodic image)")
         positions = _float_array("positions", positions, (n, 2))
         positions = np.mod(positions, box)
@@ -127,7 +127,7 @@ class Packing:
         masses = _float_array("masses", masses, (n,))
         if (masses <= 0).any():
             k = int(np.argmax(masses <= 0))
-            raise ValueError(f"masses must be > 0, got {masses[k]!r} at index {k}")
+            raise ValueError(f"masses must be > 0, got {float(masses[k])!r} at index {k}")
         velocities = (np.zeros((n, 2)) if velocities is None
                       else _float_array("velocities", velocities, (n, 2)))
         if omegas is not None:
