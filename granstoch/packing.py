@@ -204,6 +204,65 @@ class Packing:
             return cls(z["positions"], z["radii"], float(z["box"]), masses=masses,
                        scene=scene)
 
+    @classmethod
+    def from_lammps_data(cls, path, scene: Optional[Scene] = None,
+                         masses="lammps") -> "Packing":
+        """Read a LAMMPS data file written with ``atom_style sphere`` (2D, square box).
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+        scene : Scene, optional
+        masses : "lammps", None or array_like
+            ``"lammps"`` takes LAMMPS' own convention ``m = density * 4/3 pi r^3`` (what
+            ``atom_style sphere`` uses even in 2D); None gives every particle
+            ``scene.mass``; an array is used as given.
+
+        Raises
+        ------
+        ValueError
+            Missing box or Atoms section, a box that is not square, or bad values.
+        """
+        lo_hi = {}
+        rows = []
+        with open(path) as fh:
+            lines = [ln.split("#")[0].strip() for ln in fh]
+        k = 0
+        while k < len(lines):
+            ln = lines[k]
+            parts = ln.split()
+            if len(parts) == 4 and parts[2] in ("xlo", "ylo"):
+                lo_hi[parts[2][0]] = (float(parts[0]), float(parts[1]))
+            if ln == "Atoms":
+                k += 1
+                while k < len(lines) and lines[k] == "":
+                    k += 1
+                while k < len(lines) and lines[k] != "":
+                    rows.append(lines[k].split())
+                    k += 1
+                continue
+            k += 1
+        if set(lo_hi) != {"x", "y"}:
+            raise ValueError(f"{path!r}: no 'xlo xhi' / 'ylo yhi' box lines")
+        if not rows:
+            raise ValueError(f"{path!r}: no Atoms section")
+        lx = lo_hi["x"][1] - lo_hi["x"][0]
+        ly = lo_hi["y"][1] - lo_hi["y"][0]
+        if not np.isclose(lx, ly, rtol=1e-12):
+            raise ValueError(f"{path!r}: box is {lx!r} x {ly!r}, granstoch needs a square box")
+        try:
+            a = np.array([[float(v) for v in r[:7]] for r in rows])
+        except ValueError as exc:
+            raise ValueError(f"{path!r}: bad Atoms line: {exc}") from None
+        if a.shape[1] < 7:
+            raise ValueError(f"{path!r}: Atoms lines need 'id type diameter density x y z'")
+        a = a[np.argsort(a[:, 0])]
+        radii = 0.5 * a[:, 2]
+        pos = a[:, 4:6] - np.array([lo_hi["x"][0], lo_hi["y"][0]])
+        if isinstance(masses, str) and masses == "lammps":
+            masses = a[:, 3] * 4.0 / 3.0 * np.pi * radii ** 3
+        return cls(pos, radii, lx, masses=masses, scene=scene)
+
     # ------------------------------------------------------------ contacts
     @functools.cached_property
     def _contact_data(self):

@@ -154,3 +154,27 @@ def test_interrupted_group_write_leaves_no_valid_group(tmp_path):
         g.attrs["schema_version"] = 1
     with pytest.raises(FileFormatError, match="incomplete"):
         Packing.load(f, group="h")
+
+
+def test_from_npz_and_lammps_data(tmp_path):
+    pos, rad, box = _random(n=10, phi=0.5)
+    np.savez(tmp_path / "c.npz", positions=pos, radii=rad, box=box)
+    p = Packing.from_npz(tmp_path / "c.npz")
+    assert np.array_equal(p.radii, rad) and p.box == box
+    # a hand-written LAMMPS data file (atom_style sphere: id type diameter density x y z),
+    # atoms listed out of order and the box not starting at 0
+    dens = 1.0 / (4.0 / 3.0 * np.pi * rad ** 3)   # the notes' recipe for m = 1
+    lines = ["LAMMPS data file", "", "10 atoms", "1 atom types", "",
+             f"-1.0 {box - 1.0} xlo xhi", f"2.0 {box + 2.0} ylo yhi", "-0.5 0.5 zlo zhi", "",
+             "Atoms # sphere", ""]
+    for k in reversed(range(10)):
+        lines.append(f"{k + 1} 1 {float(2 * rad[k])!r} {float(dens[k])!r} {float(pos[k, 0] - 1.0)!r} "
+                     f"{float(pos[k, 1] + 2.0)!r} 0.0")
+    (tmp_path / "d.data").write_text("\n".join(lines) + "\n")
+    q = Packing.from_lammps_data(tmp_path / "d.data")
+    np.testing.assert_allclose(q.positions, pos, atol=1e-12)
+    np.testing.assert_allclose(q.radii, rad, rtol=1e-15)
+    np.testing.assert_allclose(q.masses, 1.0, rtol=1e-12)
+    (tmp_path / "e.data").write_text("\n".join(lines[:5] + lines[8:]) + "\n")
+    with pytest.raises(ValueError, match="box lines"):
+        Packing.from_lammps_data(tmp_path / "e.data")
