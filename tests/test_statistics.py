@@ -1,0 +1,164 @@
+"""Tests of granstoch.statistics on synthetic transitions sampled from known kernels."""
+import numpy as np
+import pytest
+from scipy import stats
+
+from granstoch.kernel import TransitionKernel
+from granstoch.statistics import (CC, CV, VC, VV, MeanLineFit, as_arrays, collapse, fit_cpd, fit_kernel,
+                                  fit_mean_lines, fit_q_gaussian, fit_scaling, scaled_residuals,
+                                  synthetic_transitions)
+
+TRUE = dict(q_c=1.2, q_v=1.4, V_c=0.3, V_v=1.2, A_c=0.4, B_c=0.8, B_v=1.3)
+
+
+def _sources(rng, n, lo=0.05):
+    # contacts ~ exponential (mean 1), virtual contacts ~ -exponential, no mass near 0 (gap)
+    pos = lo + rng.exponential(1.0, n // 2)
+    neg = -lo - rng.exponential(1.0, n - n // 2)
+    return np.concatenate([pos, neg])
+
+
+def test_kind_codes_and_as_arrays():
+    k = TransitionKernel(**TRUE)
+    rng = np.random.default_rng(0)
+    tr = synthetic_transitions(k, _sources(rng, 2000), 0.3, rng)
+    xi, xa, kind, g = as_arrays(tr)
+    assert g == 0.3
+    np.testing.assert_array_equal(kind == CC, (xi > 0) & (xa > 0))
+    np.testing.assert_array_equal(kind == VV, (xi <= 0) & (xa <= 0))
+    np.testing.assert_array_equal(kind == CV, (xi > 0) & (xa <= 0))
+    np.testing.assert_array_equal(kind == VC, (xi <= 0) & (xa > 0))
+    xi2, _, kind2, g2 = as_arrays((xi, xa, None))
+    np.testing.assert_array_equal(kind2, kind)
+    assert np.isnan(g2)
+    with pytest.raises(TypeError, match="Transitions-like"):
+        as_arrays(np.zeros(3))
+    with pytest.raises(ValueError, match="equal length"):
+        as_arrays((xi, xa[:-1], None))
+
+
+def test_mean_lines_recovered_with_calibrated_errors():
+    """Repeated small fits: pulls (estimate - truth)/error have unit spread (source region)."""
+    k = TransitionKernel(**TRUE)
+    g = 0.01
+    rng = np.random.default_rng(1)
+    pulls = {c: [] for c in ("a_c", "b_c", "a_v", "b_v", "v_c")}
+    truth = {"a_c": 0.4 * g, "b_c": 0.8 * g, "a_v": 0.0, "b_v": 1.3 * g,
+             "v_c": 0.3 * g * np.sqrt(stats.t(5 / 0.2 - 0).var() if False else 1.0)}
+    # true std of Xi_c: V_c gamma sqrt(nu/(nu-2)), nu = (3-q)/(q-1)
+    nu_c = (3 - 1.2) / 0.2
+    truth["v_c"] = 0.3 * g * np.sqrt(nu_c / (nu_c - 2))
+    for _ in range(150):
+        tr = synthetic_transitions(k, _sources(rng, 400), g, rng)
+        f = fit_mean_lines(tr, region="source")
+        for c in pulls:
+            pulls[c].append((getattr(f, c) - truth[c]) / f.errors[c])
+    for c, p in pulls.items():
+        p = np.array(p)
+        assert abs(p.mean()) < 0.3, c
+        assert 0.75 < p.std() < 1.3, c
+
+
+def test_seed_region_truncation_bias_has_expected_sign():
+    """CC conditioning on xi' > 0 removes the low tail near xi = 0: b_c biased up, v_c down."""
+    k = TransitionKernel(**{**TRUE, "B_c": 0.05})
+    g = 0.5   # width comparable with xi so the truncation matters
+    rng = np.random.default_rng(2)
+    tr = synthetic_transitions(k, rng.uniform(0.01, 0.6, 40000), g, rng)
+    seed = fit_mean_lines(tr, region="seed")
+    src = fit_mean_lines(tr, region="source")
+    assert seed.b_c > src.b_c + 5 * src.errors["b_c"]
+    assert seed.v_c < src.v_c
+    assert seed.n_c < src.n_c
+    assert abs(src.b_c - 0.05 * g) < 4 * src.errors["b_c"]
+
+
+def test_mean_line_fit_small_region_is_nan():
+    f = fit_mean_lines((np.array([1.0, 2.0, -1.0]), np.array([1.0, 2.0, -1.0]), None, 0.1))
+    assert np.isnan(f.a_v) and f.n_v == 1
+    assert f.a_c == pytest.approx(0.0) and f.n_c == 2 or np.isnan(f.a_c)
+
+
+def test_scaling_exact_and_selection():
+    g = np.array([1e-4, 1e-3, 1e-2, 0.2])
+    fits = [MeanLineFit(a_c=0.4 * x, b_c=0.8 * x, v_c=0.3 * x, a_v=0.0, b_v=1.3 * x, v_v=1.2 * x,
+                        errors={c: 0.01 * x for c in ("a_c", "b_c", "v_c", "a_v", "b_v", "v_v")},
+                        n_c=10, n_v=10, gamma=x) for x in g]
+    for method in ("wls", "loglog"):
+        s = fit_scaling(fits, method=method)
+        for A, v in (("A_c", 0.4), ("B_c", 0.8), ("B_v", 1.3), ("V_c", 0.3), ("V_v", 1.2)):
+            assert getattr(s, A) == pytest.approx(v, rel=1e-12)
+            assert s.exponents[A] == pytest.approx(1.0, abs=1e-9)
+    # the outlier at gamma = 0.2 (rearrangements) is excluded by the range
+    bad = fits[:3] + [MeanLineFit(**{**fits[3].__dict__, "b_v": -5.0})]
+    assert fit_scaling(bad, gamma_range=(1e-5, 5e-2)).B_v == pytest.approx(1.3)
+    assert fit_scaling(bad, gamma_range=(1e-5, 5e-2)).n_steps == 3
+    with pytest.raises(ValueError, match="no step"):
+        fit_scaling(fits, gamma_range=(1.0, 2.0))
+    with pytest.raises(ValueError, match="gamma"):
+        fit_scaling(fits, gammas=[0.1, 0.2, -1, 0.3])
+
+
+def test_scaling_from_synthetic_steps():
+    k = TransitionKernel(**TRUE)
+    rng = np.random.default_rng(3)
+    gammas = np.geomspace(1e-4, 1e-2, 6)
+    fits = [fit_mean_lines(synthetic_transitions(k, _sources(rng, 6000), g, rng), region="source") for g in gammas]
+    s = fit_scaling(fits)
+    for A, v in (("A_c", 0.4), ("B_c", 0.8), ("B_v", 1.3)):
+        assert abs(getattr(s, A) - v) < 4 * s.errors[A], A
+    nu = (3 - 1.2) / 0.2
+    assert abs(s.V_c - 0.3 * np.sqrt(nu / (nu - 2))) < 4 * s.errors["V_c"]
+    assert s.exponents["B_c"] == pytest.approx(1.0, abs=0.05)
+
+
+@pytest.mark.parametrize("q, V", [(1.2, 0.5), (1.6, 2.0), (2.3, 1.0)])
+def test_q_gaussian_ml_matches_scipy_t_fit(q, V):
+    nu = (3 - q) / (q - 1)
+    x = stats.t(nu, scale=V).rvs(size=3000, random_state=np.random.default_rng(4))
+    f = fit_q_gaussian(x, n_boot=20, rng=1)
+    df, _, sc = stats.t.fit(x, floc=0)   # independent ML implementation
+    assert f.nu == pytest.approx(df, rel=2e-3)
+    assert f.V == pytest.approx(sc, rel=2e-3)
+    lo, hi = f.ci["q"]
+    assert lo <= f.q <= hi
+    assert lo - 0.05 < q < hi + 0.05
+    assert f.delta_aic > 0
+    assert f.ks < 0.03
+
+
+def test_q_gaussian_on_gaussian_data_and_bootstrap_seed():
+    x = np.random.default_rng(6).normal(0, 0.7, 4000)
+    f = fit_q_gaussian(x, n_boot=10, rng=3)
+    assert f.q < 1.03
+    assert f.V == pytest.approx(0.7, rel=0.05)
+    assert f.loglik >= f.loglik_gauss - 1e-6          # t family contains the normal law
+    assert f.delta_aic < 2
+    assert fit_q_gaussian(x, n_boot=10, rng=3).ci == f.ci
+    g = fit_q_gaussian(x + 3.0, loc=None, n_boot=0)
+    assert g.loc == pytest.approx(3.0, abs=0.05) and g.ci == {}
+    with pytest.raises(ValueError, match="at least 10"):
+        fit_q_gaussian(x[:5])
+
+
+def test_cpd_residuals_collapse_and_kernel_fit():
+    """End to end: sample steps from a kernel, fit it back (source region, independent data)."""
+    k = TransitionKernel(**TRUE)
+    rng = np.random.default_rng(7)
+    trs = [synthetic_transitions(k, _sources(rng, 8000), g, rng) for g in (2e-3, 5e-3, 1e-2, 2e-2)]
+    r = scaled_residuals(trs[0], "c", mean_fit=k, region="source")
+    assert stats.kstest(r, stats.t((3 - 1.2) / 0.2, scale=0.3).cdf).pvalue > 1e-3
+    centres, dens, gam = collapse(trs, "c", region="source", bins=41)
+    widths = np.diff(centres)[0]
+    assert np.all(np.abs(dens.sum(axis=1) * widths - 1) < 0.03)   # 99 % inside the limit
+    assert np.max(np.std(dens, axis=0)) < 0.2 * dens.max()        # collapse onto one curve
+    cpd = fit_cpd(trs, "v", region="source", n_boot=0)
+    assert len(cpd.per_step) == 4 and cpd.pooled.n == sum(p.n for p in cpd.per_step)
+    kf, rep = TransitionKernel.fit(trs, region="source", return_report=True)
+    assert kf.q_c == pytest.approx(1.2, abs=0.05)
+    assert kf.q_v == pytest.approx(1.4, abs=0.05)
+    assert kf.V_c == pytest.approx(0.3, rel=0.05)
+    assert kf.V_v == pytest.approx(1.2, rel=0.05)
+    for A, v in (("A_c", 0.4), ("B_c", 0.8), ("B_v", 1.3)):
+        assert abs(getattr(kf, A) - v) < 4 * rep.scaling.errors[A], A
+    assert abs(kf.a_v) < 4 * rep.scaling.errors["A_v"]
