@@ -1,0 +1,261 @@
+"""Tests of the before/after bookkeeping of a compression step.
+
+"Before/after" states are built here (the engine is not needed): exact affine deformations
+(radii scaled with positions fixed; or the box and positions scaled), a uniform dilation
+of everything (an exact symmetry of the triangulation), and small random displacements
+across the box boundary compared with brute-force unwrapped distances.
+"""
+
+import math
+import types
+
+import h5py
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+from scipy.spatial import Delaunay
+
+from granstoch.errors import FileFormatError
+from granstoch.transitions import CC, CV, VC, VV, Transitions
+from granstoch.triangulation import Triangulation
+
+
+def state(pos, r, box, **extra):
+    return types.SimpleNamespace(positions=np.asarray(pos), radii=np.asarray(r), box=box,
+                                 **extra)
+
+
+def dense_config(seed, n=150, ratio=1.4, phi=0.86):
+    """Random centres with radii giving area fraction phi (many contacts and virtuals)."""
+    rng = np.random.default_rng(seed)
+    r = 0.5 * np.where(rng.random(n) < 0.5, 1.0, ratio)
+    box = math.sqrt(math.pi * np.sum(r * r) / phi)
+    return rng.random((n, 2)) * box, r, box
+
+
+def packing_like(seed, n=120, ratio=1.4, phi=0.45, inflate=1.1):
+    """Non-overlapping disks by random sequential addition, radii then inflated: small
+    overlaps and gaps, as in a real packing."""
+    rng = np.random.default_rng(seed)
+    r = 0.5 * np.where(rng.random(n) < 0.5, 1.0, ratio)
+    box = math.sqrt(math.pi * np.sum(r * r) / phi)
+    pos = np.empty((n, 2))
+    k = 0
+    while k < n:
+        p = rng.random(2) * box
+        d = pos[:k] - p
+        d -= np.rint(d / box) * box
+        if np.all(np.hypot(d[:, 0], d[:, 1]) >= r[:k] + r[k]):
+            pos[k] = p
+            k += 1
+    return pos, r * inflate, box
+
+
+def phi_of(r, box):
+    return math.pi * np.sum(r * r) / box ** 2
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.sampled_from([1e-6, 1e-4, 1e-2]))
+def test_radius_scaling_is_affine_up_to_neglected_terms(seed, dphi):
+    pos, r, box = packing_like(seed % 1000) if seed % 2 else dense_config(seed)
+    phi = phi_of(r, box)
+    u = dphi / phi
+    after = state(pos, r * math.sqrt(1.0 + u), box)
+    tr = Transitions.from_compression(state(pos, r, box), after, dphi=dphi)
+    x = tr.overlaps
+    # x' - x_aff = (x + D)(s - 1 - u/2) + x u/2 with 0 >= s - 1 - u/2 >= -u^2/8
+    bound = (np.abs(x) * u / 2 + (x + tr.lengths) * u * u / 8 + 1e-13 * tr.lengths) / tr.x_bar
+    dev = np.abs(tr.xi_after - tr.xi_affine)
+    assert np.all(dev <= bound)
+    # where |x| << D (as in a packing) the neglected terms are far below the affine shift,
+    # so the test resolves it
+    shift = tr.lengths * dphi / (2 * phi) / tr.x_bar
+    small = np.abs(x) < 0.02 * tr.lengths
+    if seed % 2:
+        assert small.sum() > 10
+    assert np.all(bound[small] < 0.05 * shift[small])
+    np.testing.assert_allclose(tr.xi_affine - tr.xi, shift, rtol=1e-9, atol=1e-12)
+    # default dphi is phi_after - phi_before (here identical up to round-off)
+    tr2 = Transitions.from_compression(state(pos, r, box), after)
+    assert math.isclose(tr2.dphi, dphi, rel_tol=1e-9)
+
+
+def test_box_scaling_is_affine_up_to_second_order():
+    pos, r, box = dense_config(5)
+    phi = phi_of(r, box)
+    dphi = 1e-3
+    lam = (1.0 + dphi / phi) ** -0.5
+    after = state(pos * lam, r, box * lam)
+    tr = Transitions.from_compression(state(pos, r, box), after)
+    assert math.isclose(tr.dphi, dphi, rel_tol=1e-9)
+    u = dphi / phi
+    # x' - x_aff = D (1 - lam - u/2), |1 - lam - u/2| <= 3 u^2 / 8
+    bound = (3 * u * u / 8 * tr.lengths + 1e-12 * tr.lengths) / tr.x_bar
+    assert np.all(np.abs(tr.xi_after - tr.xi_affine) <= bound)
+    assert np.array_equal(tr.edge_shifts_after, tr.edge_shifts)
+
+
+def test_uniform_dilation_changes_nothing_but_scale():
+    # scaling positions, radii and box together maps the power diagram onto itself
+    pos, r, box = dense_config(6)
+    lam = 1.3
+    tr = Transitions.from_compression(state(pos, r, box), state(pos * lam, r * lam, box * lam))
+    assert tr.n_flipped == 0
+    np.testing.assert_allclose(tr.overlaps_after, lam * tr.overlaps, rtol=1e-9, atol=1e-12)
+    assert np.array_equal(tr.kind, np.where(tr.overlaps > 0, CC, VV))
+    assert tr.dphi == pytest.approx(0.0, abs=1e-14)
+
+
+def test_identity_step():
+    pos, r, box = dense_config(1)
+    tri = Triangulation.from_arrays(pos, r, box)
+    tr = Transitions.from_compression(state(pos, r, box), state(pos, r, box),
+                                      triangulation=tri)
+    assert tr.n_flipped == 0
+    np.testing.assert_array_equal(tr.xi_after, tr.xi)
+    np.testing.assert_array_equal(tr.xi_affine, tr.xi)
+    assert math.isclose(tr.x_bar, np.mean(tri.overlaps[tri.overlaps > 0]), rel_tol=1e-15)
+    assert math.isclose(np.mean(tr.xi[tr.xi > 0]), 1.0, rel_tol=1e-12)
+
+
+def periodic_delaunay_edges(pos, box):
+    shifts = np.array([(a, b) for a in range(-2, 3) for b in range(-2, 3)])
+    n = len(pos)
+    pts = (pos[None] + shifts[:, None, :] * box).reshape(-1, 2)
+    ids = np.tile(np.arange(n), len(shifts))
+    sh = np.repeat(shifts, n, axis=0)
+    central = np.repeat(np.all(shifts == 0, axis=1), n)
+    out = set()
+    for simplex in Delaunay(pts).simplices:
+        for a, b in ((0, 1), (1, 2), (2, 0)):
+            u, v = simplex[a], simplex[b]
+            if central[u] or central[v]:
+                i, j = ids[u], ids[v]
+                d = tuple(int(t) for t in sh[v] - sh[u])
+                out.add((i, j, d) if i < j else (j, i, (-d[0], -d[1])))
+    return out
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_random_displacements_across_the_boundary(seed):
+    rng = np.random.default_rng(seed)
+    n = 120
+    r = np.full(n, 0.5)  # equal radii: ordinary Delaunay is the independent reference
+    box = math.sqrt(math.pi * np.sum(r * r) / 0.85)
+    pos = rng.random((n, 2)) * box
+    pos[:10, 0] = rng.uniform(0.0, 0.02, 10)  # these will cross x = 0
+    disp = rng.normal(0.0, 0.05, (n, 2))
+    disp[:10, 0] = -0.05
+    after_pos = np.mod(pos + disp, box)
+    r2 = r * 1.001
+    tr = Transitions.from_compression(state(pos, r, box), state(after_pos, r2, box),
+                                      phi_j=0.84)
+    i, j = tr.edges[:, 0], tr.edges[:, 1]
+    # brute force with the unwrapped displacement
+    d = pos[j] + disp[j] + tr.edge_shifts * box - pos[i] - disp[i]
+    expect = r2[i] + r2[j] - np.hypot(d[:, 0], d[:, 1])
+    np.testing.assert_allclose(tr.overlaps_after, expect, atol=1e-11)
+    np.testing.assert_allclose(tr.xi_after, expect / tr.x_bar, rtol=1e-9, atol=1e-9)
+    crossed = np.isin(i, np.arange(10)) ^ np.isin(j, np.arange(10))
+    assert np.any(np.any(tr.edge_shifts_after != tr.edge_shifts, axis=1) & crossed)
+    # kinds from the signs
+    c0, c1 = tr.overlaps > 0, expect > 0
+    assert np.array_equal(tr.kind == CC, c0 & c1)
+    assert np.array_equal(tr.kind == VV, ~c0 & ~c1)
+    assert np.array_equal(tr.kind == CV, c0 & ~c1)
+    assert np.array_equal(tr.kind == VC, ~c0 & c1)
+    # flips against scipy's Delaunay of the wrapped final configuration
+    ref = periodic_delaunay_edges(np.mod(after_pos, box), box)
+    keys = [(int(a), int(b), (int(s[0]), int(s[1])))
+            for (a, b), s in zip(tr.edges, tr.edge_shifts_after)]
+    assert np.array_equal(tr.flipped, np.array([k not in ref for k in keys]))
+    assert 0 < tr.n_flipped < tr.n_edges
+    # gamma and phi bookkeeping
+    phi = phi_of(r, box)
+    assert math.isclose(tr.phi, phi) and math.isclose(tr.phi_after, phi_of(r2, box))
+    assert math.isclose(tr.gamma, (phi_of(r2, box) - phi) / (phi - 0.84), rel_tol=1e-12)
+    kept = tr.without_flips()
+    assert kept.n_edges == tr.n_edges - tr.n_flipped and kept.n_flipped == 0
+    assert sum(tr.counts().values()) == tr.n_edges
+
+
+def test_phi_attribute_is_used():
+    pos, r, box = dense_config(2)
+    before = state(pos, r, box, phi=0.9)
+    after = state(pos, r * 1.01, box, phi=0.91)
+    tr = Transitions.from_compression(before, after, phi_j=0.8)
+    assert tr.phi == 0.9 and math.isclose(tr.dphi, 0.01)
+    assert math.isclose(tr.gamma, 0.01 / 0.1)
+
+
+def test_bad_inputs():
+    pos, r, box = dense_config(3)
+    before = state(pos, r, box)
+    with pytest.raises(ValueError, match="N=149"):
+        Transitions.from_compression(before, state(pos[:-1], r[:-1], box))
+    with pytest.raises(ValueError, match=r"phi_j must be finite and < phi"):
+        Transitions.from_compression(before, before, phi_j=0.99)
+    with pytest.raises(TypeError, match="no 'box'"):
+        Transitions.from_compression(before, types.SimpleNamespace(positions=pos, radii=r))
+    other = Triangulation.from_arrays(pos + 0.1, r, box)
+    with pytest.raises(ValueError, match="does not belong"):
+        Transitions.from_compression(before, before, triangulation=other)
+    g = np.arange(6.0)
+    sparse = state(np.column_stack([np.repeat(g, 6), np.tile(g, 6)]), np.full(36, 0.1), 6.0)
+    with pytest.raises(ValueError, match="no contact edges"):
+        Transitions.from_compression(sparse, sparse)
+
+
+def make_transitions(phi_j=0.8):
+    pos, r, box = dense_config(4, n=80)
+    rng = np.random.default_rng(0)
+    after = state(np.mod(pos + rng.normal(0, 0.03, pos.shape), box), r * 1.001, box)
+    return Transitions.from_compression(state(pos, r, box), after, phi_j=phi_j)
+
+
+@pytest.mark.parametrize("phi_j", [0.8, None])
+def test_hdf5_roundtrip(tmp_path, phi_j):
+    tr = make_transitions(phi_j)
+    path = tmp_path / "t.h5"
+    tr.save(path, group="/steps/0")
+    with h5py.File(path, "a") as fh:
+        g = fh.create_group("other")
+        tr.save(g)
+        assert g.attrs["schema"] == "granstoch.transitions"
+        assert int(g.attrs["schema_version"]) == 1
+    for back in (Transitions.load(path, group="/steps/0"),):
+        with h5py.File(path, "r") as fh:
+            for t2 in (back, Transitions.load(fh["other"])):
+                for name in ("edges", "edge_shifts", "edge_shifts_after", "xi", "xi_affine",
+                             "xi_after", "kind", "flipped", "lengths", "overlaps"):
+                    assert np.array_equal(getattr(t2, name), getattr(tr, name)), name
+                assert t2.kind.dtype == np.int8
+                assert (t2.x_bar, t2.dphi, t2.phi, t2.phi_j, t2.gamma, t2.n) == \
+                    (tr.x_bar, tr.dphi, tr.phi, tr.phi_j, tr.gamma, tr.n)
+
+
+def test_load_rejects_foreign_and_truncated_groups(tmp_path):
+    tr = make_transitions()
+    path = tmp_path / "t.h5"
+    tr.save(path, group="good")
+    with h5py.File(path, "a") as fh:
+        foreign = fh.create_group("foreign")
+        foreign.attrs["schema"] = "granstoch.packing"
+        foreign.attrs["schema_version"] = 1
+        foreign.attrs["complete"] = True
+        fh.copy("good", "truncated")
+        del fh["truncated"]["xi_after"]
+        fh.copy("good", "incomplete")
+        fh["incomplete"].attrs["complete"] = False
+        fh.copy("good", "badshape")
+        del fh["badshape"]["kind"]
+        fh["badshape"].create_dataset("kind", data=np.zeros(3, dtype=np.int8))
+    for name in ("foreign", "truncated", "incomplete", "badshape", "missing"):
+        with pytest.raises(FileFormatError):
+            Transitions.load(path, group=name)
+    with pytest.raises(FileFormatError):
+        Transitions.load(tmp_path / "t.h5", group="/")
+    (tmp_path / "junk.h5").write_bytes(b"not hdf5 at all")
+    with pytest.raises(FileFormatError):
+        Transitions.load(tmp_path / "junk.h5")
