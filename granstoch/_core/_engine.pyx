@@ -1,0 +1,978 @@
+# cython: language_level=3
+"""Compiled contact-dynamics core of granstoch (2D soft disks, periodic square box).
+
+Layout
+------
+All state lives in numpy buffers allocated by Python (in :class:`Engine`); the kernels
+are ``nogil`` C functions over a struct of raw pointers into those buffers (``Sys``).
+They run whole blocks of time steps and return an int status:
+
+====  =====================================================================
+code  meaning
+====  =====================================================================
+0     ST_OK: the block of steps finished
+1     ST_CONVERGED: the convergence criterion of the block was met
+2     ST_OVERFLOW: the neighbour list needs more than ``cap`` slots
+      (``Sys.need`` holds the count); Python reallocates and re-enters with
+      ``resume=1``, which repeats the rebuild and finishes the interrupted step
+3     ST_FIRE_STUCK: FIRE saw P <= 0 for more than N_neg_max steps in a row
+4     ST_NONFINITE: a force or position became NaN/inf
+====  =====================================================================
+
+Neighbour list
+--------------
+Half Verlet list in CSR form (row i holds partners j > i), built from a cell list of
+cells no smaller than ``2 R_max + skin`` (all 9 images tested by brute force when fewer
+than 3 cells fit), with a per-pair cut-off ``R_i + R_j + skin``.  Every pair stores the
+periodic image of its partner as two int8 (partner at ``r_j + sh L``); positions are
+wrapped into [0, L) only at rebuilds, so the force loop needs no minimum-image
+rounding.  Rebuild when ``max_i |r_i - r_i(build)| + max(0, R_max - R_max(build)) >
+skin / 2``: a pair outside the list had ``d > R_i + R_j + skin`` at the build, so it
+cannot overlap before the displacement plus radius growth of each partner reaches
+skin / 2.  Frictional history is carried across rebuilds by matching (i, j, image)
+(the image corrected for the wrap of both particles at this rebuild).
+
+Force laws (overlap x = R_i + R_j - d, normal n from i to j, t = (-n_y, n_x))
+----------------------------------------------------------------------------------
+normal:      f_n = k_n x - eta_n (v_j - v_i).n (repulsive > 0; the dashpot resists the
+             normal relative velocity, i.e. +eta_n dx/dt; no clipping)
+tangential:  y += dt * v_t, first projected onto the current tangent line
+             (y <- y - (y.n) n); v_t = tangential part of the contact-point velocity
+             (v_j - v_i) - (omega_i R_i + omega_j R_j) t;
+             trial f_t = -k_t y - eta_t v_t (force on j);
+             Coulomb: if |f_t| > mu |f_n|: f_t <- f_t mu|f_n|/|f_t| and the spring is
+             reset to y = -(f_t + eta_t v_t) / k_t (the LAMMPS gran/hooke/history rule,
+             so that spring and dashpot together give exactly the Coulomb force);
+             y = 0 as soon as the pair does not overlap (history removed).
+torques:     tau_i = -R_i f_s, tau_j = -R_j f_s with f_s = f_t . t.
+The frictionless path is a separate function with no history, spin or torque work.
+"""
+
+cimport cython
+from cython.parallel cimport prange, threadid
+from libc.math cimport sqrt, floor, fabs
+from libc.string cimport memcpy, memset
+
+import numpy as np
+cimport numpy as cnp
+
+cnp.import_array()
+
+cdef enum:
+    ST_OK = 0
+    ST_CONVERGED = 1
+    ST_OVERFLOW = 2
+    ST_FIRE_STUCK = 3
+    ST_NONFINITE = 4
+
+OK = ST_OK
+CONVERGED = ST_CONVERGED
+OVERFLOW = ST_OVERFLOW
+FIRE_STUCK = ST_FIRE_STUCK
+NONFINITE = ST_NONFINITE
+
+ctypedef signed char i8
+
+ctypedef struct Sys:
+    long n
+    double L
+    double skin
+    double* pos
+    double* vel
+    double* frc
+    double* rad
+    double* invm
+    double* omg
+    double* trq
+    double* invI
+    double* ref
+    double* wpos
+    i8* wrapk
+    int* start
+    int* nbr
+    i8* sh
+    double* hist
+    int* start2
+    int* nbr2
+    i8* sh2
+    double* hist2
+    int* chead
+    int* cnext
+    long ccap
+    long cap
+    long need
+    long npairs
+    int nthr
+    double* fbuf
+    double* tbuf
+    double kn
+    double etan
+    double kt
+    double etat
+    double mu
+    int frictional
+    double rmax_ref
+    double rmax_cur
+    double dmean
+    double ovsum
+    double ov2sum
+    double ytsum
+    long ncont
+    long nbuilds
+
+
+# --------------------------------------------------------------------------- list
+cdef inline long _cell(double x, double cs, long nc) noexcept nogil:
+    cdef long c = <long>(x / cs)
+    if c >= nc:
+        c = nc - 1
+    if c < 0:
+        c = 0
+    return c
+
+
+cdef int build(Sys* s) noexcept nogil:
+    """Rebuild the neighbour list (and carry frictional history). Status 0 or OVERFLOW."""
+    cdef long n = s.n, i, j, k, cnt = 0, nc, cx, cy, ccx, ccy, c, a, b, kk
+    cdef int dxc, dyc, sx, sy, jsx, jsy
+    cdef double L = s.L, rmax = 0.0, x, y, kx, ky, xi, yi, ri, ddx, ddy, rc, cs
+    cdef int* tstart
+    cdef int* tnbr
+    cdef i8* tsh
+    cdef bint fr = s.frictional
+    # wrapped coordinates into scratch (pos itself is only touched on success)
+    for i in range(n):
+        x = s.pos[2 * i]
+        y = s.pos[2 * i + 1]
+        kx = floor(x / L)
+        ky = floor(y / L)
+        x -= kx * L
+        y -= ky * L
+        if x >= L:
+            x -= L
+            kx += 1
+        if y >= L:
+            y -= L
+            ky += 1
+        s.wpos[2 * i] = x
+        s.wpos[2 * i + 1] = y
+        s.wrapk[2 * i] = <i8>kx
+        s.wrapk[2 * i + 1] = <i8>ky
+        if s.rad[i] > rmax:
+            rmax = s.rad[i]
+    if fr:
+        tstart = s.start2
+        tnbr = s.nbr2
+        tsh = s.sh2
+    else:
+        tstart = s.start
+        tnbr = s.nbr
+        tsh = s.sh
+    nc = <long>floor(L / (2.0 * rmax + s.skin))
+    while nc * nc > s.ccap:
+        nc -= 1
+    if nc >= 3:
+        cs = L / nc
+        for c in range(nc * nc):
+            s.chead[c] = -1
+        for i in range(n - 1, -1, -1):
+            c = _cell(s.wpos[2 * i + 1], cs, nc) * nc + _cell(s.wpos[2 * i], cs, nc)
+            s.cnext[i] = s.chead[c]
+            s.chead[c] = i
+        for i in range(n):
+            tstart[i] = <int>cnt
+            xi = s.wpos[2 * i]
+            yi = s.wpos[2 * i + 1]
+            ri = s.rad[i]
+            cx = _cell(xi, cs, nc)
+            cy = _cell(yi, cs, nc)
+            for dyc in range(-1, 2):
+                ccy = cy + dyc
+                sy = 0
+                if ccy < 0:
+                    ccy += nc
+                    sy = -1
+                elif ccy >= nc:
+                    ccy -= nc
+                    sy = 1
+                for dxc in range(-1, 2):
+                    ccx = cx + dxc
+                    sx = 0
+                    if ccx < 0:
+                        ccx += nc
+                        sx = -1
+                    elif ccx >= nc:
+                        ccx -= nc
+                        sx = 1
+                    j = s.chead[ccy * nc + ccx]
+                    while j >= 0:
+                        if j > i:
+                            ddx = s.wpos[2 * j] + sx * L - xi
+                            ddy = s.wpos[2 * j + 1] + sy * L - yi
+                            rc = ri + s.rad[j] + s.skin
+                            if ddx * ddx + ddy * ddy < rc * rc:
+                                if cnt < s.cap:
+                                    tnbr[cnt] = <int>j
+                                    tsh[2 * cnt] = <i8>sx
+                                    tsh[2 * cnt + 1] = <i8>sy
+                                cnt += 1
+                        j = s.cnext[j]
+    else:
+        # tiny box: every pair, every one of the 9 images
+        for i in range(n):
+            tstart[i] = <int>cnt
+            xi = s.wpos[2 * i]
+            yi = s.wpos[2 * i + 1]
+            ri = s.rad[i]
+            for j in range(i + 1, n):
+                rc = ri + s.rad[j] + s.skin
+                for sy in range(-1, 2):
+                    for sx in range(-1, 2):
+                        ddx = s.wpos[2 * j] + sx * L - xi
+                        ddy = s.wpos[2 * j + 1] + sy * L - yi
+                        if ddx * ddx + ddy * ddy < rc * rc:
+                            if cnt < s.cap:
+                                tnbr[cnt] = <int>j
+                                tsh[2 * cnt] = <i8>sx
+                                tsh[2 * cnt + 1] = <i8>sy
+                            cnt += 1
+    tstart[n] = <int>cnt
+    if cnt > s.cap:
+        s.need = cnt
+        return ST_OVERFLOW
+    if fr:
+        # carry springs: old pair (i, j, sh_old) in old coordinates is the new pair
+        # (i, j, sh_old + k_j - k_i) after this wrap
+        for i in range(n):
+            for a in range(s.start2[i], s.start2[i + 1]):
+                s.hist2[2 * a] = 0.0
+                s.hist2[2 * a + 1] = 0.0
+                j = s.nbr2[a]
+                for b in range(s.start[i], s.start[i + 1]):
+                    if s.nbr[b] == j and (s.hist[2 * b] != 0.0 or s.hist[2 * b + 1] != 0.0):
+                        jsx = s.sh[2 * b] + s.wrapk[2 * j] - s.wrapk[2 * i]
+                        jsy = s.sh[2 * b + 1] + s.wrapk[2 * j + 1] - s.wrapk[2 * i + 1]
+                        if jsx == s.sh2[2 * a] and jsy == s.sh2[2 * a + 1]:
+                            s.hist2[2 * a] = s.hist[2 * b]
+                            s.hist2[2 * a + 1] = s.hist[2 * b + 1]
+                            break
+        memcpy(s.start, s.start2, (n + 1) * sizeof(int))
+        memcpy(s.nbr, s.nbr2, cnt * sizeof(int))
+        memcpy(s.sh, s.sh2, 2 * cnt * sizeof(i8))
+        memcpy(s.hist, s.hist2, 2 * cnt * sizeof(double))
+    memcpy(s.pos, s.wpos, 2 * n * sizeof(double))
+    memcpy(s.ref, s.wpos, 2 * n * sizeof(double))
+    s.rmax_ref = rmax
+    s.rmax_cur = rmax
+    s.npairs = cnt
+    s.nbuilds += 1
+    return ST_OK
+
+
+cdef inline double _disp2(Sys* s, long i) noexcept nogil:
+    cdef double dx = s.pos[2 * i] - s.ref[2 * i]
+    cdef double dy = s.pos[2 * i + 1] - s.ref[2 * i + 1]
+    return dx * dx + dy * dy
+
+
+cdef bint need_rebuild(Sys* s, double m2) noexcept nogil:
+    """m2: max squared displacement since the build; s.rmax_cur: current largest radius."""
+    cdef double lim
+    lim = 0.5 * s.skin - (s.rmax_cur - s.rmax_ref if s.rmax_cur > s.rmax_ref else 0.0)
+    if lim <= 0.0:
+        return True
+    return m2 > lim * lim
+
+
+# ------------------------------------------------------------------------- forces
+cdef void _zero_buffers(Sys* s) noexcept nogil:
+    cdef int t
+    cdef long n = s.n
+    if s.nthr == 1:
+        memset(s.frc, 0, 2 * n * sizeof(double))
+        if s.frictional:
+            memset(s.trq, 0, n * sizeof(double))
+    else:
+        for t in prange(s.nthr, num_threads=s.nthr, schedule='static'):
+            memset(s.fbuf + 2 * n * t, 0, 2 * n * sizeof(double))
+            if s.frictional:
+                memset(s.tbuf + n * t, 0, n * sizeof(double))
+
+
+cdef void _reduce_buffers(Sys* s) noexcept nogil:
+    cdef long n = s.n, k
+    cdef int t
+    cdef double acc
+    if s.nthr == 1:
+        return
+    for k in prange(2 * n, num_threads=s.nthr, schedule='static'):
+        acc = 0.0
+        for t in range(s.nthr):
+            acc = acc + s.fbuf[2 * n * t + k]
+        s.frc[k] = acc
+    if s.frictional:
+        for k in prange(n, num_threads=s.nthr, schedule='static'):
+            acc = 0.0
+            for t in range(s.nthr):
+                acc = acc + s.tbuf[n * t + k]
+            s.trq[k] = acc
+
+
+cdef void _rows_frictionless(Sys* s, long i0, long i1, double* fb, bint damped,
+                             double* acc) noexcept nogil:
+    """Rows i0..i1-1 of the half list into force buffer fb; acc <- (sum x, sum x^2, K)."""
+    cdef long n = s.n, i, k, j, k0, k1
+    cdef double L = s.L, kn = s.kn, etan = s.etan
+    cdef double xi, yi, ri, vxi, vyi, dx, dy, d2, rs, d, ov, fn, fx, fy, fxi, fyi, invd
+    cdef double ovs = 0.0, ov2 = 0.0, nco = 0.0
+    cdef const double* pos = s.pos
+    cdef const double* vel = s.vel
+    cdef const double* rad = s.rad
+    cdef const int* nbr = s.nbr
+    cdef const int* start = s.start
+    cdef const i8* sh = s.sh
+    k1 = start[i0]
+    for i in range(i0, i1):
+        xi = pos[2 * i]
+        yi = pos[2 * i + 1]
+        ri = rad[i]
+        vxi = vel[2 * i]
+        vyi = vel[2 * i + 1]
+        fxi = 0.0
+        fyi = 0.0
+        k0 = k1
+        k1 = start[i + 1]
+        for k in range(k0, k1):
+            j = nbr[k]
+            dx = pos[2 * j] + sh[2 * k] * L - xi
+            dy = pos[2 * j + 1] + sh[2 * k + 1] * L - yi
+            d2 = dx * dx + dy * dy
+            rs = ri + rad[j]
+            if d2 < rs * rs:
+                d = sqrt(d2)
+                invd = 1.0 / d
+                ov = rs - d
+                fn = kn * ov
+                if damped:
+                    fn = fn - etan * ((vel[2 * j] - vxi) * dx + (vel[2 * j + 1] - vyi) * dy) * invd
+                fn = fn * invd
+                fx = fn * dx
+                fy = fn * dy
+                fb[2 * j] += fx
+                fb[2 * j + 1] += fy
+                fxi -= fx
+                fyi -= fy
+                ovs += ov
+                ov2 += ov * ov
+                nco += 1.0
+        fb[2 * i] += fxi
+        fb[2 * i + 1] += fyi
+    acc[0] = ovs
+    acc[1] = ov2
+    acc[2] = nco
+    acc[3] = 0.0
+
+
+cdef void _rows_frictional(Sys* s, long i0, long i1, double* fb, double* tb, double dt,
+                           double* acc) noexcept nogil:
+    """Rows i0..i1-1, frictional law; acc <- (sum x, sum x^2, K, sum |y|^2)."""
+    cdef long n = s.n, i, k, j, k0, k1
+    cdef double L = s.L, kn = s.kn, etan = s.etan, kt = s.kt, etat = s.etat, mu = s.mu
+    cdef double xi, yi, ri, rj, vxi, vyi, wi, dx, dy, d2, rs, d, ov, fn, nx, ny
+    cdef double dvx, dvy, vn, w, vtx, vty, hx, hy, hn, ftx, fty, fm2, fcap, sc, fsx, fsy
+    cdef double fxi, fyi, tqi, fs, invd
+    cdef double ovs = 0.0, ov2 = 0.0, yts = 0.0, nco = 0.0
+    cdef const double* pos = s.pos
+    cdef const double* vel = s.vel
+    cdef const double* rad = s.rad
+    cdef const double* omg = s.omg
+    cdef double* hist = s.hist
+    cdef const int* nbr = s.nbr
+    cdef const int* start = s.start
+    cdef const i8* sh = s.sh
+    k1 = start[i0]
+    for i in range(i0, i1):
+        xi = pos[2 * i]
+        yi = pos[2 * i + 1]
+        ri = rad[i]
+        vxi = vel[2 * i]
+        vyi = vel[2 * i + 1]
+        wi = omg[i] * ri
+        fxi = 0.0
+        fyi = 0.0
+        tqi = 0.0
+        k0 = k1
+        k1 = start[i + 1]
+        for k in range(k0, k1):
+            j = nbr[k]
+            dx = pos[2 * j] + sh[2 * k] * L - xi
+            dy = pos[2 * j + 1] + sh[2 * k + 1] * L - yi
+            d2 = dx * dx + dy * dy
+            rj = rad[j]
+            rs = ri + rj
+            if d2 < rs * rs:
+                d = sqrt(d2)
+                invd = 1.0 / d
+                ov = rs - d
+                nx = dx * invd
+                ny = dy * invd
+                dvx = vel[2 * j] - vxi
+                dvy = vel[2 * j + 1] - vyi
+                vn = dvx * nx + dvy * ny
+                fn = kn * ov - etan * vn
+                w = wi + omg[j] * rj
+                # tangential contact-point velocity: dv - vn n - w t, t = (-ny, nx)
+                vtx = dvx - vn * nx + w * ny
+                vty = dvy - vn * ny - w * nx
+                hx = hist[2 * k]
+                hy = hist[2 * k + 1]
+                hn = hx * nx + hy * ny
+                hx = hx - hn * nx + vtx * dt
+                hy = hy - hn * ny + vty * dt
+                ftx = -(kt * hx + etat * vtx)
+                fty = -(kt * hy + etat * vty)
+                fm2 = ftx * ftx + fty * fty
+                fcap = mu * fabs(fn)
+                if fm2 > fcap * fcap:
+                    sc = fcap / sqrt(fm2)
+                    ftx = ftx * sc
+                    fty = fty * sc
+                    hx = -(ftx + etat * vtx) / kt
+                    hy = -(fty + etat * vty) / kt
+                hist[2 * k] = hx
+                hist[2 * k + 1] = hy
+                fsx = fn * nx + ftx
+                fsy = fn * ny + fty
+                fb[2 * j] += fsx
+                fb[2 * j + 1] += fsy
+                fxi -= fsx
+                fyi -= fsy
+                fs = fty * nx - ftx * ny
+                tqi -= ri * fs
+                tb[j] -= rj * fs
+                ovs += ov
+                ov2 += ov * ov
+                yts += hx * hx + hy * hy
+                nco += 1.0
+            else:
+                hist[2 * k] = 0.0
+                hist[2 * k + 1] = 0.0
+        fb[2 * i] += fxi
+        fb[2 * i + 1] += fyi
+        tb[i] += tqi
+    acc[0] = ovs
+    acc[1] = ov2
+    acc[2] = nco
+    acc[3] = yts
+
+
+cdef enum:
+    MAXTHR = 64
+
+
+cdef void _forces(Sys* s, int mode, double dt) noexcept nogil:
+    cdef long n = s.n
+    cdef int t, nthr = s.nthr
+    cdef double acc[4 * MAXTHR]
+    cdef long i0, i1
+    _zero_buffers(s)
+    if nthr == 1:
+        if mode == 2:
+            _rows_frictional(s, 0, n, s.frc, s.trq, dt, acc)
+        else:
+            _rows_frictionless(s, 0, n, s.frc, mode == 1, acc)
+    else:
+        for t in prange(nthr, num_threads=nthr, schedule='static', chunksize=1):
+            i0 = (n * t) // nthr
+            i1 = (n * (t + 1)) // nthr
+            if mode == 2:
+                _rows_frictional(s, i0, i1, s.fbuf + 2 * n * t, s.tbuf + n * t, dt,
+                                 acc + 4 * t)
+            else:
+                _rows_frictionless(s, i0, i1, s.fbuf + 2 * n * t, mode == 1, acc + 4 * t)
+        _reduce_buffers(s)
+        for t in range(1, nthr):
+            acc[0] += acc[4 * t]
+            acc[1] += acc[4 * t + 1]
+            acc[2] += acc[4 * t + 2]
+            acc[3] += acc[4 * t + 3]
+    s.ovsum = acc[0]
+    s.ov2sum = acc[1]
+    s.ncont = <long>acc[2]
+    s.ytsum = acc[3]
+
+
+cdef inline void forces_frictionless(Sys* s, bint damped) noexcept nogil:
+    _forces(s, 1 if damped else 0, 0.0)
+
+
+cdef inline void compute_forces(Sys* s, int mode, double dt) noexcept nogil:
+    # mode 0: conservative frictionless, 1: damped frictionless, 2: frictional
+    _forces(s, mode, dt)
+
+
+cdef inline int rebuild_if_needed(Sys* s, double m2, bint resume) noexcept nogil:
+    # on resume after OVERFLOW the list is invalid: always rebuild
+    if resume or need_rebuild(s, m2):
+        return build(s)
+    return ST_OK
+
+
+# -------------------------------------------------------------------- integrators
+cdef int md_block(Sys* s, long nsteps, double dt, double gam, int mode, int conv,
+                  double tol, double vtol, int prep, double xt, double lam, double rtol,
+                  long* done, int resume) noexcept nogil:
+    """Velocity Verlet with contact forces (mode) and background damping ``gam``.
+
+    Background damping is integrated semi-implicitly in the second half kick
+    (v <- (v + dt/2 a) / (1 + gam dt/2)), so any gam >= 0 is stable.  With ``prep`` the
+    radii are rescaled after every force evaluation by 1 + (xt - x_m/d)/lam (the paper's
+    rule with xt, lam and tol in units of the current mean diameter d = s.dmean, which
+    is multiplied by the same factor).  ``conv``: stop with CONVERGED once every |F/m| < tol, every |v| < vtol and
+    (frictional) R |alpha| < tol, R |omega| < vtol; with ``prep`` additionally
+    |x_m - xt| < rtol xt and v is not tested.
+    """
+    cdef long n = s.n, i
+    cdef int st
+    cdef bint fr = (mode == 2)
+    cdef double h = 0.5 * dt, a2, v2, am2, vm2, xm, fac, c2, tol2 = tol * tol
+    cdef double vtol2 = vtol * vtol, ri, ax, ay, m2, d2
+    while done[0] < nsteps:
+        m2 = 0.0
+        if not resume:
+            for i in range(n):
+                s.vel[2 * i] += h * (s.frc[2 * i] * s.invm[i] - gam * s.vel[2 * i])
+                s.vel[2 * i + 1] += h * (s.frc[2 * i + 1] * s.invm[i] - gam * s.vel[2 * i + 1])
+                s.pos[2 * i] += dt * s.vel[2 * i]
+                s.pos[2 * i + 1] += dt * s.vel[2 * i + 1]
+                d2 = _disp2(s, i)
+                if d2 > m2:
+                    m2 = d2
+            if fr:
+                for i in range(n):
+                    s.omg[i] += h * (s.trq[i] * s.invI[i] - gam * s.omg[i])
+        st = rebuild_if_needed(s, m2, resume)
+        resume = 0
+        if st != ST_OK:
+            return st
+        compute_forces(s, mode, dt)
+        c2 = 1.0 / (1.0 + h * gam)
+        am2 = 0.0
+        vm2 = 0.0
+        for i in range(n):
+            ax = s.frc[2 * i] * s.invm[i]
+            ay = s.frc[2 * i + 1] * s.invm[i]
+            s.vel[2 * i] = (s.vel[2 * i] + h * ax) * c2
+            s.vel[2 * i + 1] = (s.vel[2 * i + 1] + h * ay) * c2
+            a2 = ax * ax + ay * ay
+            if a2 > am2:
+                am2 = a2
+            v2 = s.vel[2 * i] * s.vel[2 * i] + s.vel[2 * i + 1] * s.vel[2 * i + 1]
+            if v2 > vm2:
+                vm2 = v2
+        if fr:
+            for i in range(n):
+                s.omg[i] = (s.omg[i] + h * s.trq[i] * s.invI[i]) * c2
+                ri = s.rad[i]
+                a2 = ri * ri * s.trq[i] * s.trq[i] * s.invI[i] * s.invI[i]
+                if a2 > am2:
+                    am2 = a2
+                v2 = ri * ri * s.omg[i] * s.omg[i]
+                if v2 > vm2:
+                    vm2 = v2
+        done[0] += 1
+        if not (am2 < 1e300 and vm2 < 1e300):
+            return ST_NONFINITE
+        if prep:
+            # xt, lam and tol in units of the current mean diameter s.dmean
+            xm = (s.ovsum / s.ncont if s.ncont > 0 else 0.0) / s.dmean
+            if conv and am2 < tol2 * s.dmean * s.dmean and fabs(xm - xt) < rtol * xt:
+                return ST_CONVERGED
+            fac = 1.0 + (xt - xm) / lam
+            s.dmean *= fac
+            for i in range(n):
+                s.rad[i] *= fac
+            s.rmax_cur *= fac
+        elif conv and am2 < tol2 and vm2 < vtol2:
+            return ST_CONVERGED
+    return ST_OK
+
+
+cdef int fire_block(Sys* s, long nsteps, double tol, double* dst, long* ist,
+                    int resume) noexcept nogil:
+    """FIRE 2.0 (Guenole et al. 2020, Alg. 2) with semi-implicit Euler, frictionless.
+
+    dst: [dt, alpha, dt_max, dt_min, f_inc, f_dec, alpha0, f_alpha, max|a| (out),
+    largest dt reached (out)]; ist: [done, iteration, n_pos, n_neg, N_delay,
+    N_neg_max, n_resets (out)].  The mixing uses |v| |F| without any epsilon.
+    """
+    cdef long n = s.n, i, nsteps_done
+    cdef int st
+    cdef double P, vn2, fn2, c1, c2, dt, alpha, a2, am2, tol2 = tol * tol, fx, fy, m2, d2
+    cdef double dtmax = dst[2], dtmin = dst[3], finc = dst[4], fdec = dst[5]
+    cdef double alpha0 = dst[6], falpha = dst[7]
+    cdef long ndelay = ist[4], nnegmax = ist[5]
+    dt = dst[0]
+    alpha = dst[1]
+    P = 0.0
+    fn2 = 0.0
+    if not resume:
+        for i in range(2 * n):
+            P += s.frc[i] * s.vel[i]
+            fn2 += s.frc[i] * s.frc[i]
+    while ist[0] < nsteps:
+        m2 = 0.0
+        if not resume:
+            # P = F(t).v(t) and |F(t)|^2 come from the pass after the last force call
+            if P > 0.0:
+                ist[2] += 1
+                ist[3] = 0
+                if ist[2] > ndelay:
+                    dt = dt * finc
+                    if dt > dtmax:
+                        dt = dtmax
+                    alpha = alpha * falpha
+            else:
+                ist[2] = 0
+                ist[3] += 1
+                if ist[3] > nnegmax:
+                    dst[0] = dt
+                    dst[1] = alpha
+                    return ST_FIRE_STUCK
+                if ist[1] >= ndelay:
+                    if dt * fdec >= dtmin:
+                        dt = dt * fdec
+                    alpha = alpha0
+                ist[6] += 1
+                for i in range(2 * n):
+                    s.pos[i] -= 0.5 * dt * s.vel[i]
+                    s.vel[i] = 0.0
+            # semi-implicit Euler: v(t+dt) = v(t) + dt F(t)/m, then the FIRE mixing
+            vn2 = 0.0
+            for i in range(n):
+                s.vel[2 * i] += dt * s.frc[2 * i] * s.invm[i]
+                s.vel[2 * i + 1] += dt * s.frc[2 * i + 1] * s.invm[i]
+                vn2 += s.vel[2 * i] * s.vel[2 * i] + s.vel[2 * i + 1] * s.vel[2 * i + 1]
+            if fn2 > 0.0:
+                c1 = 1.0 - alpha
+                c2 = alpha * sqrt(vn2) / sqrt(fn2)
+            else:
+                c1 = 1.0
+                c2 = 0.0
+            for i in range(n):
+                s.vel[2 * i] = c1 * s.vel[2 * i] + c2 * s.frc[2 * i]
+                s.vel[2 * i + 1] = c1 * s.vel[2 * i + 1] + c2 * s.frc[2 * i + 1]
+                s.pos[2 * i] += dt * s.vel[2 * i]
+                s.pos[2 * i + 1] += dt * s.vel[2 * i + 1]
+                d2 = _disp2(s, i)
+                if d2 > m2:
+                    m2 = d2
+            if dt > dst[9]:
+                dst[9] = dt
+        st = rebuild_if_needed(s, m2, resume)
+        resume = 0
+        if st != ST_OK:
+            dst[0] = dt
+            dst[1] = alpha
+            return st
+        forces_frictionless(s, False)
+        ist[1] += 1
+        ist[0] += 1
+        am2 = 0.0
+        P = 0.0
+        fn2 = 0.0
+        for i in range(n):
+            fx = s.frc[2 * i]
+            fy = s.frc[2 * i + 1]
+            a2 = (fx * fx + fy * fy) * s.invm[i] * s.invm[i]
+            if a2 > am2:
+                am2 = a2
+            P += fx * s.vel[2 * i] + fy * s.vel[2 * i + 1]
+            fn2 += fx * fx + fy * fy
+        dst[8] = sqrt(am2)
+        if not (am2 < 1e300):
+            dst[0] = dt
+            dst[1] = alpha
+            return ST_NONFINITE
+        if am2 < tol2:
+            dst[0] = dt
+            dst[1] = alpha
+            return ST_CONVERGED
+    dst[0] = dt
+    dst[1] = alpha
+    return ST_OK
+
+
+# ------------------------------------------------------------------ Python wrapper
+cdef class Engine:
+    """Buffers of one simulation plus entry points into the nogil kernels.
+
+    Parameters
+    ----------
+    positions : (N, 2) float64, velocities (N, 2), radii (N,), masses (N,)
+    box : float
+    kn, etan, kt, etat, mu : contact law
+    frictional : bool
+        Allocate spins, torques and history, and use the frictional kernel.
+    skin : float
+        Verlet skin [sigma_bar].
+    nthreads : int
+        OpenMP threads of the force loop (1: no per-thread buffers).
+    omegas : (N,) or None
+    hist_pairs (K, 2) int, hist_springs (K, 2) float, or None: tangential springs to
+        load into the list (matched by pair on the minimum image).
+    """
+
+    cdef Sys s
+    cdef public object pos, vel, frc, rad, invm, omg, trq, invI, ref, wpos, wrapk
+    cdef public object start, nbr, sh, hist, start2, nbr2, sh2, hist2, chead, cnext
+    cdef public object fbuf, tbuf
+    cdef public int nthreads
+    cdef public object perm
+
+    def __init__(self, positions, velocities, radii, masses, double box, double kn,
+                 double etan, double kt, double etat, double mu, bint frictional,
+                 double skin, int nthreads=1, omegas=None, hist_pairs=None,
+                 hist_springs=None):
+        n = radii.shape[0]
+        self.pos = np.array(positions, dtype=np.float64, order="C")
+        self.vel = np.array(velocities, dtype=np.float64, order="C")
+        self.rad = np.array(radii, dtype=np.float64, order="C")
+        m = np.asarray(masses, dtype=np.float64)
+        self.invm = np.ascontiguousarray(1.0 / m)
+        self.frc = np.zeros((n, 2))
+        self.ref = np.zeros((n, 2))
+        self.wpos = np.zeros((n, 2))
+        self.wrapk = np.zeros((n, 2), dtype=np.int8)
+        self.start = np.zeros(n + 1, dtype=np.intc)
+        self.cnext = np.zeros(n, dtype=np.intc)
+        self.nthreads = min(64, max(1, int(nthreads)))
+        self.s.n = n
+        self.s.L = box
+        self.s.skin = skin
+        self.s.kn = kn
+        self.s.etan = etan
+        self.s.kt = kt
+        self.s.etat = etat
+        self.s.mu = mu
+        self.s.frictional = 1 if frictional else 0
+        self.s.nthr = self.nthreads
+        self.s.nbuilds = 0
+        self.s.npairs = 0
+        if frictional:
+            self.omg = (np.zeros(n) if omegas is None
+                        else np.array(omegas, dtype=np.float64, order="C"))
+            self.trq = np.zeros(n)
+            self.invI = np.ascontiguousarray(2.0 / (m * self.rad ** 2))
+            self.start2 = np.zeros(n + 1, dtype=np.intc)
+        else:
+            self.omg = self.trq = self.invI = self.start2 = np.zeros(1)
+        if self.nthreads > 1:
+            self.fbuf = np.zeros((self.nthreads, n, 2))
+            self.tbuf = np.zeros((self.nthreads, n))
+        else:
+            self.fbuf = self.frc
+            self.tbuf = self.trq
+        ncell_max = max(1, int(box / (2.0 * float(self.rad.max()) + skin)))
+        self.chead = np.zeros(max(9, (ncell_max + 2) ** 2), dtype=np.intc)
+        # pairs within R_i + R_j + skin: a generous first guess, corrected by OVERFLOW
+        self._alloc_list(max(64, int(6 * n)), keep=False)
+        self._sync()
+        self.build_now()
+        if frictional and hist_pairs is not None and len(hist_pairs):
+            self._load_history(np.asarray(hist_pairs, dtype=np.int64),
+                               np.asarray(hist_springs, dtype=np.float64))
+
+    def _alloc_list(self, long cap, bint keep):
+        old = (self.nbr, self.sh, self.hist) if keep else None
+        self.nbr = np.zeros(cap, dtype=np.intc)
+        self.sh = np.zeros((cap, 2), dtype=np.int8)
+        if self.s.frictional:
+            self.hist = np.zeros((cap, 2))
+            self.nbr2 = np.zeros(cap, dtype=np.intc)
+            self.sh2 = np.zeros((cap, 2), dtype=np.int8)
+            self.hist2 = np.zeros((cap, 2))
+            if keep and old is not None:
+                k = min(old[0].shape[0], cap)
+                self.nbr[:k] = old[0][:k]
+                self.sh[:k] = old[1][:k]
+                self.hist[:k] = old[2][:k]
+        else:
+            self.hist = self.nbr2 = self.sh2 = self.hist2 = np.zeros(1)
+        self.s.cap = cap
+
+    cdef void _sync(self):
+        cdef double[:, ::1] pos = self.pos
+        cdef double[:, ::1] vel = self.vel
+        cdef double[:, ::1] frc = self.frc
+        cdef double[::1] rad = self.rad
+        cdef double[::1] invm = self.invm
+        cdef double[::1] omg = self.omg
+        cdef double[::1] trq = self.trq
+        cdef double[::1] invI = self.invI
+        cdef double[:, ::1] ref = self.ref
+        cdef double[:, ::1] wpos = self.wpos
+        cdef i8[:, ::1] wrapk = self.wrapk
+        cdef int[::1] start = self.start
+        cdef int[::1] nbr = self.nbr
+        cdef i8[:, ::1] sh = self.sh
+        cdef double[::1] hist = self.hist.reshape(-1)
+        cdef int[::1] start2 = self.start2 if self.s.frictional else self.start
+        cdef int[::1] nbr2 = self.nbr2 if self.s.frictional else self.nbr
+        cdef i8[:, ::1] sh2 = self.sh2 if self.s.frictional else self.sh
+        cdef double[::1] hist2 = self.hist2.reshape(-1)
+        cdef int[::1] chead = self.chead
+        cdef int[::1] cnext = self.cnext
+        cdef double[::1] fbuf = self.fbuf.reshape(-1)
+        cdef double[::1] tbuf = self.tbuf.reshape(-1)
+        self.s.pos = &pos[0, 0]
+        self.s.vel = &vel[0, 0]
+        self.s.frc = &frc[0, 0]
+        self.s.rad = &rad[0]
+        self.s.invm = &invm[0]
+        self.s.omg = &omg[0]
+        self.s.trq = &trq[0]
+        self.s.invI = &invI[0]
+        self.s.ref = &ref[0, 0]
+        self.s.wpos = &wpos[0, 0]
+        self.s.wrapk = &wrapk[0, 0]
+        self.s.start = &start[0]
+        self.s.nbr = &nbr[0]
+        self.s.sh = &sh[0, 0]
+        self.s.hist = &hist[0]
+        self.s.start2 = &start2[0]
+        self.s.nbr2 = &nbr2[0]
+        self.s.sh2 = &sh2[0, 0]
+        self.s.hist2 = &hist2[0]
+        self.s.chead = &chead[0]
+        self.s.ccap = self.chead.shape[0]
+        self.s.cnext = &cnext[0]
+        self.s.fbuf = &fbuf[0]
+        self.s.tbuf = &tbuf[0]
+
+    def _grow(self):
+        """Reallocate the list after OVERFLOW (history is rebuilt from the old rows)."""
+        need = int(self.s.need)
+        self._alloc_list(int(need * 1.3) + 64, keep=True)
+        self._sync()
+
+    def build_now(self):
+        """Rebuild the neighbour list now (reallocating as needed)."""
+        cdef int st
+        while True:
+            with nogil:
+                st = build(&self.s)
+            if st == ST_OVERFLOW:
+                self._grow()
+                continue
+            return
+
+    def _load_history(self, pairs, springs):
+        # map (i, j) on the minimum image to the list slot with the same image
+        L = self.s.L
+        start = self.start
+        nbr = self.nbr
+        sh = self.sh
+        for (i, j), y in zip(pairs, springs):
+            d = self.pos[j] - self.pos[i]
+            img = -np.rint(d / L)
+            for k in range(start[i], start[i + 1]):
+                if nbr[k] == j and sh[k, 0] == img[0] and sh[k, 1] == img[1]:
+                    self.hist[k] = y
+                    break
+
+    def forces(self, int mode, double dt=0.0):
+        """Evaluate forces (and torques) at the current state.  mode 0/1/2 as in md."""
+        with nogil:
+            compute_forces(&self.s, mode, dt)
+
+    def md(self, long nsteps, double dt, double gam, int mode, bint conv=False,
+           double tol=0.0, double vtol=0.0, bint prep=False, double xt=0.0,
+           double lam=1.0, double rtol=0.0):
+        """Run up to ``nsteps`` velocity-Verlet steps; returns (status, steps done).
+
+        Forces must be valid for the current state on entry (call :meth:`forces`).
+        """
+        cdef long done = 0
+        cdef int st, resume = 0
+        while True:
+            with nogil:
+                st = md_block(&self.s, nsteps, dt, gam, mode, conv, tol, vtol, prep, xt,
+                              lam, rtol, &done, resume)
+            if st == ST_OVERFLOW:
+                self._grow()
+                resume = 1
+                continue
+            return st, done
+
+    def fire(self, long nsteps, double tol, double[::1] dst, long[::1] ist):
+        """Run up to ``nsteps`` FIRE iterations (``ist[0]`` counts them); returns status."""
+        cdef int st, resume = 0
+        while True:
+            with nogil:
+                st = fire_block(&self.s, nsteps, tol, &dst[0], &ist[0], resume)
+            if st == ST_OVERFLOW:
+                self._grow()
+                resume = 1
+                continue
+            return st
+
+    def history(self):
+        """(pairs (K, 2) int64 i < j, springs (K, 2)) of the slots with a non-zero spring.
+
+        Pairs are reported with i < j of the list; if the same pair has two images (tiny
+        boxes only) both are reported.
+        """
+        if not self.s.frictional:
+            return None
+        cnt = int(self.s.npairs)
+        h = self.hist[:cnt]
+        nz = np.flatnonzero((h[:, 0] != 0) | (h[:, 1] != 0))
+        rows = np.repeat(np.arange(self.s.n), np.diff(self.start))
+        pairs = np.stack([rows[nz], self.nbr[nz]], axis=1).astype(np.int64)
+        return pairs, h[nz].copy()
+
+    @property
+    def n_builds(self):
+        return self.s.nbuilds
+
+    @property
+    def n_pairs(self):
+        return self.s.npairs
+
+    @property
+    def overlap_sum(self):
+        return self.s.ovsum
+
+    @property
+    def overlap2_sum(self):
+        return self.s.ov2sum
+
+    @property
+    def spring2_sum(self):
+        return self.s.ytsum
+
+    @property
+    def n_contacts(self):
+        return self.s.ncont
+
+    property dmean:
+        """Mean diameter tracked by the rescaling kernel (set before prep runs)."""
+        def __get__(self):
+            return self.s.dmean
+
+        def __set__(self, double value):
+            self.s.dmean = value
+
+    @property
+    def skin(self):
+        return self.s.skin
+
+
+def openmp_enabled():
+    """True when the extension was compiled with OpenMP."""
+    cdef int k = 0
+    cdef int t
+    for t in prange(2, num_threads=2, nogil=True):
+        k += threadid()
+    return k > 0

@@ -1,0 +1,78 @@
+"""Preparation at a target mean overlap."""
+
+import numpy as np
+import pytest
+
+from granstoch.prepare import prepare, random_placement
+from granstoch.relax import FIRE
+from granstoch.scene import Scene
+
+
+@pytest.mark.parametrize("x_target", [5e-2, 1e-3, 3e-6])
+def test_fire_route_hits_target(x_target):
+    scene = Scene.preset("PL", n=200, seed=3)
+    p = prepare(scene, x_target=x_target)
+    assert abs(p.mean_overlap - x_target) < 1e-2 * x_target
+    assert p.max_acceleration < min(scene.tol, 1e-2 * x_target)
+    assert 2 * np.mean(p.radii) == pytest.approx(1.0, rel=1e-12)   # units: sigma_bar
+    md = p.metadata
+    assert md["method"] == "fire" and md["prepared_frictionless"] and md["x_target"] == x_target
+    assert p.coordination > 3.5
+
+
+def test_same_seed_bit_identical_and_seed_matters():
+    scene = Scene.preset("BL", n=128, seed=11)
+    a = prepare(scene, x_target=1e-3)
+    b = prepare(scene, x_target=1e-3)
+    assert np.array_equal(a.positions, b.positions) and np.array_equal(a.radii, b.radii)
+    assert a.box == b.box
+    c = prepare(scene.replace(seed=12), x_target=1e-3)
+    assert not np.array_equal(a.positions, c.positions)
+
+
+def test_frictional_scene_prepared_frictionless():
+    scene = Scene.preset("BN", n=128)
+    p = prepare(scene, x_target=1e-2)
+    assert p.scene.mu == 0.5
+    assert p.metadata["prepared_frictionless"]
+    assert np.all(p.omegas == 0) and len(p.history[0]) == 0
+    assert p.max_acceleration < scene.tol
+
+
+def test_rescale_route_paper_protocol():
+    scene = Scene.preset("BL", n=100, seed=1)
+    p = prepare(scene, x_target=5e-2, method="rescale")
+    assert abs(p.mean_overlap - 5e-2) < 1e-2 * 5e-2
+    assert p.max_acceleration < scene.tol
+    assert p.metadata["method"] == "rescale"
+
+
+def test_random_placement_has_no_overlaps():
+    rng = np.random.default_rng(0)
+    r = Scene.preset("PL", n=300).sample_radii(rng)
+    box = np.sqrt(np.pi * np.sum(r ** 2) / 0.4)
+    pos = random_placement(r, box, rng)
+    d = pos[:, None] - pos[None]
+    d -= box * np.rint(d / box)
+    dist = np.sqrt((d ** 2).sum(-1)) + np.eye(len(r)) * 1e9
+    assert np.all(dist >= r[:, None] + r[None])
+
+
+def test_unreachable_target_reported():
+    # x_m = 0.1 needs sum(pi R^2) / L^2 > 1, which Packing rejects
+    with pytest.raises(ValueError, match="area fraction"):
+        prepare(Scene.preset("BL", n=64), x_target=0.1)
+
+
+def test_bad_arguments():
+    scene = Scene.preset("BL", n=64)
+    with pytest.raises(ValueError, match="x_target"):
+        prepare(scene, x_target=-1e-3)
+    with pytest.raises(ValueError, match="x_target"):
+        prepare(scene, x_target=0.5)
+    with pytest.raises(ValueError, match="method"):
+        prepare(scene, x_target=1e-3, method="magic")
+    with pytest.raises(TypeError, match="scene"):
+        prepare("BL", x_target=1e-3)
+    with pytest.raises(ValueError, match="unknown preset"):
+        Scene.preset("XX")

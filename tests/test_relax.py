@@ -1,0 +1,197 @@
+"""Relaxers, NVE and edge cases of the engine."""
+
+import math
+
+import numpy as np
+import pytest
+
+from granstoch.errors import ConvergenceError, NotJammedError, UnstableTimeStepError
+from granstoch.packing import Packing
+from granstoch.relax import (DampedMD, FIRE, default_relaxer, evaluate_forces, make_engine,
+                             run_nve)
+from granstoch.scene import Scene
+
+
+def random_packing(scene, phi, seed=0):
+    rng = np.random.default_rng(seed)
+    rad = scene.sample_radii(rng)
+    box = math.sqrt(math.pi * np.sum(rad ** 2) / phi)
+    kw = dict(omegas=np.zeros(scene.n)) if scene.frictional else {}
+    return Packing(rng.uniform(0, box, (scene.n, 2)), rad, box, scene=scene, **kw)
+
+
+def brute(p):
+    """Independent numpy evaluation: forces (N, 2) and virial pressure p/k_n."""
+    pos, rad, box = p.positions, p.radii, p.box
+    d = pos[None, :, :] - pos[:, None, :]
+    d -= box * np.rint(d / box)
+    dist = np.sqrt((d ** 2).sum(-1))
+    np.fill_diagonal(dist, np.inf)
+    x = rad[:, None] + rad[None, :] - dist
+    x[x < 0] = 0
+    fmag = p.scene.k_n * x
+    f = -(fmag / dist)[:, :, None] * d       # force on i from j
+    forces = f.sum(axis=1)
+    pressure = 0.5 * np.sum(np.where(x > 0, fmag * np.where(x > 0, dist, 0), 0)) / (2 * box ** 2) / p.scene.k_n
+    return forces, pressure
+
+
+@pytest.fixture(scope="module")
+def relaxed():
+    scene = Scene.preset("BL", n=256)
+    p, res = FIRE().relax(random_packing(scene, 0.87), tol=1e-10)
+    return p, res
+
+
+def test_fire_reaches_tol_and_matches_brute_force(relaxed):
+    p, res = relaxed
+    assert res.converged and res.max_acceleration < 1e-10
+    assert p.max_acceleration < 1e-10
+    f, t = evaluate_forces(p)
+    fb, pb = brute(p)
+    assert t is None
+    assert np.allclose(f, fb, rtol=0, atol=1e-13)
+    assert np.abs(fb).max() < 1e-10
+    assert p.pressure == pytest.approx(pb, rel=1e-12)
+    assert p.pressure > 0
+    # FIRE time step really grew to dt_max = 10 dt
+    assert res.params["dt_largest"] == pytest.approx(10 * p.scene.dt_eff, rel=1e-12)
+    md = p.metadata
+    assert md["relaxer"] == "fire" and md["tol"] == 1e-10 and md["converged"]
+    # frictionless path carries no history and no spins
+    assert p.history is None and p.omegas is None
+    assert np.all(p.velocities == 0)
+
+
+def test_threads_give_same_forces(relaxed):
+    p, _ = relaxed
+    q = p.replace(velocities=np.random.default_rng(3).normal(0, 1e-3, (p.n, 2)))
+    f1, _ = evaluate_forces(q, threads=1)
+    f2, _ = evaluate_forces(q, threads=2)
+    assert np.allclose(f1, f2, rtol=1e-12, atol=1e-15)
+
+
+def test_damped_md_frictional_reaches_static_state(relaxed):
+    p, _ = relaxed
+    scene = Scene.preset("BN", n=256)
+    q = p.replace(scene=scene, omegas=np.zeros(p.n), radii=p.radii * 1.001)
+    r, res = DampedMD().relax(q, tol=1e-7)
+    assert res.converged
+    assert res.max_acceleration < 1e-7
+    assert r.max_acceleration < 1e-7          # independent re-evaluation incl. torques
+    assert np.abs(r.velocities).max() < 1e-7 * scene.t_contact
+    pairs, springs = r.history
+    assert len(pairs) > 0 and np.all(pairs[:, 0] < pairs[:, 1])
+    assert res.params["background_damping"] == 0.1
+    assert r.metadata["relaxer"] == "damped"
+    assert isinstance(default_relaxer(scene), DampedMD)
+    assert isinstance(default_relaxer(p.scene), FIRE)
+
+
+def test_nve_energy_drift_shrinks_like_dt2(relaxed):
+    p, _ = relaxed
+    scene = p.scene.replace(restitution=1.0)
+    rng = np.random.default_rng(1)
+    q = p.replace(scene=scene, velocities=rng.normal(0, 2e-3, (p.n, 2)))
+    errs = []
+    dt0 = scene.dt_eff
+    for dt in (dt0, dt0 / 2):
+        n = int(round(20 * scene.t_contact / dt))
+        _, e = run_nve(q, n, dt=dt, sample_every=max(1, n // 200))
+        etot = e[:, 2] + e[:, 3]
+        errs.append(np.abs(etot - etot[0]).max() / etot[0])
+    ratio = errs[0] / errs[1]
+    assert 2.8 < ratio < 5.5, (errs, ratio)
+    assert errs[0] < 1e-2
+
+
+@pytest.mark.parametrize("kn", [1.0, 1e3, 1e6])
+def test_stiff_contacts_stable_with_auto_dt(kn):
+    scene = Scene.preset("BL", n=64, k_n=kn, restitution=1.0)
+    p, res = FIRE().relax(random_packing(scene, 0.9, seed=2), tol=1e-9 * kn)
+    assert res.converged
+    q = p.replace(velocities=np.random.default_rng(0).normal(0, 1e-3 * math.sqrt(kn),
+                                                            (64, 2)))
+    _, e = run_nve(q, 2000)
+    etot = e[:, 2] + e[:, 3]
+    assert np.all(np.isfinite(etot))
+    assert np.abs(etot - etot[0]).max() < 1e-2 * etot[0]
+    # same relaxation in units where k_n = 1: same number of FIRE steps (scale-free)
+    if kn == 1e6:
+        s1 = Scene.preset("BL", n=64, restitution=1.0)
+        _, r1 = FIRE().relax(random_packing(s1, 0.9, seed=2), tol=1e-9)
+        assert abs(r1.steps - res.steps) <= 0.05 * r1.steps + 5
+
+
+def test_size_ratio_one_to_ten():
+    scene = Scene(n=120, diameters=(1.0, 10.0), fractions=(0.9, 0.1))
+    p, res = FIRE().relax(random_packing(scene, 0.9, seed=4), tol=1e-9, require_jammed=False)
+    assert res.converged
+    fb, _ = brute(p)
+    assert np.abs(fb).max() < 1e-9
+
+
+def test_two_disks_below_jamming_reported():
+    scene = Scene(n=2, diameters=(1.0,), fractions=(1.0,))
+    p = Packing([[1.0, 1.0], [1.6, 1.0]], [0.5, 0.5], 5.0, scene=scene)
+    with pytest.raises(NotJammedError) as exc:
+        FIRE().relax(p)
+    assert exc.value.packing.n_contacts == 0 or exc.value.packing.mean_overlap < 1e-6
+    out, res = FIRE().relax(p, raise_on_failure=False)
+    assert res.converged and res.jammed is False
+
+
+def test_dilute_packing_not_jammed_frictional():
+    scene = Scene.preset("BN", n=100)
+    with pytest.raises(NotJammedError):
+        DampedMD(background_damping=0.5).relax(random_packing(scene, 0.5, seed=1),
+                                               tol=1e-5)
+
+
+def test_mean_overlap_1e7_resolved():
+    # a pair at overlap 1e-7 far from the origin and across the boundary: force k x
+    scene = Scene(n=2, diameters=(1.0,), fractions=(1.0,))
+    box = 200.0
+    x = 1e-7
+    p = Packing([[box - 0.3, 123.4], [0.7 - x, 123.4]], [0.5, 0.5], box, scene=scene)
+    f, _ = evaluate_forces(p)
+    assert f[1, 0] == pytest.approx(x, rel=1e-6)
+    assert f[0, 0] == pytest.approx(-x, rel=1e-6)
+
+
+def test_convergence_error_carries_partial_packing():
+    scene = Scene.preset("BL", n=64)
+    p = random_packing(scene, 0.9)
+    with pytest.raises(ConvergenceError) as exc:
+        FIRE().relax(p, max_steps=5)
+    assert isinstance(exc.value.packing, Packing)
+    out, res = FIRE().relax(p, max_steps=5, raise_on_failure=False)
+    assert not res.converged and res.steps == 5
+
+
+def test_large_n_short_run():
+    scene = Scene.preset("BL", n=65536)
+    p = random_packing(scene, 0.86, seed=5)
+    out, res = FIRE().relax(p, max_steps=20, raise_on_failure=False)
+    assert res.steps == 20 and np.all(np.isfinite(out.positions))
+    f0 = np.abs(evaluate_forces(p)[0]).max()
+    assert res.max_acceleration < f0
+
+
+def test_bad_input():
+    scene = Scene.preset("BL", n=64)
+    p = random_packing(scene, 0.9)
+    with pytest.raises(UnstableTimeStepError):
+        run_nve(p, 10, dt=10 * scene.dt_max)
+    with pytest.raises(UnstableTimeStepError):
+        FIRE(dt=2 * scene.dt_max).relax(p)
+    with pytest.raises(ValueError, match="tol"):
+        FIRE().relax(p, tol=-1.0)
+    with pytest.raises(ValueError, match="threads"):
+        FIRE(threads=0)
+    with pytest.raises(TypeError, match="packing"):
+        FIRE().relax(np.zeros((3, 2)))
+    with pytest.raises(ValueError, match="frictionless"):
+        FIRE().relax(p.replace(scene=Scene.preset("BN", n=64), omegas=np.zeros(64)))
+    with pytest.raises(ValueError, match="n_steps"):
+        run_nve(p, -1)
