@@ -17,6 +17,16 @@ The public API, by concept:
 
 __version__ = "0.1.0"
 
+import os as _os
+
+# OpenMP threads of the force loop meet at a barrier every step.  With the default
+# spin-waiting, a machine whose cores are busy with other work makes a 2-thread run
+# 40x slower than 1 thread (measured: 2650 vs 69 ns/particle-step, N = 8192, load 3 on
+# 2 cores); passive waiting costs little when cores are free (64 ns there).  Must be set
+# before libgomp is loaded; a user's own setting wins.
+_os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+
 from .errors import (ConvergenceError, FileFormatError, GranstochError, NotJammedError,
                      TriangulationError, UnstableTimeStepError)
 from .scene import PRESETS, Scene

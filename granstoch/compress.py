@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from typing import Iterator, Optional
+from typing import Iterator
 
 from .packing import Packing
 from .relax import _check_positive, default_relaxer

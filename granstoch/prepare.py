@@ -25,6 +25,14 @@ scene gets the frictionless-static packing with zero spins and no springs, recor
     and, if the elastic residual is still above tol, polished with FIRE at fixed radii
     (``metadata["polish_steps"]``).
 
+Measured statics at x_target = 1e-3 (one packing each, "fire" vs "rescale"): PL N = 1872
+phi 0.85665 / 0.85647, p/k_n 1.004e-3 / 0.997e-3, Z 4.145 / 4.156; BL N = 8192 phi
+0.84584 / 0.84429, p/k_n 1.077e-3 / 1.075e-3, Z 4.159 / 4.167.  The "fire" route jams
+slightly denser (phi_J higher by ~2e-4 for PL, ~1.5e-3 for BL); pressure, coordination and
+rattler fraction at equal x_m agree.  Cost: "fire" 4 s (PL, x = 3e-6) and 21 s (BL,
+x = 1e-5); "rescale" 22 s (PL, 1e-3), 108 s (PL, 1e-4), 250 s (BL, 1e-3), growing like
+1 / x_target.
+
 In both routes the relaxation tolerance is ``min(tol, 1e-2 k_n x_target)`` so that the
 residual forces are at most 1 % of a typical contact force; the tolerance used is
 stored in the metadata.  Finally lengths are rescaled so the mean diameter is exactly 1
@@ -300,7 +308,6 @@ def _prepare_rescale(scene, x_target, tol, rtol, max_steps, threads, phi_start, 
                       sort=True)
     mode = 1 if scene.eta_n_eff > 0 else 0
     eng.forces(mode, 0.0)
-    dmean = np.array([2.0 * float(np.mean(radii))])
     steps = 0
     status = None
     block = 5000

@@ -217,3 +217,26 @@ def test_stored_spring_enters_force_in_any_particle_order(order):
     assert np.allclose(f[1] - f[1] @ (pos[1] - pos[0]) / 0.99 * (pos[1] - pos[0]) / 0.99,
                        -kt * y * t_hat, rtol=1e-12, atol=1e-16)
     assert np.allclose(f[0], -f[1], atol=1e-16)
+
+
+def test_frictional_sticking_oscillation_conserves_energy():
+    # two disks pressed through both periodic images (two contacts, balanced normal
+    # forces), sticking tangential springs (mu huge, no dashpots): the spring-rotation
+    # oscillation is Hamiltonian; velocity-Verlet error must shrink like dt^2
+    from granstoch.relax import run_nve
+
+    scene = Scene(n=2, diameters=(1.0,), fractions=(1.0,), mu=1e9, restitution=1.0,
+                  eta_t=0.0)
+    errs = []
+    for dt in (scene.dt_eff, scene.dt_eff / 2):
+        p = Packing([[0.5, 1.0], [1.45, 1.0]], [0.5, 0.5], 1.9, scene=scene,
+                    velocities=[[0.0, 1e-3], [0.0, -1e-3]], omegas=[2e-3, -1e-3])
+        n = int(round(40 * scene.t_contact / dt))
+        out, e = run_nve(p, n, dt=dt, sample_every=max(1, n // 400))
+        etot = e[:, 2] + e[:, 3]
+        assert len(out.history[0]) == 2          # one spring per image contact
+        errs.append(np.abs(etot - etot[0]).max() / e[0, 2])
+        # the tangential springs store energy during the oscillation
+        assert e[:, 3].max() - e[0, 3] > 0.1 * e[0, 2]
+    assert errs[0] < 1e-2
+    assert 3.0 < errs[0] / errs[1] < 5.0, errs

@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 
 from granstoch.prepare import prepare, random_placement
-from granstoch.relax import FIRE
 from granstoch.scene import Scene
 
 

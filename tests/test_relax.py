@@ -7,8 +7,7 @@ import pytest
 
 from granstoch.errors import ConvergenceError, NotJammedError, UnstableTimeStepError
 from granstoch.packing import Packing
-from granstoch.relax import (DampedMD, FIRE, default_relaxer, evaluate_forces, make_engine,
-                             run_nve)
+from granstoch.relax import DampedMD, FIRE, default_relaxer, evaluate_forces, run_nve
 from granstoch.scene import Scene
 
 
@@ -195,3 +194,40 @@ def test_bad_input():
         FIRE().relax(p.replace(scene=Scene.preset("BN", n=64), omegas=np.zeros(64)))
     with pytest.raises(ValueError, match="n_steps"):
         run_nve(p, -1)
+
+
+@pytest.mark.parametrize("mu", [0.0, 0.5])
+def test_neighbour_list_overflow_reallocates_and_resumes(mu):
+    # more list slots are needed than reserved (growing radii in the rescaling kernel;
+    # moving frictional disks): the kernel returns OVERFLOW mid-block, Python reallocates
+    # and re-enters; the result must be bit-identical to a run that never overflowed
+    from granstoch.relax import make_engine
+
+    scene = Scene.preset("BN" if mu else "BL", n=200)
+    p = random_packing(scene, 0.75 if mu else 0.6, seed=8)
+    if mu:
+        rng = np.random.default_rng(9)
+        p = p.replace(velocities=rng.normal(0, 0.05, (200, 2)),
+                      omegas=rng.normal(0, 0.05, 200))
+    out = []
+    for tight in (False, True):
+        eng = make_engine(p)
+        if tight:
+            eng.reserve(eng.n_pairs)
+        cap0 = eng.capacity
+        if mu:
+            eng.forces(2, 0.0)
+            st, done = eng.md(3000, scene.dt_eff, 0.0, 2)
+        else:
+            eng.forces(1)
+            eng.dmean = 1.0
+            st, done = eng.md(3000, scene.dt_eff, 0.0, 1, False, 0.0, 0.0, True, 0.05, 1.0,
+                              0.0)
+        assert done == 3000 and eng.n_builds > 1
+        out.append((eng.pos.copy(), eng.rad.copy(), eng.history(), cap0, eng.capacity))
+    assert out[1][4] > out[1][3]                   # the tight run really reallocated
+    assert np.array_equal(out[0][0], out[1][0]) and np.array_equal(out[0][1], out[1][1])
+    if mu:
+        assert len(out[0][2][0]) > 0
+        assert np.array_equal(out[0][2][0], out[1][2][0])
+        assert np.array_equal(out[0][2][1], out[1][2][1])

@@ -302,16 +302,18 @@ cdef void _zero_buffers(Sys* s) noexcept nogil:
 cdef void _reduce_buffers(Sys* s) noexcept nogil:
     cdef long n = s.n, k
     cdef int t
-    cdef double acc
+    cdef double acc, acc2
     if s.nthr == 1:
         return
-    for k in prange(2 * n, num_threads=s.nthr, schedule='static'):
+    for k in prange(n, num_threads=s.nthr, schedule='static'):
         acc = 0.0
+        acc2 = 0.0
         for t in range(s.nthr):
-            acc = acc + s.fbuf[2 * n * t + k]
-        s.frc[k] = acc
-    if s.frictional:
-        for k in prange(n, num_threads=s.nthr, schedule='static'):
+            acc = acc + s.fbuf[2 * n * t + 2 * k]
+            acc2 = acc2 + s.fbuf[2 * n * t + 2 * k + 1]
+        s.frc[2 * k] = acc
+        s.frc[2 * k + 1] = acc2
+        if s.frictional:
             acc = 0.0
             for t in range(s.nthr):
                 acc = acc + s.tbuf[n * t + k]
@@ -475,8 +477,8 @@ cdef void _forces(Sys* s, int mode, double dt) noexcept nogil:
     cdef int t, nthr = s.nthr
     cdef double acc[4 * MAXTHR]
     cdef long i0, i1
-    _zero_buffers(s)
     if nthr == 1:
+        _zero_buffers(s)
         if mode == 2:
             _rows_frictional(s, 0, n, s.frc, s.trq, dt, acc)
         else:
@@ -485,7 +487,10 @@ cdef void _forces(Sys* s, int mode, double dt) noexcept nogil:
         for t in prange(nthr, num_threads=nthr, schedule='static', chunksize=1):
             i0 = (n * t) // nthr
             i1 = (n * (t + 1)) // nthr
+            # each thread writes only into its own buffer: zero it here (no barrier)
+            memset(s.fbuf + 2 * n * t, 0, 2 * n * sizeof(double))
             if mode == 2:
+                memset(s.tbuf + n * t, 0, n * sizeof(double))
                 _rows_frictional(s, i0, i1, s.fbuf + 2 * n * t, s.tbuf + n * t, dt,
                                  acc + 4 * t)
             else:
@@ -787,15 +792,17 @@ cdef class Engine:
         old = (self.nbr, self.sh, self.hist) if keep else None
         self.nbr = np.zeros(cap, dtype=np.intc)
         self.sh = np.zeros((cap, 2), dtype=np.int8)
+        # keep the old rows: the frictional rebuild matches springs against them
+        k = min(old[0].shape[0], cap) if keep else 0
+        if k:
+            self.nbr[:k] = old[0][:k]
+            self.sh[:k] = old[1][:k]
         if self.s.frictional:
             self.hist = np.zeros((cap, 2))
             self.nbr2 = np.zeros(cap, dtype=np.intc)
             self.sh2 = np.zeros((cap, 2), dtype=np.int8)
             self.hist2 = np.zeros((cap, 2))
-            if keep and old is not None:
-                k = min(old[0].shape[0], cap)
-                self.nbr[:k] = old[0][:k]
-                self.sh[:k] = old[1][:k]
+            if k:
                 self.hist[:k] = old[2][:k]
         else:
             self.hist = self.nbr2 = self.sh2 = self.hist2 = np.zeros(1)
@@ -855,6 +862,18 @@ cdef class Engine:
         need = int(self.s.need)
         self._alloc_list(int(need * 1.3) + 64, keep=True)
         self._sync()
+
+    def reserve(self, long cap):
+        """Resize the neighbour list to ``cap`` slots (>= the current pair count)."""
+        if cap < self.s.npairs:
+            raise ValueError(f"cap must be >= the current pair count {self.s.npairs}, "
+                             f"got {cap}")
+        self._alloc_list(cap, keep=True)
+        self._sync()
+
+    @property
+    def capacity(self):
+        return self.s.cap
 
     def build_now(self):
         """Rebuild the neighbour list now (reallocating as needed)."""
@@ -916,6 +935,32 @@ cdef class Engine:
                 resume = 1
                 continue
             return st
+
+    def contact_pairs(self, double min_overlap=0.0):
+        """(i, j) int64 arrays of listed pairs with overlap > min_overlap (internal ids)."""
+        cdef long n = self.s.n, i, k, j, cnt = 0
+        cdef double dx, dy, rs, d
+        cdef const double* pos = self.s.pos
+        cdef const double* rad = self.s.rad
+        cdef double L = self.s.L
+        out_i = np.empty(self.s.npairs, dtype=np.int64)
+        out_j = np.empty(self.s.npairs, dtype=np.int64)
+        cdef long[::1] oi = out_i
+        cdef long[::1] oj = out_j
+        with nogil:
+            for i in range(n):
+                for k in range(self.s.start[i], self.s.start[i + 1]):
+                    j = self.s.nbr[k]
+                    dx = pos[2 * j] + self.s.sh[2 * k] * L - pos[2 * i]
+                    dy = pos[2 * j + 1] + self.s.sh[2 * k + 1] * L - pos[2 * i + 1]
+                    rs = rad[i] + rad[j]
+                    if dx * dx + dy * dy < rs * rs:
+                        d = sqrt(dx * dx + dy * dy)
+                        if rs - d > min_overlap:
+                            oi[cnt] = i
+                            oj[cnt] = j
+                            cnt += 1
+        return out_i[:cnt], out_j[:cnt]
 
     def history(self):
         """(pairs (K, 2) int64 i < j, springs (K, 2)) of the slots with a non-zero spring.
