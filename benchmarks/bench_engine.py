@@ -34,7 +34,6 @@ import time  # noqa: E402
 sys.path[:0] = [os.path.dirname(os.path.abspath(__file__)),
                 os.path.dirname(os.path.dirname(os.path.abspath(__file__)))]
 
-import numpy as np  # noqa: E402
 
 import _common as C  # noqa: E402
 

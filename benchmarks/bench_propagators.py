@@ -36,7 +36,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 from granstoch.kernel import TransitionKernel  # noqa: E402
 from granstoch.propagators import (ChapmanKolmogorov, MasterEquation, Propagated, compare_pdfs,  # noqa: E402
-                                   histogram_masses, monte_carlo_path, propagate_path, uniform_grid)
+                                   monte_carlo_path, propagate_path, uniform_grid)
 
 OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "out")
 LO, HI = -4.0, 12.0

@@ -10,7 +10,7 @@ from __future__ import annotations
 import functools
 import json
 import math
-from typing import Optional, Tuple
+from typing import Optional
 
 import numpy as np
 from scipy.spatial import cKDTree

@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import optimize, stats
 
-from granstoch.kernel import NU_GAUSS, TransitionKernel, _std_cdf, _std_logpdf, nu_from_q, q_from_nu
+from granstoch.kernel import TransitionKernel, _std_cdf, _std_logpdf, q_from_nu
 
 __all__ = [
     "CC", "VV", "CV", "VC",

@@ -7,7 +7,7 @@ import pytest
 from scipy import integrate, special, stats
 
 from granstoch.errors import FileFormatError
-from granstoch.kernel import (TransitionKernel, _std_cdf, _std_int_cdf0, _std_partial_mean,
+from granstoch.kernel import (TransitionKernel, _std_int_cdf0, _std_partial_mean,
                               _std_positive_part_mean, nu_from_q, q_from_nu, q_gaussian)
 
 BL = dict(q_c=1.13, q_v=1.39, V_c=0.3, V_v=1.22, A_c=0.39, B_c=0.81, B_v=1.32)
