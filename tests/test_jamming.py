@@ -40,3 +40,16 @@ def test_bad_data():
         estimate_phi_j(phi=[0.80, 0.82], x_m=[0.0, 0.0])
     with pytest.raises(ValueError, match="finite"):
         estimate_phi_j(phi=[0.85, np.nan], x_m=[0.001, 0.002])
+
+
+def test_bl_jamming_point_in_the_known_range():
+    # bi-dispersed 1:1.4 disks jam near phi_J = 0.842 (O'Hern et al. 2003); the issue asks
+    # for [0.835, 0.855].  Small N and 2 samples per target keep this to seconds.
+    from granstoch import Scene, jamming_point
+
+    fit = jamming_point(Scene.preset("BL", n=400, seed=3), x_targets=(2e-4, 5e-4, 1e-3, 2e-3),
+                        samples=2)
+    assert 0.835 <= fit.phi_j <= 0.855
+    assert fit.phi_j_err < 5e-3
+    # x_m is linear in phi: the amplitude is of order 0.1 to 1 sigma_bar
+    assert 0.1 < fit.A < 1.0
