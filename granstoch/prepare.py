@@ -265,12 +265,33 @@ def _prepare_fire(scene, x_target, tol, rtol, max_iter, max_steps, threads, phi_
         # continue from the jammed state closest to the target
         start = ref_pk
         nxt = ref_phi + (x_target - ref_x) / a
-        lo = phi_lo
-        hi_cands = [t[0] for t in jammed if t[1] > x_target]
-        if lo is not None:
-            top = min(hi_cands) if hi_cands else ref_phi
-            if not (lo < nxt < top) or nxt <= lo:
+        # Safeguard the secant with the bracket [highest phi below target, lowest phi
+        # above target]: x_m(phi) of small packings jumps at rearrangements, where the
+        # secant slope is huge and the step vanishes; bisect then, and stop with a clear
+        # error once the bracket has collapsed around a jump.
+        below = [t[0] for t in jammed if t[1] < x_target]
+        if phi_lo is not None:
+            below.append(phi_lo)
+        above = [t[0] for t in jammed if t[1] > x_target]
+        lo = max(below) if below else None
+        top = min(above) if above else None
+        if lo is not None and top is not None:
+            if top - lo < 1e-12 * top:
+                x_below = max([t[1] for t in jammed if t[1] < x_target], default=0.0)
+                x_above = min(t[1] for t in jammed if t[1] > x_target)
+                raise ConvergenceError(
+                    f"prepare(method='fire') cannot reach x_target = {x_target:g}: x_m jumps "
+                    f"across it at phi = {top:.12f} (a rearrangement; x_m = {x_below:.4g} "
+                    f"below, {x_above:.4g} above). Use another seed, a larger N or a larger "
+                    f"rtol.", packing=ref_pk)
+            width = top - lo
+            if not (lo + 0.05 * width < nxt < top - 0.05 * width):
                 nxt = 0.5 * (lo + top)
+        elif lo is not None and nxt <= lo:
+            nxt = lo + abs(x_target - ref_x) / A_GUESS
+        elif any(abs(nxt - t[0]) <= 1e-14 * nxt for t in jammed):
+            # a repeated phi would repeat the same relaxation: take the model step instead
+            nxt = ref_phi + (x_target - ref_x) / A_GUESS
         if nxt >= PHI_MAX:
             if any(t[0] >= PHI_MAX * (1 - 1e-12) for t in jammed):
                 raise ValueError(

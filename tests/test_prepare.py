@@ -75,3 +75,13 @@ def test_bad_arguments():
         prepare("BL", x_target=1e-3)
     with pytest.raises(ValueError, match="unknown preset"):
         Scene.preset("XX")
+
+
+def test_fire_search_does_not_stall_at_small_targets():
+    # regression: at N = 400, x_target = 2e-4 the secant step vanished at a jump of
+    # x_m(phi) and the search repeated one phi 60 times; the bracket makes it bisect
+    from granstoch import Scene, prepare
+
+    p = prepare(Scene.preset("PL", n=400, seed=3), x_target=2e-4)
+    assert abs(p.mean_overlap - 2e-4) < 1e-2 * 2e-4
+    assert p.max_acceleration < p.scene.tol
