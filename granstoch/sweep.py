@@ -481,8 +481,10 @@ class SeedDesign:
     scaling_gamma_range : (float, float)
         gamma range of the Eq. 7 fits (seed: 1e-6 .. 5e-3).
     q_gamma_range : (float, float)
-        gamma range of the pooled q-Gaussian fits; steps above it (rearrangements, see
-        docs/cpd-sensitivity) are reported separately.
+        gamma range of the pooled q-Gaussian fits (default: the seed's collapse range
+        1e-6 .. 5e-3).  Rearrangement steps (see :data:`REARRANGE_FLIP_FRACTION`) are
+        excluded from every fit and listed separately; per-distance fits over all
+        non-rearranging steps with gamma <= :data:`WIDE_Q_GAMMA_MAX` are reported beside.
     prepare_kw, compress_kw : dict
         Extra keyword arguments of ``prepare`` and ``Compressor`` (e.g. ``max_steps``).
     label : str
@@ -497,7 +499,7 @@ class SeedDesign:
     path: str = "compress"
     jamming_fit_max_delta: float = 1.3e-2
     scaling_gamma_range: Tuple[float, float] = (1e-6, 5e-3)
-    q_gamma_range: Tuple[float, float] = (0.0, 0.1)
+    q_gamma_range: Tuple[float, float] = (1e-6, 5e-3)
     prepare_kw: Tuple[Tuple[str, Any], ...] = ()
     compress_kw: Tuple[Tuple[str, Any], ...] = ()
     label: str = "FULL"
@@ -719,12 +721,31 @@ class SceneAnalysis:
     q_per_sample: list
     q_per_delta: list
     rearranging: list
+    checks: dict = dataclasses.field(default_factory=dict)
 
     def summary(self) -> dict:
         d = dataclasses.asdict(self)
         d["steps"] = [{k: v for k, v in s.items() if not isinstance(v, np.ndarray)}
                       for s in self.steps]
         return d
+
+
+#: Upper gamma of the "wide" q fits (per distance, and pooled over all non-rearranging
+#: steps) reported beside the pooled fit in the seed's collapse range.
+WIDE_Q_GAMMA_MAX = 0.1
+#: A step is a *rearrangement step* when more than these fractions of its edges flip or
+#: change kind (CV/VC), or when its VV mean line moves against the affine direction
+#: (b_v <= 0): the network is then not responding linearly (cpd-sensitivity note, point 4).
+REARRANGE_FLIP_FRACTION = 1e-3
+REARRANGE_CROSS_FRACTION = 1e-2
+
+
+def _is_rearranging(step) -> bool:
+    e = max(step["n_edges"], 1)
+    c = step["counts"]
+    return bool(step["n_flipped"] / e > REARRANGE_FLIP_FRACTION
+                or (c[2] + c[3]) / e > REARRANGE_CROSS_FRACTION
+                or not step["b_v"] > 0)
 
 
 def _residuals(step, branch):
@@ -752,8 +773,11 @@ def analyse_store(store, design: Optional[SeedDesign] = None, *, n_boot: int = 0
       per-sample fits (t interval), never from bootstrap over edges.
     * q_s: ML q-Gaussian of Xi_s/gamma pooled over the steps in ``design.q_gamma_range``
       (each step about its own mean line), all samples pooled; interval from the spread of
-      per-sample fits.  Per-delta fits are reported beside (pooling mixes widths).
-    * Steps with gamma above the q range are *rearranging* and listed separately.
+      per-sample fits.  Per-delta fits (all non-rearranging steps with gamma <=
+      WIDE_Q_GAMMA_MAX) are reported beside (pooling mixes widths).
+    * Rearrangement steps (flipped or CV/VC fractions above REARRANGE_*_FRACTION, or
+      b_v <= 0) are excluded from all fits and listed separately.
+    * B_a = <D>_VV (phi - phi_J) / (2 phi x_bar): the affine VV offset per gamma.
 
     Returns
     -------
@@ -846,21 +870,33 @@ def analyse_store(store, design: Optional[SeedDesign] = None, *, n_boot: int = 0
                     "Z_before": rec["before"]["Z"], "Z_after": rec["after"]["Z"],
                     "p_before": rec["before"]["pressure"], "p_after": rec["after"]["pressure"],
                     "relax_steps": rec.get("relax", {}).get("steps", -1)}
-            if "lengths" in rec:
-                step["B_a"] = float(np.mean(rec["lengths"]) / (2 * jf.A * rec["phi"]))
+            vv = step["kind"] == 1
+            # affine baseline (Eqs. 4-5): xi_affine - xi = D dphi / (2 phi x_bar), so over VV
+            # edges B_a gamma = <D>_VV dphi / (2 phi x_bar), i.e. B_a = <D>_VV (phi - phi_J)
+            # / (2 phi x_bar); "affine_shift" is the same mean measured from the stored arrays
+            if "lengths" in rec and vv.any():
+                step["B_a"] = float(np.mean(rec["lengths"][vv]) * dist
+                                    / (2 * rec["phi"] * rec["x_bar"]))
+            else:
+                step["B_a"] = float("nan")
+            step["affine_shift"] = (float(np.mean(step["xi_affine"][vv] - step["xi"][vv]))
+                                    / gamma if vv.any() else float("nan"))
+            # x_bar must be the mean overlap of the contacts before the step
+            step["x_m_before"] = float(rec["before"]["x_m"])
             mf = fit_mean_lines((step["xi"], step["xi_after"], step["kind"], gamma))
             step["fit"] = mf
             for c in ("a_c", "b_c", "v_c", "a_v", "b_v", "v_v"):
                 step[c] = getattr(mf, c)
                 step[c + "_err"] = mf.errors.get(c, float("nan"))
-            step["rearranging"] = bool(gamma > hi_q)
+            step["rearranging"] = _is_rearranging(step)
             steps.append(step)
         steps.sort(key=lambda s: (s["sample"], s["delta"], -s["dphi"]))
         # ---- Eq. 7 scaling: pooled and per sample
         names = ("A_c", "B_c", "B_v", "V_c", "V_v", "A_v")
 
         def scale(sel):
-            sel = [s for s in sel if lo_s <= s["gamma"] <= hi_s and np.isfinite(s["v_c"])]
+            sel = [s for s in sel if lo_s <= s["gamma"] <= hi_s and np.isfinite(s["v_c"])
+                   and not s["rearranging"]]
             if not sel:
                 return None
             return fit_scaling([s["fit"] for s in sel], [s["gamma"] for s in sel],
@@ -874,6 +910,26 @@ def analyse_store(store, design: Optional[SeedDesign] = None, *, n_boot: int = 0
                 per_s.append({"sample": s, **{n: getattr(f, n) for n in names},
                               "n_steps": f.n_steps})
         scaling = {"n_steps": pooled.n_steps if pooled else 0}
+        # affine baseline B_a over the same steps (per-sample means -> t interval)
+        in_s = [x for x in steps if lo_s <= x["gamma"] <= hi_s and not x["rearranging"]]
+        ba = [x["B_a"] for x in in_s]
+        ba_s = [np.nanmean([x["B_a"] for x in in_s if x["sample"] == k])
+                for k in sorted({x["sample"] for x in in_s})]
+        scaling["B_a"] = float(np.nanmean(ba)) if ba else float("nan")
+        scaling["B_a_sample_mean"], scaling["B_a_ci"], _ = _t_ci(ba_s)
+        shifts = np.array([(x["affine_shift"] - x["B_a"]) / x["B_a"] for x in steps
+                           if np.isfinite(x["B_a"])])
+        xb = np.array([(x["x_bar"] - x["x_m_before"]) / x["x_m_before"] for x in steps])
+        ge = np.array([x["gamma_err"] / x["gamma"] for x in steps])
+        checks = {"affine_shift_rel_err_max": float(np.max(np.abs(shifts))) if shifts.size
+                  else float("nan"),
+                  "x_bar_vs_x_m_before_rel_err_max": float(np.max(np.abs(xb))) if xb.size
+                  else float("nan"),
+                  "gamma_rel_err_from_phi_j_max": float(np.max(ge)) if ge.size else float("nan"),
+                  "gamma_rel_err_from_phi_j_median": float(np.median(ge)) if ge.size
+                  else float("nan"),
+                  "n_rearranging": int(sum(x["rearranging"] for x in steps)),
+                  "n_steps": len(steps)}
         for n in names:
             m, ci, k = _t_ci([r[n] for r in per_s])
             scaling[n] = getattr(pooled, n) if pooled else float("nan")
@@ -881,7 +937,10 @@ def analyse_store(store, design: Optional[SeedDesign] = None, *, n_boot: int = 0
             scaling[n + "_exponent"] = pooled.exponents[n] if pooled else float("nan")
             scaling[n + "_sample_mean"], scaling[n + "_ci"] = m, ci
         # ---- q-Gaussians
-        in_q = [s for s in steps if lo_q <= s["gamma"] <= hi_q]
+        in_q = [s for s in steps if lo_q <= s["gamma"] <= hi_q and not s["rearranging"]]
+        # wider selection (every non-rearranging step up to gamma = WIDE_Q_GAMMA_MAX) for the
+        # per-distance fits and the "pooled over everything" comparison
+        in_w = [s for s in steps if s["gamma"] <= WIDE_Q_GAMMA_MAX and not s["rearranging"]]
 
         def qfit(sel, branch):
             r = [_residuals(s, branch) for s in sel]
@@ -911,11 +970,18 @@ def analyse_store(store, design: Optional[SeedDesign] = None, *, n_boot: int = 0
             q["q_%s_sample_mean" % b], q["q_%s_ci" % b] = m, ci
             q["n_samples"] = k
             q["fit_" + b] = f
+        for b in ("c", "v"):
+            f = qfit(in_w, b)
+            q["q_%s_wide" % b] = f.q if f else float("nan")
+            q["n_%s_wide" % b] = f.n if f else 0
         q_delta = []
-        for d in sorted({s["delta"] for s in in_q}):
-            row = {"delta": d}
+        for d in sorted({s["delta"] for s in in_w}):
+            sel_d = [x for x in in_w if x["delta"] == d]
+            row = {"delta": d, "delta_measured": float(np.mean([x["delta_measured"]
+                                                                for x in sel_d])),
+                   "gammas": sorted({float(f"{x['gamma']:.2e}") for x in sel_d})}
             for b in ("c", "v"):
-                f = qfit([x for x in in_q if x["delta"] == d], b)
+                f = qfit(sel_d, b)
                 row["q_" + b] = f.q if f else float("nan")
                 row["V_" + b] = f.V if f else float("nan")
                 row["n_" + b] = f.n if f else 0
@@ -925,7 +991,7 @@ def analyse_store(store, design: Optional[SeedDesign] = None, *, n_boot: int = 0
         scenes[name] = SceneAnalysis(
             name=name, scene=scene.to_dict(), jamming=jamming, jamming_per_sample=jam_rows,
             packings=packs, steps=steps, scaling=scaling, scaling_per_sample=per_s, q=q,
-            q_per_sample=q_per_sample, q_per_delta=q_delta, rearranging=rearr)
+            q_per_sample=q_per_sample, q_per_delta=q_delta, rearranging=rearr, checks=checks)
     fit_s = time.perf_counter() - t_fit0
     timing["fit_s"] = fit_s
     return {"design": design, "label": design.label, "scenes": scenes, "timing": timing,
@@ -1004,40 +1070,69 @@ def write_table2(analysis: dict, outdir, *, stem: str = "table2") -> Dict[str, s
         f"{design.q_gamma_range[1]:g}; Eq. 7 on {design.scaling_gamma_range[0]:g} <= gamma <= "
         f"{design.scaling_gamma_range[1]:g}.  Intervals: 95 % t intervals over independent "
         f"samples (n/a with one sample).", "",
-        "## q-indices (measured [95 % CI over samples] vs seed)", "",
+        "## q-indices (ours: pooled fit; mean of per-sample fits [95 % t CI over "
+        "samples]; vs seed)", "",
         "| s | " + " | ".join(f"q_s^{n} (ours)" + " | seed" for n in names) + " |",
         "|---|" + "---|---|" * len(names)]
     for b in ("c", "v"):
         row = [b]
         for n in names:
             a = sc[n]
-            row.append(_fmt(a.q["q_" + b], a.q["q_%s_ci" % b]))
+            row.append(_fmt(a.q["q_" + b]) + "; " + _fmt(a.q["q_%s_sample_mean" % b],
+                                                         a.q["q_%s_ci" % b]))
             seed = SEED_Q.get(n)
             row.append(f"{seed[0 if b == 'c' else 1]:.2f}" if seed else "-")
         lines.append("| " + " | ".join(row) + " |")
+    lines += ["", "q pooled over every non-rearranging step with gamma <= "
+              f"{WIDE_Q_GAMMA_MAX:g} (all distances mixed; cf. notes point 2):", ""]
+    for n in names:
+        a = sc[n]
+        lines.append(f"- {n}: q_c {_fmt(a.q['q_c_wide'])}, q_v {_fmt(a.q['q_v_wide'])} "
+                     f"(edges {a.q['n_c_wide']}/{a.q['n_v_wide']}); seed-range fit used "
+                     f"{a.q['n_c']}/{a.q['n_v']} edges")
     lines += ["", "## Scaling amplitudes (Eq. 7) and jamming", "",
-              "| scene | A_c | B_c | B_v | V_c | V_v | A_v | steps | phi_J | A |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+              "| scene | A_c | B_c | B_v | B_a (affine) | V_c | V_v | A_v | steps | phi_J | A |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for n in names:
         a = sc[n]
         s = a.scaling
-        row = [n] + [_fmt(s[k], s[k + "_ci"]) for k in ("A_c", "B_c", "B_v", "V_c", "V_v",
-                                                       "A_v")]
+        row = [n] + [_fmt(s[k], s[k + "_ci"]) for k in ("A_c", "B_c", "B_v", "B_a", "V_c",
+                                                       "V_v", "A_v")]
         row += [str(s["n_steps"]), _fmt(a.jamming["phi_j"], a.jamming["phi_j_ci"], 5),
                 _fmt(a.jamming["A"], a.jamming["A_ci"])]
         lines.append("| " + " | ".join(row) + " |")
         seed = SEED_AMPLITUDES.get(n)
         if seed:
             lines.append("| " + n + " (seed) | " + " | ".join(
-                f"{seed[k]:.2f}" for k in ("A_c", "B_c", "B_v", "V_c", "V_v"))
+                f"{seed[k]:.2f}" for k in ("A_c", "B_c", "B_v")) + " | - | " + " | ".join(
+                f"{seed[k]:.2f}" for k in ("V_c", "V_v"))
                 + f" | ~0 | | {SEED_JAMMING['phi_j']} (PL) | {SEED_JAMMING['A']} (PL) |")
     lines += ["", "V_s here is the amplitude of the standard deviation v_s (Eq. 7), not "
-              "the q-Gaussian scale.", "",
-              "## q per distance from jamming (all samples and dphi pooled)", "",
-              "| scene | phi - phi_J | q_c | q_v | edges c/v |", "|---|---|---|---|---|"]
+              "the q-Gaussian scale.  B_a = <D>_VV (phi - phi_J) / (2 phi x_bar) is the "
+              "affine VV offset per gamma (Eqs. 4-5): B_v < B_a means the relaxation "
+              "pulls virtual contacts back against the affine push.", "",
+              "## Consistency checks of the measurement", "",
+              "| scene | max rel. (mean VV shift of xi_affine - xi)/gamma vs B_a | max rel. "
+              "x_bar vs x_m(before) | gamma rel. error from phi_J (median / max) | "
+              "rearrangement steps |", "|---|---|---|---|---|"]
+    for n in names:
+        c = sc[n].checks
+        if c:
+            lines.append(f"| {n} | {c['affine_shift_rel_err_max']:.1e} | "
+                         f"{c['x_bar_vs_x_m_before_rel_err_max']:.1e} | "
+                         f"{c['gamma_rel_err_from_phi_j_median']:.2g} / "
+                         f"{c['gamma_rel_err_from_phi_j_max']:.2g} | "
+                         f"{c['n_rearranging']} of {c['n_steps']} |")
+    lines += ["", f"## q per distance from jamming (non-rearranging steps with gamma <= "
+              f"{WIDE_Q_GAMMA_MAX:g}; samples and dphi pooled; no interval: one fit each)",
+              "",
+              "| scene | phi - phi_J nominal | measured | gammas | q_c | q_v | edges c/v |",
+              "|---|---|---|---|---|---|---|"]
     for n in names:
         for r in sc[n].q_per_delta:
-            lines.append(f"| {n} | {r['delta']:.1e} | {_fmt(r['q_c'])} | {_fmt(r['q_v'])} | "
+            lines.append(f"| {n} | {r['delta']:.1e} | {r['delta_measured']:.2e} | "
+                         f"{', '.join(f'{g:.1e}' for g in r['gammas'])} | "
+                         f"{_fmt(r['q_c'])} | {_fmt(r['q_v'])} | "
                          f"{r['n_c']}/{r['n_v']} |")
     lines += ["", "## Checks (seed's qualitative conclusions)", ""]
     for c in table2_checks(analysis):
@@ -1050,7 +1145,9 @@ def write_table2(analysis: dict, outdir, *, stem: str = "table2") -> Dict[str, s
             if seed and np.all(np.isfinite(ci)) and not ci[0] <= seed[i] <= ci[1]:
                 lines.append(f"- {n} q_{b}: seed {seed[i]:.2f} outside "
                              f"[{ci[0]:.3f}, {ci[1]:.3f}]")
-    lines += ["", "## Rearranging steps (gamma above the q range; excluded from q fits)", "",
+    lines += ["", f"## Rearrangement steps (flipped > {REARRANGE_FLIP_FRACTION:g} or CV+VC > "
+              f"{REARRANGE_CROSS_FRACTION:g} of the edges, or b_v <= 0; excluded from all "
+              f"fits)", "",
               "| scene | sample | phi - phi_J | dphi | gamma | CC/VV/CV/VC | flipped | b_v | v_v |",
               "|---|---|---|---|---|---|---|---|---|"]
     for n in names:
@@ -1069,7 +1166,7 @@ def write_table2(analysis: dict, outdir, *, stem: str = "table2") -> Dict[str, s
             seed = SEED_Q.get(n)
             rows.append([label, n, "q_" + b, a.q["q_" + b], ci[0], ci[1],
                          seed[i] if seed else ""])
-        for k in ("A_c", "B_c", "B_v", "V_c", "V_v", "A_v"):
+        for k in ("A_c", "B_c", "B_v", "B_a", "V_c", "V_v", "A_v"):
             ci = a.scaling[k + "_ci"]
             seed = SEED_AMPLITUDES.get(n, {}).get(k, "")
             rows.append([label, n, k, a.scaling[k], ci[0], ci[1], seed])

@@ -1,10 +1,14 @@
 # Reproduce the seed's Table 2 and Figs. 1-8 (Saitoh, Magnanimo & Luding) with granstoch.
 #
-#   make -C paper quick     reduced N and samples, labelled QUICK (< 10 min on 2 cores)
+#   make -C paper quick     reduced N and samples, labelled QUICK (measured 80-140 s on 2
+#                           cores, depending on the load)
 #   make -C paper table2    the seed's scale: BL, BN (N = 8192), PL, PN (N = 1872),
-#                           8 samples, 6 x 3 (phi - phi_J, dphi).  Expected run time on
-#                           2 cores: several hours (see README.md; dominated by the
-#                           frictional damped-MD relaxations at N = 8192)
+#                           8 samples, 6 x 3 (phi - phi_J, dphi).  Estimated run time on
+#                           2 cores: about 0.8 h (+-50 %), from one measured FULL-N
+#                           sample path per scene (`make estimate`, README.md); BN at
+#                           N = 8192 is 2/3 of it
+#   make -C paper tolerance q_s, V_s, B_s and run time at tol 1e-6 vs 1e-10 (QUICK)
+#   make -C paper estimate  time one FULL-N sample path per scene, extrapolate
 #   make -C paper figures   figures of the full run from the same store
 #
 # Every target resumes: rerun it after an interruption and finished tasks are skipped.
@@ -12,15 +16,16 @@ PYTHON ?= python
 WORKERS ?= 2
 OUT ?= out
 SCENES ?= BL,BN,PL,PN
-RUN = PYTHONPATH=$(CURDIR)/..:$$PYTHONPATH $(PYTHON)
+# one BLAS thread per process: the fits are many tiny L-BFGS problems, which threaded
+# OpenBLAS slows down by ~1.5x on a loaded 2-core machine
+RUN = PYTHONPATH=$(CURDIR)/..:$$PYTHONPATH OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(PYTHON)
 
-.PHONY: quick table2 figures tiny clean-quick
+.PHONY: quick table2 figures tiny tolerance estimate clean-quick
 
 quick:
 	@start=$$(date +%s); \
 	$(RUN) scripts/run.py --mode quick --scenes $(SCENES) --store $(OUT)/quick/store --workers $(WORKERS) -q && \
-	$(RUN) scripts/table2.py --store $(OUT)/quick/store --out $(OUT)/quick && \
-	$(RUN) scripts/figures.py --store $(OUT)/quick/store --out $(OUT)/quick/figures && \
+	$(RUN) scripts/table2.py --store $(OUT)/quick/store --out $(OUT)/quick --figures $(OUT)/quick/figures && \
 	echo "QUICK run finished in $$(( $$(date +%s) - start )) s; outputs in paper/$(OUT)/quick"
 
 table2:
@@ -32,8 +37,16 @@ figures:
 
 tiny:
 	$(RUN) scripts/run.py --mode tiny --store $(OUT)/tiny/store --workers $(WORKERS) -q
-	$(RUN) scripts/table2.py --store $(OUT)/tiny/store --out $(OUT)/tiny
-	$(RUN) scripts/figures.py --store $(OUT)/tiny/store --out $(OUT)/tiny/figures
+	$(RUN) scripts/table2.py --store $(OUT)/tiny/store --out $(OUT)/tiny --figures $(OUT)/tiny/figures
+
+# q_s, V_s, B_s and run time at relaxation tolerances 1e-6 (the seed's) and 1e-10 (ours),
+# QUICK scale; the 1e-10 sweep is the quick store (shared with `make quick`)
+tolerance:
+	$(RUN) scripts/tolerance.py --mode quick --scenes $(SCENES) --out $(OUT)/quick --workers $(WORKERS) --tols 1e-6,1e-10
+
+# time one complete FULL-N sample path per scene and extrapolate (-> out/full_estimate.md)
+estimate:
+	$(RUN) scripts/estimate_full.py --out $(OUT) --scenes $(SCENES) --workers $(WORKERS)
 
 clean-quick:
 	rm -rf $(OUT)/quick

@@ -5,8 +5,12 @@ import os
 import re
 import sys
 
+import types
+
 import numpy as np
 import pytest
+
+import granstoch as gs
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCRIPTS = os.path.join(ROOT, "paper", "scripts")
@@ -39,8 +43,8 @@ def tiny_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("paper")
     store = str(out / "store")
     run.main(["--mode", "tiny", "--store", store, "--executor", "serial", "-q"])
-    an = table2.main(["--store", store, "--out", str(out)])
-    figures.main(["--store", store, "--out", str(out / "figures")], analysis=an)
+    an = table2.main(["--store", store, "--out", str(out), "--figures",
+                      str(out / "figures")])
     return out, store, an, run.design("tiny")
 
 
@@ -92,6 +96,40 @@ def test_table_and_analysis_agree_with_store(tiny_run):
     lo, hi = sa.q["q_c_ci"]
     assert lo < np.mean(qs) < hi
     assert (hi - lo) / 2 == pytest.approx(12.7062 * np.std(qs, ddof=1) / np.sqrt(2), rel=1e-3)
+    # affine baseline, x_bar and the rearrangement flag, recomputed from the stored arrays
+    preps = {(json.loads(r["_meta"]["task"])["sample"], float(json.loads(r["_meta"]["task"])
+              ["delta"])): r["packing"] for r in st.records("prepare")}
+    for rec in st.records("compress"):
+        t = json.loads(rec["_meta"]["task"])
+        s = [x for x in sa.steps if x["sample"] == t["sample"]
+             and x["delta"] == float(t["delta"]) and x["dphi"] == float(t["dphi"])][0]
+        vv = rec["kind"] == 1
+        dist = rec["phi"] - jam[t["sample"]]
+        ba = np.mean(rec["lengths"][vv]) * dist / (2 * rec["phi"] * rec["x_bar"])
+        assert s["B_a"] == pytest.approx(ba, rel=1e-12)
+        shift = np.mean(rec["xi_affine"][vv] - rec["xi"][vv])
+        assert shift == pytest.approx(ba * s["gamma"], rel=1e-6)
+        # x_bar: mean overlap over all contacts of the packing before the step (brute force)
+        p = preps[(t["sample"], float(t["delta"]))]
+        d = p.positions[:, None, :] - p.positions[None, :, :]
+        d -= p.box * np.round(d / p.box)
+        x = (p.radii[:, None] + p.radii[None, :]) - np.hypot(d[..., 0], d[..., 1])
+        iu = np.triu_indices(p.n, 1)
+        x = x[iu]
+        assert rec["x_bar"] == pytest.approx(x[x > 0].mean(), rel=1e-9)
+        c = rec["counts"]
+        e = c.sum()
+        flag = (int(np.sum(rec["flipped"])) / e > 1e-3 or (c[2] + c[3]) / e > 1e-2
+                or not s["b_v"] > 0)
+        assert s["rearranging"] == flag
+    # the pooled q fit uses exactly the non-rearranging steps in the q gamma range
+    lo_q, hi_q = design.q_gamma_range
+    sel = [x for x in sa.steps if lo_q <= x["gamma"] <= hi_q and not x["rearranging"]]
+    n_c = sum(gs.scaled_residuals((x["xi"], x["xi_after"], x["kind"], x["gamma"]), "c").size
+              for x in sel)
+    assert sa.q["n_c"] == n_c > 0
+    md_b = [ln for ln in md.splitlines() if ln.startswith("| PL |")][0]
+    assert f"{sa.scaling['B_a']:.3f}" in md_b  # B_a reported beside B_v
     timing = open(out / "timing.md").read()
     for stage in ("prepare", "compress", "triangulate", "fit"):
         assert stage in timing
@@ -108,3 +146,53 @@ def test_figures_written_and_consistent(tiny_run):
             assert p.exists() and p.stat().st_size > 1000, f
     assert meta["shown"]["fig7_cpd_PL"]["q_c"] == pytest.approx(an["scenes"]["PL"].q["q_c"])
     assert (out / "figures" / "prediction.md").exists()
+    pred = meta["shown"]["prediction"]
+    # kernel fitted on the other sample only: every non-rearranging step of sample 1 in the
+    # Eq. 7 gamma range, none of sample 0 (the tested one)
+    lo, hi = design.scaling_gamma_range
+    sa = an["scenes"]["PL"]
+    assert pred["held_out"] == "samples != 0"
+    assert pred["train_steps"] == sum(1 for s in sa.steps if s["sample"] == 1
+                                      and not s["rearranging"] and lo <= s["gamma"] <= hi)
+    assert len(pred["Z_measured"]) == len(pred["Z_MC"]) == 3
+    # the path starts from the measured first rung: Z agrees there exactly up to MC copies
+    assert pred["Z_MC"][0] == pytest.approx(pred["Z_measured"][0], rel=1e-12)
+    text = open(out / "figures" / "prediction.md").read()
+    assert "Tested on sample 0" in text and "Z kernel" in text
+    assert meta["shown"]["fig2c_g1"]["PL"]["n"] == 6  # 2 samples x 3 packings
+
+
+def test_g1_of_a_square_lattice():
+    """g1 of a square lattice: 2N pairs at r = a / (2R), ideal count by hand."""
+    sys.path.insert(0, SCRIPTS)
+    try:
+        import figures
+    finally:
+        sys.path.remove(SCRIPTS)
+    n, R = 10, 0.5
+    a = 2 * R * 0.995
+    g = np.arange(n) * a
+    pos = np.array([(x, y) for x in g for y in g]) + 0.1
+    p = types.SimpleNamespace(positions=pos, radii=np.full(n * n, R), box=n * a)
+    g1, r1 = figures.first_peak_g1(p, dr=figures.G1_BIN)
+    N, L, dr = n * n, n * a, figures.G1_BIN
+    assert abs(r1 - 0.995) <= dr
+    ideal = 2 * np.pi * r1 * dr / L ** 2 * (4 * R * R * N * (N - 1) / 2)
+    assert g1 == pytest.approx(2 * N / ideal, rel=1e-9)
+
+
+def test_tolerance_table(tiny_run):
+    """tolerance.py reuses the 1e-10 store, adds a 1e-6 sweep and tabulates both."""
+    out, store, an, design = tiny_run
+    sys.path.insert(0, SCRIPTS)
+    try:
+        import tolerance
+    finally:
+        sys.path.remove(SCRIPTS)
+    res = tolerance.main(["--mode", "tiny", "--out", str(out), "--tols", "1e-6,1e-10",
+                          "--executor", "serial"])
+    assert res[1e-10]["PL"]["q_c"] == pytest.approx(an["scenes"]["PL"].q["q_c"])
+    # a looser stop needs fewer relaxation steps (FIRE iterations are monotone in tol)
+    assert res[1e-6]["PL"]["relax_steps"] < res[1e-10]["PL"]["relax_steps"]
+    md = open(out / "tolerance.md").read()
+    assert "TINY" in md and "| PL | 1e-06 |" in md and "| PL | 1e-10 |" in md

@@ -18,15 +18,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from gsapi import gs  # noqa: E402
+import granstoch as gs  # noqa: E402  (public names only; tests/test_pipeline.py checks)
 
 KIND_CC, KIND_VV = 0, 1
 
 
-def save(fig, out, name, label, index):
-    fig.suptitle(f"{fig._suptitle.get_text() if fig._suptitle else ''} [{label}]".strip(),
-                 fontsize=9)
+def save(fig, out, name, label, index, title=""):
+    """Write PNG + PDF; every figure's title carries the run label (e.g. QUICK)."""
+    fig.suptitle(f"{title} [{label}]".strip(), fontsize=9)
     fig.tight_layout()
     for ext in ("png", "pdf"):
         fig.savefig(os.path.join(out, f"{name}.{ext}"), dpi=110)
@@ -87,8 +86,52 @@ def fig1(an, store, out, label, index):
 
 
 # ------------------------------------------------------------------------- Fig. 2
-def fig2(an, out, label, index):
-    fig, axes = plt.subplots(1, 2, figsize=(9, 4))
+#: bin width of the scaled-distance histogram whose first peak is g1 (the peak height
+#: depends on it: contacts sit at r = 1 - x / (R_i + R_j), a sharp peak near jamming)
+G1_BIN = 2e-3
+
+
+def first_peak_g1(p, r_max=1.5, dr=G1_BIN):
+    """First peak height g1 of g(r), r = d_ij / (R_i + R_j), of one periodic packing.
+
+    Pair counts in bins of r divided by the ideal-gas expectation
+    (2 pi r dr / L^2) sum_{i<j} (R_i + R_j)^2.
+    """
+    from scipy.spatial import cKDTree
+
+    x, R, L = np.asarray(p.positions), np.asarray(p.radii), float(p.box)
+    tree = cKDTree(np.mod(x, L), boxsize=L)
+    pairs = tree.query_pairs(r_max * 2 * R.max(), output_type="ndarray")
+    d = x[pairs[:, 1]] - x[pairs[:, 0]]
+    d -= L * np.round(d / L)
+    r = np.hypot(d[:, 0], d[:, 1]) / (R[pairs[:, 0]] + R[pairs[:, 1]])
+    edges = np.arange(0.8, r_max + dr / 2, dr)
+    h, _ = np.histogram(r, edges)
+    rc = 0.5 * (edges[1:] + edges[:-1])
+    s1, s2, n = R.sum(), (R * R).sum(), R.size
+    ideal = 2 * np.pi * rc * dr / L ** 2 * (n * s2 + s1 * s1 - 2 * s2)
+    g = h / ideal
+    k = int(np.argmax(g))
+    return float(g[k]), float(rc[k])
+
+
+def fig2(an, store, out, label, index, shown):
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4))
+    st = gs.Store(store)
+    g1_rows = {}
+    for rec in st.records("prepare"):
+        t = json.loads(rec["_meta"]["task"])
+        name = t["scene"]["name"]
+        sa = an["scenes"].get(name)
+        if sa is None:
+            continue
+        jam = {r["sample"]: r for r in sa.jamming_per_sample if "phi_j" in r}
+        if t["sample"] not in jam:
+            continue
+        d = float(rec["phi"]) - jam[t["sample"]]["phi_j"]
+        if d > 0:
+            g1, r1 = first_peak_g1(rec["packing"])
+            g1_rows.setdefault(name, []).append((d, g1, r1))
     for name, sa in an["scenes"].items():
         d = np.array([r["delta_measured"] for r in sa.packings])
         ok = d > 0
@@ -102,15 +145,29 @@ def fig2(an, out, label, index):
             k = np.polyfit(np.log(d[ok]), np.log(pr[ok]), 1)
             axes[1].loglog(dd, np.exp(k[1]) * dd ** k[0], ":", lw=0.8,
                            label=f"{name}: {np.exp(k[1]):.2f} d^{k[0]:.2f}")
+        rows = np.array(sorted(g1_rows.get(name, [])))
+        if rows.size:
+            axes[2].loglog(rows[:, 0], rows[:, 1], "o", label=name)
+            if rows.shape[0] >= 2:
+                k = np.polyfit(np.log(rows[:, 0]), np.log(rows[:, 1]), 1)
+                dd = np.geomspace(rows[:, 0].min(), rows[:, 0].max(), 20)
+                axes[2].loglog(dd, np.exp(k[1]) * dd ** k[0], ":", lw=0.8,
+                               label=f"{name}: d^{k[0]:.2f}")
+                shown.setdefault("fig2c_g1", {})[name] = {
+                    "exponent": float(k[0]), "n": int(rows.shape[0]),
+                    "g1_min": float(rows[:, 1].min()), "g1_max": float(rows[:, 1].max())}
     axes[0].set_xlabel("phi - phi_J")
     axes[0].set_ylabel("x_m [sigma]")
     axes[1].set_xlabel("phi - phi_J")
     axes[1].set_ylabel("p / k_n")
-    axes[0].set_title("(a) mean overlap (seed: 0.25 (phi-phi_J))")
-    axes[1].set_title("(b) pressure (seed: 1.25 d^1.04)")
+    axes[2].set_xlabel("phi - phi_J")
+    axes[2].set_ylabel(f"g1 (bin dr = {G1_BIN:g})")
+    axes[0].set_title("(a) mean overlap (seed: 0.25 (phi-phi_J))", fontsize=9)
+    axes[1].set_title("(b) pressure (seed: 1.25 d^1.04)", fontsize=9)
+    axes[2].set_title("(c) first peak of g(r), r = d/(R_i+R_j)", fontsize=9)
     for ax in axes:
         ax.legend(fontsize=7)
-    save(fig, out, "fig2_scaling", label, index)
+    save(fig, out, "fig2_scaling", label, index, title="(2) scaling with phi - phi_J")
 
 
 # ------------------------------------------------------------------------- Fig. 3c / 5
@@ -185,8 +242,8 @@ def fig4(an, out, label, index):
         ax.set_xlabel("gamma")
         ax.set_ylabel(c)
         ax.legend(fontsize=6)
-    fig.suptitle(f"(4) coefficients vs gamma, {sa.name} (grey: Eq. 7 fit range)")
-    save(fig, out, "fig4_coefficients", label, index)
+    save(fig, out, "fig4_coefficients", label, index,
+         title=f"(4) coefficients vs gamma, {sa.name} (grey: Eq. 7 fit range)")
 
 
 # ------------------------------------------------------------------------- Figs. 6-8
@@ -196,7 +253,7 @@ def fig_cpd(an, name, fignum, out, label, index, shown):
         return
     bl = an["scenes"].get("BL")
     lo, hi = an["design"].q_gamma_range
-    sel = [s for s in sa.steps if lo <= s["gamma"] <= hi]
+    sel = [s for s in sa.steps if lo <= s["gamma"] <= hi and not s["rearranging"]]
     fig, axes = plt.subplots(2, 2, figsize=(9, 7))
     info = {}
     for col, b in enumerate(("c", "v")):
@@ -236,134 +293,233 @@ def fig_cpd(an, name, fignum, out, label, index, shown):
             ax.set_ylabel(f"gamma W_{'CC' if b == 'c' else 'VV'}")
         axes[0, col].legend(fontsize=6)
         info["q_" + b] = q
-    fig.suptitle(f"({fignum}) collapsed CPDs, {name}")
-    save(fig, out, f"fig{fignum}_cpd_{name}", label, index)
+    lo_, hi_ = an["design"].q_gamma_range
+    save(fig, out, f"fig{fignum}_cpd_{name}", label, index,
+         title=f"({fignum}) collapsed CPDs, {name}, {lo_:g} <= gamma <= {hi_:g}, "
+               f"rearrangement steps excluded")
     shown[f"fig{fignum}_cpd_{name}"] = info
 
 
 # ------------------------------------------------------------------------- prediction
-def fig_prediction(an, out, label, index, shown):
-    """CK and ME predictions of P(xi') per measured step, and Z, p along the sample path."""
+#: CK / ME sub-steps per rung of the compression path (each rung of the seed's design is a
+#: factor ~3 in phi - phi_J, i.e. gamma ~ 2: far outside the kernel's small-gamma regime,
+#: so the path is propagated in small steps of gamma ~ factor**(1/PATH_SUBSTEPS) - 1)
+PATH_SUBSTEPS = 40
+
+
+def _tuple(s):
+    return (s["xi"], s["xi_after"], s["kind"], s["gamma"])
+
+
+def fig_prediction(an, store, out, label, index, shown):
+    """CK and ME predictions vs direct simulation, kernel fitted on *other* samples.
+
+    Test data: the steps and the compression path of sample 0.  Kernel: ``fit_kernel`` on
+    the non-rearranging steps of every other sample in the Eq. 7 gamma range (with one
+    sample only: on the other distances of that sample), so no tested step, and no step of
+    the same packings, enters the fit.
+    """
     sa = pick_scene(an)
-    lo, hi = an["design"].q_gamma_range
-    steps = [s for s in sa.steps if lo <= s["gamma"] <= hi]
-    if len(steps) < 2:
+    design = an["design"]
+    lo, hi = design.scaling_gamma_range
+    test_sample = 0
+    train = [s for s in sa.steps if s["sample"] != test_sample and not s["rearranging"]
+             and lo <= s["gamma"] <= hi]
+    tests = [s for s in sa.steps if s["sample"] == test_sample and not s["rearranging"]
+             and s["gamma"] <= 0.1]
+    how = "samples != 0"
+    if len({s["sample"] for s in sa.steps}) < 2:  # one sample: hold out by distance
+        held = sorted({s["delta"] for s in tests})[1::2]
+        train = [s for s in sa.steps if s["delta"] not in held and not s["rearranging"]
+                 and lo <= s["gamma"] <= hi]
+        tests = [s for s in tests if s["delta"] in held]
+        how = "the other distances of sample 0"
+    if len(train) < 2 or not tests:
+        print(f"prediction: not enough steps ({len(train)} train, {len(tests)} test)")
         return
-    trs = [(s["xi"], s["xi_after"], s["kind"], s["gamma"]) for s in steps]
-    del trs
     t0 = time.perf_counter()
-    # the kernel of Table 2: pooled q-Gaussian fits and Eq. 7 amplitudes of this scene
-    sc = sa.scaling
-    kernel = gs.TransitionKernel(q_c=sa.q["q_c"], q_v=sa.q["q_v"], V_c=sa.q["V_c"],
-                                 V_v=sa.q["V_v"], A_c=sc["A_c"], B_c=sc["B_c"], B_v=sc["B_v"],
-                                 a_v=sc["A_v"] if np.isfinite(sc["A_v"]) else 0.0)
-    t_fit = time.perf_counter() - t0 + an["timing"].get("fit_s", 0.0)
-    xpos = np.concatenate([s["xi"][s["xi"] > 0] for s in steps])
+    kernel, _rep = gs.fit_kernel([_tuple(s) for s in train], gamma_range=(lo, hi))
+    t_fit = time.perf_counter() - t0
+    xpos = np.concatenate([s["xi"][s["xi"] > 0] for s in tests])
     lim = max(2.0 * float(np.quantile(xpos, 0.999)), 3.0)
     grid = gs.uniform_grid(-lim, lim, 200)
-    rows = []
-    show = sorted(steps, key=lambda s: s["gamma"])
+    show = sorted(tests, key=lambda s: s["gamma"])
     show = [show[k] for k in np.unique(np.linspace(0, len(show) - 1, 6).astype(int))]
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
-    for s in show:
-        # only edges whose xi lies on the grid are propagated and compared (far virtual
-        # contacts, xi << 0, are off the grid before and after)
+    fig, axes = plt.subplots(1, 4, figsize=(17, 4))
+    rows = []
+
+    def on_grid(s):
+        # propagate and compare the same edges: those whose xi lies on the grid (far
+        # virtual contacts, xi << 0, are off the grid before and after the step)
         on = (s["xi"] >= grid[0]) & (s["xi"] < grid[-1])
-        s = dict(s, xi=s["xi"][on], xi_after=s["xi_after"][on])
-        P0, _, _ = gs.histogram_masses(s["xi"], grid)
+        return s["xi"][on], s["xi_after"][on]
+
+    for s in show:
+        xi, xa = on_grid(s)
+        P0, _, _ = gs.histogram_masses(xi, grid)
         P0 = P0 / P0.sum()
-        ba = s.get("B_a", kernel.B_v)
         preds = {}
         t = time.perf_counter()
         preds["CK"] = gs.ChapmanKolmogorov(kernel, grid).step(P0, s["gamma"])
         tck = time.perf_counter() - t
         t = time.perf_counter()
         try:
-            preds["ME"] = gs.MasterEquation(kernel, grid, h=s["gamma"]).integrate(P0, s["gamma"])
+            preds["ME"] = gs.MasterEquation(kernel, grid).integrate(P0, s["gamma"])
         except Exception as exc:  # noqa: BLE001 -- reported, not hidden
             preds["ME"] = None
             print(f"ME failed for gamma={s['gamma']:.2e}: {exc}")
         tme = time.perf_counter() - t
-        preds["affine"] = gs.ChapmanKolmogorov(gs.TransitionKernel.affine(ba), grid).step(
-            P0, s["gamma"])
+        preds["affine"] = gs.ChapmanKolmogorov(gs.TransitionKernel.affine(s["B_a"]),
+                                               grid).step(P0, s["gamma"])
+        # "unchanged" baseline: P(xi') = P(xi).  At small gamma every sensible model is
+        # close to it, so the one-step KS/L1 only discriminate where they beat this row
+        preds["unchanged"] = P0
         row = {"gamma": s["gamma"], "delta": s["delta_measured"], "dphi": s["dphi"],
-               "ck_s": tck, "me_s": tme}
+               "ck_s": tck, "me_s": tme, "in_fit_range": bool(lo <= s["gamma"] <= hi),
+               "sim_s": s.get("wall_s", float("nan"))}
         for k, pr in preds.items():
             if pr is None:
                 row[k + "_l1"] = row[k + "_ks"] = float("nan")
                 continue
-            c = gs.compare_pdfs(pr, s["xi_after"], grid, kind="samples")
+            c = gs.compare_pdfs(pr, xa, grid, kind="samples")
             row[k + "_l1"], row[k + "_ks"] = c.l1, c.ks
         rows.append(row)
     g = np.array([r["gamma"] for r in rows])
-    for k, m in (("CK", "o-"), ("ME", "s--"), ("affine", "^:")):
+    for k, m in (("CK", "o-"), ("ME", "s--"), ("affine", "^:"), ("unchanged", "x:")):
         axes[0].loglog(g, [r[k + "_ks"] for r in rows], m, label=k)
+    axes[0].axvspan(lo, hi, color="0.9", zorder=-1)
     axes[0].set_xlabel("gamma")
     axes[0].set_ylabel("KS distance to measured P(xi')")
-    axes[0].set_title("one-step predictions")
+    axes[0].set_title(f"one step (kernel from {how})", fontsize=9)
     axes[0].legend(fontsize=7)
     s = show[len(show) // 2]
-    on = (s["xi"] >= grid[0]) & (s["xi"] < grid[-1])
-    s = dict(s, xi=s["xi"][on], xi_after=s["xi_after"][on])
-    P0, _, _ = gs.histogram_masses(s["xi"], grid)
+    xi, xa = on_grid(s)
+    P0, _, _ = gs.histogram_masses(xi, grid)
     P0 = P0 / P0.sum()
     pr = gs.ChapmanKolmogorov(kernel, grid).step(P0, s["gamma"])
     xc = 0.5 * (grid[1:] + grid[:-1])
     h = np.diff(grid)
-    Pm, _, _ = gs.histogram_masses(s["xi_after"], grid)
+    Pm, _, _ = gs.histogram_masses(xa, grid)
     axes[1].semilogy(xc, Pm / Pm.sum() / h, ".", ms=3, label="measured P(xi')")
     axes[1].semilogy(xc, pr.P / h, "-", label="CK prediction")
     axes[1].semilogy(xc, P0 / h, ":", label="P(xi) before")
+    pos = Pm[Pm > 0] / Pm.sum() / h[0]
+    if pos.size:  # show the measured range, not the prediction's 1e-16 tails
+        axes[1].set_ylim(0.3 * pos.min(), 3 * pos.max())
     axes[1].set_xlabel("xi")
-    axes[1].set_title(f"gamma={s['gamma']:.2e}")
+    axes[1].set_title(f"one step of sample 0, gamma={s['gamma']:.2e}", fontsize=9)
     axes[1].legend(fontsize=7)
-    # Z and p along the compression path of sample 0 (each rung's measured P(xi))
-    path = {}
-    for st in sa.steps:
-        if st["sample"] == 0:
-            path.setdefault(st["delta"], st)
-    deltas = sorted(path)
+    # ---- Z and p along the compression path of the test sample.  Grid-free Monte Carlo
+    # with the same kernel (gs.monte_carlo_path): near jamming most virtual gaps are
+    # hundreds of x_bar wide, far off any grid that resolves the contacts, and they close
+    # in units of the growing x_bar along the path, so a grid propagation would lose them.
     path_info = {}
-    if len(deltas) >= 2:
-        phis = np.array([path[d]["phi"] for d in deltas])
-        P0, _, _ = gs.histogram_masses(path[deltas[0]]["xi"], grid)
-        jam = sa.jamming_per_sample[0]
-        if "phi_j" in jam:
-            pred = gs.propagate_path(gs.ChapmanKolmogorov(kernel, grid), P0 / P0.sum(), phis,
-                                     jam["phi_j"], A=jam["A"])
-            z_meas = [6 * np.mean(path[d]["xi"] > 0) for d in deltas]
-            axes[2].semilogx(phis - jam["phi_j"], z_meas, "o", label="Z (edges), simulation")
-            axes[2].semilogx(phis - jam["phi_j"], pred.Z, "-", label="Z, CK along path")
-            axes[2].set_xlabel("phi - phi_J")
-            axes[2].set_ylabel("Z (contact edges)")
-            axes[2].legend(fontsize=7)
-            path_info = {"Z_measured": [float(z) for z in z_meas],
-                         "Z_predicted": [float(z) for z in pred.Z]}
-    axes[2].set_title("along the sample path")
-    fig.suptitle(f"stochastic-model predictions vs direct simulation, {sa.name}")
-    save(fig, out, "fig9_prediction", label, index)
-    sim_s = float(np.mean([1.0 for _ in steps]))
+    jam = {r["sample"]: r for r in sa.jamming_per_sample if "phi_j" in r}.get(test_sample)
+    rungs = {}
+    for st in sa.steps:
+        if st["sample"] == test_sample:
+            rungs.setdefault(st["delta"], st)
+    deltas = sorted(rungs)
+    if jam is not None and len(deltas) >= 2:
+        packs = {r["delta"]: r for r in sa.packings if r["sample"] == test_sample}
+        phis = np.array([rungs[d]["phi"] for d in deltas])
+        pj = jam["phi_j"]
+        # fine path: PATH_SUBSTEPS geometric sub-steps in phi - phi_J per rung
+        fine = [phis[0]]
+        for a_, b_ in zip(phis[:-1], phis[1:]):
+            fine.extend(pj + np.geomspace(a_ - pj, b_ - pj, PATH_SUBSTEPS + 1)[1:])
+        fine = np.array(fine)
+        at = np.searchsorted(fine, phis - 1e-15)
+        first = rungs[deltas[0]]
+        st_ = gs.Store(store)
+        rec = [r for r in st_.records("prepare")
+               if json.loads(r["_meta"]["task"])["scene"]["name"] == sa.name
+               and json.loads(r["_meta"]["task"])["sample"] == test_sample][0]
+        pk = rec["packing"]
+        tri = gs.Triangulation(pk)
+        d_mean = float(np.mean(tri.lengths[tri.contact_mask]))
+        z_meas = np.array([6 * np.mean(rungs[d]["xi"] > 0) for d in deltas])
+        p_meas = np.array([packs[d]["pressure"] for d in deltas])
+        x = phis - pj
+        # x_bar along the path in the units of the rescaled kernel: x_bar0 (phi-phi_J)/(...)
+        xbar = first["x_bar"] * x / x[0]
+        n_e = first["xi"].size
+
+        def p_of(samples, k):  # p = sum_c x D / (2 L^2), linear springs, k_n = 1
+            return n_e * d_mean * xbar[k] * np.mean(np.maximum(samples, 0)) / (2 * pk.box ** 2)
+
+        reps = 5  # copies of the measured edges (MC noise / sqrt(5))
+        t = time.perf_counter()
+        mc = gs.monte_carlo_path(kernel, np.tile(first["xi"], reps), fine, pj,
+                                 np.random.default_rng(0))
+        mc_s = time.perf_counter() - t
+        z_mc = np.array([6 * np.mean(mc[i] > 0) for i in at])
+        p_mc = np.array([p_of(mc[i], k) for k, i in enumerate(at)])
+        # the representation itself at the first rung (no propagation): how well
+        # n_e d_mean x_bar E[xi+] / (2 L^2) reproduces the virial pressure
+        path_info = {"phi_minus_phi_j": x.tolist(), "Z_measured": z_meas.tolist(),
+                     "p_measured": p_meas.tolist(), "substeps": PATH_SUBSTEPS,
+                     "Z_MC": z_mc.tolist(), "p_MC": p_mc.tolist(), "MC_s": mc_s,
+                     "p_representation_first_rung": float(p_of(first["xi"], 0))}
+        axes[2].semilogx(x, z_meas, "ko", label="simulation (edges with xi > 0)")
+        axes[2].semilogx(x, z_mc, "-", label="kernel (MC) from the first rung")
+        axes[3].loglog(x, p_meas, "ko", label="simulation")
+        axes[3].loglog(x, p_mc, "-", label="kernel (MC)")
+        axes[2].set_xlabel("phi - phi_J")
+        axes[2].set_ylabel("Z (contact edges)")
+        axes[3].set_xlabel("phi - phi_J")
+        axes[3].set_ylabel("p / k_n")
+        for ax in axes[2:]:
+            ax.legend(fontsize=7)
+    axes[2].set_title(f"Z along the sample-{test_sample} path", fontsize=9)
+    axes[3].set_title("pressure along the path", fontsize=9)
+    save(fig, out, "fig9_prediction", label, index,
+         title=f"stochastic-model predictions vs direct simulation, {sa.name}")
     comp_s = an["timing"].get("compress_s", 0.0) + an["timing"].get("triangulate_s", 0.0)
     n_steps = sum(len(x.steps) for x in an["scenes"].values())
     lines = [f"# Predictions vs direct simulation ({label})", "",
-             f"Scene {sa.name}; kernel fitted on {len(steps)} steps in {t_fit:.2f} s.  "
-             f"Direct simulation: {comp_s / max(n_steps, 1):.2f} s per step on average "
-             f"(compress + triangulate).", "",
-             "| gamma | phi-phi_J | dphi | KS CK | KS ME | KS affine | L1 CK | L1 ME | "
-             "L1 affine | CK s | ME s |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+             f"Scene {sa.name}.  Kernel fitted (granstoch.fit_kernel, {lo:g} <= gamma <= "
+             f"{hi:g}, rearrangement steps excluded) on {len(train)} steps of {how} in "
+             f"{t_fit:.2f} s: q_c={kernel.q_c:.3f} q_v={kernel.q_v:.3f} A_c={kernel.A_c:.3g} "
+             f"B_c={kernel.B_c:.3g} B_v={kernel.B_v:.3g}.  Tested on sample {test_sample}: "
+             f"none of its steps enter the fit.  Direct simulation: "
+             f"{comp_s / max(n_steps, 1):.2f} s per step on average (compress + "
+             f"triangulate).  Affine = the deterministic shift B_a gamma of that step.", "",
+             "Measured and predicted PDFs use the same edges (those with xi on the grid "
+             f"[{grid[0]:.1f}, {grid[-1]:.1f}]).", "",
+             "| gamma | in fit range | phi-phi_J | dphi | KS CK | KS ME | KS affine | "
+             "KS unchanged | L1 CK | L1 ME | L1 affine | L1 unchanged | CK s | ME s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['gamma']:.2e} | {r['delta']:.2e} | {r['dphi']:.0e} | "
+        lines.append(f"| {r['gamma']:.2e} | {'yes' if r['in_fit_range'] else 'no'} | "
+                     f"{r['delta']:.2e} | {r['dphi']:.0e} | "
                      f"{r['CK_ks']:.3f} | {r['ME_ks']:.3f} | {r['affine_ks']:.3f} | "
+                     f"{r['unchanged_ks']:.3f} | "
                      f"{r['CK_l1']:.3f} | {r['ME_l1']:.3f} | {r['affine_l1']:.3f} | "
+                     f"{r['unchanged_l1']:.3f} | "
                      f"{r['ck_s']:.3f} | {r['me_s']:.3f} |")
     if path_info:
-        lines += ["", "Z along the sample-0 path: measured " +
-                  ", ".join(f"{z:.3f}" for z in path_info["Z_measured"]) + "; CK " +
-                  ", ".join(f"{z:.3f}" for z in path_info["Z_predicted"])]
+        lines += ["", f"Along the sample-{test_sample} path: the kernel applied by grid-free "
+                  f"Monte Carlo (gs.monte_carlo_path, 5 copies of every edge) in "
+                  f"{PATH_SUBSTEPS} sub-steps per rung, from the measured xi of the first "
+                  f"rung only (no later rung enters).  p from the edges: n_E d_mean x_bar "
+                  f"E[xi+] / (2 L^2); at the first rung (no propagation) this gives "
+                  f"{path_info['p_representation_first_rung']:.3e} vs the virial "
+                  f"{path_info['p_measured'][0]:.3e}.", "",
+                  "| phi - phi_J | Z sim | Z kernel | p sim | p kernel |",
+                  "|---|---|---|---|---|"]
+        for k in range(len(deltas)):
+            lines.append(
+                f"| {path_info['phi_minus_phi_j'][k]:.2e} | {path_info['Z_measured'][k]:.3f}"
+                f" | {path_info['Z_MC'][k]:.3f} | {path_info['p_measured'][k]:.3e}"
+                f" | {path_info['p_MC'][k]:.3e} |")
+        lines += ["", f"Run time of the path prediction: {path_info['MC_s']:.2f} s; direct "
+                  f"simulation of the same path: see timing.md (prepare-by-compression "
+                  f"tasks)."]
     with open(os.path.join(out, "prediction.md"), "w") as fh:
         fh.write("\n".join(lines) + "\n")
-    shown["prediction"] = {"rows": rows, **path_info}
-    del sim_s
+    shown["prediction"] = {"rows": rows, "train_steps": len(train), "held_out": how,
+                           **path_info}
 
 
 def main(argv=None, analysis=None):
@@ -378,12 +534,12 @@ def main(argv=None, analysis=None):
     label = an["label"]
     index, shown = {}, {}
     fig1(an, args.store, args.out, label, index)
-    fig2(an, args.out, label, index)
+    fig2(an, args.store, args.out, label, index, shown)
     fig3(an, args.out, label, index)
     fig4(an, args.out, label, index)
     for num, name in ((6, "BN"), (7, "PL"), (8, "PN"), (0, "BL")):
         fig_cpd(an, name, num if num else "6-8ref", args.out, label, index, shown)
-    fig_prediction(an, args.out, label, index, shown)
+    fig_prediction(an, args.store, args.out, label, index, shown)
     meta = {"label": label, "files": index, "shown": shown,
             "q": {n: {"q_c": a.q["q_c"], "q_v": a.q["q_v"]} for n, a in an["scenes"].items()},
             "wall_s": time.perf_counter() - t0}

@@ -10,8 +10,7 @@ import os
 import sys
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from gsapi import gs  # noqa: E402
+import granstoch as gs  # public names only (tests/test_pipeline.py checks)
 
 #: Relaxation tolerance of every run: far below the seed's 1e-6 (see
 #: shared/notes/cpd-sensitivity.md, point 1); the "tol" mode compares with 1e-6.
