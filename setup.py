@@ -35,7 +35,12 @@ def _openmp_flags():
 
 
 omp_c, omp_l = _openmp_flags()
-compile_args = ["-O3", "-fno-math-errno"] + omp_c
+# -fopenmp-simd: the "omp simd" loops of the pair kernels vectorise even without OpenMP;
+# -ffp-contract=off: no FMA contraction in the vector clones, so that every ISA gives the
+# bits of the plain x86-64 build.
+compile_args = ["-O3", "-fno-math-errno", "-ffp-contract=off"] + omp_c
+if sys.platform != "win32":
+    compile_args.append("-fopenmp-simd")
 extensions = [
     Extension(
         "granstoch._core." + os.path.splitext(os.path.basename(p))[0],

@@ -15,7 +15,7 @@ import time
 from typing import Iterator
 
 from .packing import Packing
-from .relax import _check_positive, default_relaxer
+from .relax import DampedMD, FIRE, _check_positive, default_relaxer
 
 __all__ = ["Compressor", "CompressionResult"]
 
@@ -87,26 +87,40 @@ class Compressor:
     def __repr__(self):
         return f"Compressor(dphi={self.dphi!r}, relaxer={self.relaxer!r}, tol={self.tol!r})"
 
-    def scaled(self, packing: Packing) -> Packing:
-        """The affinely compressed (unrelaxed) packing: R' = R sqrt(1 + dphi / phi)."""
+    def _scaled_radii(self, packing):
         if not isinstance(packing, Packing):
             raise TypeError(f"packing must be a granstoch.Packing, got "
                             f"{type(packing).__name__}")
         phi = packing.phi
         if phi + self.dphi >= 1 or phi + self.dphi <= 0:
             raise ValueError(f"dphi = {self.dphi!r} takes phi = {phi!r} out of (0, 1)")
-        return packing.replace(radii=packing.radii * math.sqrt(1.0 + self.dphi / phi))
+        return packing.radii * math.sqrt(1.0 + self.dphi / phi)
+
+    def scaled(self, packing: Packing) -> Packing:
+        """The affinely compressed (unrelaxed) packing: R' = R sqrt(1 + dphi / phi)."""
+        return packing.replace(radii=self._scaled_radii(packing))
 
     def compress(self, packing: Packing):
         """Compress once; returns (new Packing, CompressionResult)."""
         t0 = time.perf_counter()
-        scaled = self.scaled(packing)
         relaxer = self.relaxer if self.relaxer is not None else default_relaxer(packing.scene)
-        new, res = relaxer.relax(scaled, tol=self.tol, max_steps=self.max_steps,
-                                 raise_on_failure=self.raise_on_failure)
-        md = new.metadata
-        md.update(compression_dphi=self.dphi, phi_before=packing.phi)
-        new = new.replace(metadata=md)
+        extra = dict(compression_dphi=self.dphi, phi_before=packing.phi)
+        if isinstance(relaxer, (FIRE, DampedMD)):
+            # granstoch's own relaxers take the scaled radii and the metadata directly:
+            # no intermediate Packing is built and validated (same result)
+            radii = self._scaled_radii(packing)
+            if 2 * float(radii.max()) >= packing.box:
+                self.scaled(packing)            # raises the Packing's own error
+            new, res = relaxer.relax(packing, tol=self.tol, max_steps=self.max_steps,
+                                     raise_on_failure=self.raise_on_failure, _radii=radii,
+                                     _metadata=extra)
+        else:
+            scaled = self.scaled(packing)
+            new, res = relaxer.relax(scaled, tol=self.tol, max_steps=self.max_steps,
+                                     raise_on_failure=self.raise_on_failure)
+            md = new.metadata
+            md.update(extra)
+            new = new.replace(metadata=md)
         out = CompressionResult(packing.phi, new.phi, self.dphi, res.steps, res.force_evals,
                                 time.perf_counter() - t0, res.max_acceleration,
                                 res.max_velocity, res.converged, res.relaxer, res)

@@ -132,8 +132,11 @@ def _map_pairs(pairs, springs, index):
     return out, y
 
 
-def make_engine(packing, threads=1, skin=None, frictional=None, radii=None, sort=False):
+def make_engine(packing, threads=1, skin=None, frictional=None, radii=None, sort=False,
+                velocities=None):
     """An :class:`granstoch._core._engine.Engine` loaded with the state of ``packing``.
+
+    ``radii`` and ``velocities`` override the packing's (no new Packing is built).
 
     With ``sort`` the particles are stored in :func:`spatial_order`; ``eng.perm`` maps
     internal slot k to particle ``perm[k]``; use :func:`engine_array` and
@@ -148,6 +151,8 @@ def make_engine(packing, threads=1, skin=None, frictional=None, radii=None, sort
             f"box = {packing.box!r} is too small for the largest diameter "
             f"{2 * float(np.max(rad))!r} plus the skin {sk!r}")
     pos, vel, mass, om = packing.positions, packing.velocities, packing.masses, packing.omegas
+    if velocities is not None:
+        vel = velocities
     pairs = springs = None
     if fr and packing.history is not None:
         pairs, springs = packing.history
@@ -205,7 +210,8 @@ class RelaxResult:
     force_evals : int
         Force evaluations (one per step).
     wall_time : float
-        Seconds.
+        Seconds of the whole relax() call (engine set-up, kernels, building the new
+        Packing and the jamming test).
     max_acceleration : float
         Final max |F/m| (and R |tau| / I) [k_n sigma_bar / m].
     max_velocity : float
@@ -269,7 +275,7 @@ def _max_acc(eng, scene, fr):
 
 
 def _finish(packing, eng, result, fr, tol, raise_on_failure, require_jammed, metadata,
-            zero_velocities=False, radii=None):
+            zero_velocities=False, radii=None, t0=None):
     vel = np.zeros_like(eng.vel) if zero_velocities else engine_array(eng, eng.vel)
     md = packing.metadata
     md.update(metadata)
@@ -280,6 +286,8 @@ def _finish(packing, eng, result, fr, tol, raise_on_failure, require_jammed, met
                           omegas=(engine_array(eng, eng.omg) if fr else None),
                           history=(engine_history(eng) if fr else None), metadata=md)
     if not result.converged:
+        if t0 is not None:
+            result.wall_time = time.perf_counter() - t0
         if raise_on_failure:
             raise ConvergenceError(
                 f"{result.relaxer} did not reach tol = {tol:g} in {result.steps} steps "
@@ -289,6 +297,10 @@ def _finish(packing, eng, result, fr, tol, raise_on_failure, require_jammed, met
         return new, result
     if require_jammed:
         result.jammed = _engine_jammed(eng, packing.scene, tol)
+    if t0 is not None:
+        # the whole call: engine set-up, kernels, the new Packing and the jamming test
+        result.wall_time = time.perf_counter() - t0
+    if require_jammed:
         if not result.jammed:
             if raise_on_failure:
                 raise NotJammedError(
@@ -346,7 +358,7 @@ class FIRE:
         return f"FIRE({self.params})"
 
     def relax(self, packing, tol=None, max_steps=2_000_000, raise_on_failure=True,
-              require_jammed=True, _radii=None):
+              require_jammed=True, _radii=None, _metadata=None):
         """Relax ``packing`` to every |F_i|/m_i < tol.
 
         Returns
@@ -362,6 +374,7 @@ class FIRE:
         NotJammedError
             Converged to a state below jamming (``require_jammed``).
         """
+        t0 = time.perf_counter()
         _check_packing(packing)
         scene = packing.scene
         if scene.frictional:
@@ -370,10 +383,8 @@ class FIRE:
         tol = scene.tol if tol is None else _check_positive("tol", tol)
         max_steps = _check_int("max_steps", max_steps)
         dt = _time_step(scene, self.dt)
-        t0 = time.perf_counter()
-        eng = make_engine(packing.replace(velocities=np.zeros((packing.n, 2))),
-                          self.threads, self.skin, frictional=False, radii=_radii,
-                          sort=True)
+        eng = make_engine(packing, self.threads, self.skin, frictional=False, radii=_radii,
+                          sort=True, velocities=np.zeros((packing.n, 2)))
         eng.forces(0)
         dst = np.array([dt, self.alpha0, self.dt_max_factor * dt, self.dt_min_factor * dt,
                         self.f_inc, self.f_dec, self.alpha0, self.f_alpha, 0.0, dt])
@@ -401,7 +412,7 @@ class FIRE:
         res = RelaxResult(converged, steps, steps + 1, time.perf_counter() - t0, amax,
                           0.0, "fire", params, status=status)
         return _finish(packing, eng, res, False, tol, raise_on_failure, require_jammed,
-                       {}, zero_velocities=True, radii=_radii)
+                       _metadata or {}, zero_velocities=True, radii=_radii, t0=t0)
 
 
 class DampedMD:
@@ -442,12 +453,13 @@ class DampedMD:
                 f"velocity_tol_factor={self.velocity_tol_factor})")
 
     def relax(self, packing, tol=None, max_steps=5_000_000, raise_on_failure=True,
-              require_jammed=True):
+              require_jammed=True, _radii=None, _metadata=None):
         """Relax until forces and velocities vanish (see module doc for the criterion).
 
         Returns, raises: as :meth:`FIRE.relax`; the packing keeps its (tiny) final
         velocities, spins and tangential springs.
         """
+        t0 = time.perf_counter()
         _check_packing(packing)
         scene = packing.scene
         tol = scene.tol if tol is None else _check_positive("tol", tol)
@@ -457,8 +469,7 @@ class DampedMD:
         vtol = self.velocity_tol_factor * tol * scene.t_contact
         fr = scene.frictional
         mode = _mode(scene)
-        t0 = time.perf_counter()
-        eng = make_engine(packing, self.threads, self.skin, sort=True)
+        eng = make_engine(packing, self.threads, self.skin, sort=True, radii=_radii)
         eng.forces(mode, 0.0)
         amax, vmax = _max_acc(eng, scene, fr)
         steps = 0
@@ -479,7 +490,8 @@ class DampedMD:
                       skin=float(eng.skin))
         res = RelaxResult(converged, steps, steps + 1, time.perf_counter() - t0, amax, vmax,
                           "damped", params, status=status)
-        return _finish(packing, eng, res, fr, tol, raise_on_failure, require_jammed, {})
+        return _finish(packing, eng, res, fr, tol, raise_on_failure, require_jammed,
+                       _metadata or {}, radii=_radii, t0=t0)
 
 
 def default_relaxer(scene, threads=1):

@@ -58,6 +58,205 @@ cimport numpy as cnp
 
 cnp.import_array()
 
+# Pair kernels in plain C (verbatim below): one flat, branch-free, SIMD loop over every
+# listed pair writes the pair force into per-pair buffers; a second scalar pass scatters
+# them onto the particles in the same order as a row-by-row loop would, so the forces are
+# bit-for-bit those of the scalar kernel (no FMA contraction: -ffp-contract=off; vector
+# sqrt and division are correctly rounded like the scalar ones).  On x86-64 with GCC the
+# loops are compiled for AVX-512, AVX2 and baseline, picked at load time (target_clones).
+cdef extern from *:
+    """
+    #include <math.h>
+    #if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
+    #define GS_CLONES __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
+    #else
+    #define GS_CLONES
+    #endif
+
+    /* frictionless pairs k0..k1-1: force on j (fx, fy; 0 if not touching), overlap
+       (0 if not touching); returns the number of contacts */
+    GS_CLONES static double gs_pairs_nf(long k0, long k1, const double* restrict pos,
+            const double* restrict vel, const double* restrict rad,
+            const int* restrict row, const int* restrict nbr,
+            const double* restrict ox, const double* restrict oy, double kn, double etan,
+            int damped, double* restrict pfx, double* restrict pfy, double* restrict pov)
+    {
+        double nco = 0.0;
+        long k;
+        if (damped) {
+            #pragma omp simd reduction(+:nco)
+            for (k = k0; k < k1; k++) {
+                int i = row[k], j = nbr[k];
+                double dx = pos[2 * j] + ox[k] - pos[2 * i];
+                double dy = pos[2 * j + 1] + oy[k] - pos[2 * i + 1];
+                double d2 = dx * dx + dy * dy;
+                double rs = rad[i] + rad[j];
+                double d = sqrt(d2);
+                double invd = 1.0 / d;
+                double ov = rs - d;
+                double fn = kn * ov;
+                fn = fn - etan * ((vel[2 * j] - vel[2 * i]) * dx
+                                  + (vel[2 * j + 1] - vel[2 * i + 1]) * dy) * invd;
+                fn = fn * invd;
+                int c = d2 < rs * rs;
+                pfx[k] = c ? fn * dx : 0.0;
+                pfy[k] = c ? fn * dy : 0.0;
+                pov[k] = c ? ov : 0.0;
+                nco += c ? 1.0 : 0.0;
+            }
+        } else {
+            #pragma omp simd reduction(+:nco)
+            for (k = k0; k < k1; k++) {
+                int i = row[k], j = nbr[k];
+                double dx = pos[2 * j] + ox[k] - pos[2 * i];
+                double dy = pos[2 * j + 1] + oy[k] - pos[2 * i + 1];
+                double d2 = dx * dx + dy * dy;
+                double rs = rad[i] + rad[j];
+                double d = sqrt(d2);
+                double invd = 1.0 / d;
+                double ov = rs - d;
+                double fn = kn * ov;
+                fn = fn * invd;
+                int c = d2 < rs * rs;
+                pfx[k] = c ? fn * dx : 0.0;
+                pfy[k] = c ? fn * dy : 0.0;
+                pov[k] = c ? ov : 0.0;
+                nco += c ? 1.0 : 0.0;
+            }
+        }
+        return nco;
+    }
+
+    /* frictional pairs k0..k1-1 (see the module doc for the law); advances the springs
+       in hist; pfx, pfy: force on j; pfs: f_t . t; pov: overlap; pyt: |y|^2 */
+    GS_CLONES static double gs_pairs_fr(long k0, long k1, const double* restrict pos,
+            const double* restrict vel, const double* restrict omg,
+            const double* restrict rad, const int* restrict row, const int* restrict nbr,
+            const double* restrict ox, const double* restrict oy, double kn, double etan,
+            double kt, double etat, double mu, double dt, double* restrict hist,
+            double* restrict pfx, double* restrict pfy, double* restrict pfs,
+            double* restrict pov, double* restrict pyt)
+    {
+        double nco = 0.0;
+        long k;
+        #pragma omp simd reduction(+:nco)
+        for (k = k0; k < k1; k++) {
+            int i = row[k], j = nbr[k];
+            double dx = pos[2 * j] + ox[k] - pos[2 * i];
+            double dy = pos[2 * j + 1] + oy[k] - pos[2 * i + 1];
+            double d2 = dx * dx + dy * dy;
+            double ri = rad[i], rj = rad[j];
+            double rs = ri + rj;
+            int c = d2 < rs * rs;
+            double d = sqrt(d2);
+            double invd = 1.0 / d;
+            double ov = rs - d;
+            double nx = dx * invd;
+            double ny = dy * invd;
+            double dvx = vel[2 * j] - vel[2 * i];
+            double dvy = vel[2 * j + 1] - vel[2 * i + 1];
+            double vn = dvx * nx + dvy * ny;
+            double fn = kn * ov - etan * vn;
+            double w = omg[i] * ri + omg[j] * rj;
+            double vtx = dvx - vn * nx + w * ny;
+            double vty = dvy - vn * ny - w * nx;
+            double hx = hist[2 * k];
+            double hy = hist[2 * k + 1];
+            double hn = hx * nx + hy * ny;
+            hx = hx - hn * nx + vtx * dt;
+            hy = hy - hn * ny + vty * dt;
+            double ftx = -(kt * hx + etat * vtx);
+            double fty = -(kt * hy + etat * vty);
+            double fm2 = ftx * ftx + fty * fty;
+            double fcap = mu * fabs(fn);
+            int slide = fm2 > fcap * fcap;
+            double sc = fcap / sqrt(fm2);
+            double ftx2 = ftx * sc;
+            double fty2 = fty * sc;
+            double hx2 = -(ftx2 + etat * vtx) / kt;
+            double hy2 = -(fty2 + etat * vty) / kt;
+            ftx = slide ? ftx2 : ftx;
+            fty = slide ? fty2 : fty;
+            hx = slide ? hx2 : hx;
+            hy = slide ? hy2 : hy;
+            hist[2 * k] = c ? hx : 0.0;
+            hist[2 * k + 1] = c ? hy : 0.0;
+            pfx[k] = c ? fn * nx + ftx : 0.0;
+            pfy[k] = c ? fn * ny + fty : 0.0;
+            pfs[k] = c ? fty * nx - ftx * ny : 0.0;
+            pov[k] = c ? ov : 0.0;
+            pyt[k] = c ? hx * hx + hy * hy : 0.0;
+            nco += c ? 1.0 : 0.0;
+        }
+        return nco;
+    }
+
+    /* velocity-Verlet first half: kick (with background damping), drift; returns the
+       largest squared displacement since the list build */
+    GS_CLONES static double gs_kick_drift(long n, double h, double dt, double gam,
+            double* restrict vel, const double* restrict frc, const double* restrict invm,
+            double* restrict pos, const double* restrict ref)
+    {
+        double m2 = 0.0;
+        long i;
+        #pragma omp simd reduction(max:m2)
+        for (i = 0; i < n; i++) {
+            double vx = vel[2 * i] + h * (frc[2 * i] * invm[i] - gam * vel[2 * i]);
+            double vy = vel[2 * i + 1] + h * (frc[2 * i + 1] * invm[i] - gam * vel[2 * i + 1]);
+            double x = pos[2 * i] + dt * vx;
+            double y = pos[2 * i + 1] + dt * vy;
+            vel[2 * i] = vx;
+            vel[2 * i + 1] = vy;
+            pos[2 * i] = x;
+            pos[2 * i + 1] = y;
+            double dx = x - ref[2 * i];
+            double dy = y - ref[2 * i + 1];
+            double d2 = dx * dx + dy * dy;
+            m2 = d2 > m2 ? d2 : m2;
+        }
+        return m2;
+    }
+
+    /* velocity-Verlet second half kick; out[0] = max |a|^2, out[1] = max |v|^2 */
+    GS_CLONES static void gs_kick2(long n, double h, double c2, double* restrict vel,
+            const double* restrict frc, const double* restrict invm, double* out)
+    {
+        double am2 = 0.0, vm2 = 0.0;
+        long i;
+        #pragma omp simd reduction(max:am2, vm2)
+        for (i = 0; i < n; i++) {
+            double ax = frc[2 * i] * invm[i];
+            double ay = frc[2 * i + 1] * invm[i];
+            double vx = (vel[2 * i] + h * ax) * c2;
+            double vy = (vel[2 * i + 1] + h * ay) * c2;
+            vel[2 * i] = vx;
+            vel[2 * i + 1] = vy;
+            double a2 = ax * ax + ay * ay;
+            am2 = a2 > am2 ? a2 : am2;
+            double v2 = vx * vx + vy * vy;
+            vm2 = v2 > vm2 ? v2 : vm2;
+        }
+        out[0] = am2;
+        out[1] = vm2;
+    }
+    """
+    double gs_pairs_nf(long k0, long k1, const double* pos, const double* vel,
+                       const double* rad, const int* row, const int* nbr,
+                       const double* ox, const double* oy, double kn, double etan,
+                       int damped, double* pfx, double* pfy, double* pov) noexcept nogil
+    double gs_pairs_fr(long k0, long k1, const double* pos, const double* vel,
+                       const double* omg, const double* rad, const int* row,
+                       const int* nbr, const double* ox, const double* oy, double kn,
+                       double etan, double kt, double etat, double mu, double dt,
+                       double* hist, double* pfx, double* pfy, double* pfs,
+                       double* pov, double* pyt) noexcept nogil
+    double gs_kick_drift(long n, double h, double dt, double gam, double* vel,
+                         const double* frc, const double* invm, double* pos,
+                         const double* ref) noexcept nogil
+    void gs_kick2(long n, double h, double c2, double* vel, const double* frc,
+                  const double* invm, double* out) noexcept nogil
+
+
 cdef enum:
     ST_OK = 0
     ST_CONVERGED = 1
@@ -96,6 +295,14 @@ ctypedef struct Sys:
     int* nbr2
     i8* sh2
     double* hist2
+    int* prow
+    double* offx
+    double* offy
+    double* pfx
+    double* pfy
+    double* pfs
+    double* pov
+    double* pyt
     int* chead
     int* cnext
     long ccap
@@ -119,6 +326,8 @@ ctypedef struct Sys:
     double ytsum
     long ncont
     long nbuilds
+    int sums_dirty
+    int last_mode
 
 
 # --------------------------------------------------------------------------- list
@@ -140,6 +349,7 @@ cdef int build(Sys* s) noexcept nogil:
     cdef int* tnbr
     cdef i8* tsh
     cdef bint fr = s.frictional
+    _sums(s)
     # wrapped coordinates into scratch (pos itself is only touched on success)
     for i in range(n):
         x = s.pos[2 * i]
@@ -262,6 +472,12 @@ cdef int build(Sys* s) noexcept nogil:
         memcpy(s.hist, s.hist2, 2 * cnt * sizeof(double))
     memcpy(s.pos, s.wpos, 2 * n * sizeof(double))
     memcpy(s.ref, s.wpos, 2 * n * sizeof(double))
+    # flat per-pair form for the SIMD force loop: row of each pair, image offset sh L
+    for i in range(n):
+        for k in range(s.start[i], s.start[i + 1]):
+            s.prow[k] = <int>i
+            s.offx[k] = s.sh[2 * k] * L
+            s.offy[k] = s.sh[2 * k + 1] * L
     s.rmax_ref = rmax
     s.rmax_cur = rmax
     s.npairs = cnt
@@ -322,150 +538,80 @@ cdef void _reduce_buffers(Sys* s) noexcept nogil:
 
 cdef void _rows_frictionless(Sys* s, long i0, long i1, double* fb, bint damped,
                              double* acc) noexcept nogil:
-    """Rows i0..i1-1 of the half list into force buffer fb; acc <- (sum x, sum x^2, K)."""
-    cdef long n = s.n, i, k, j, k0, k1
-    cdef double L = s.L, kn = s.kn, etan = s.etan
-    cdef double xi, yi, ri, vxi, vyi, dx, dy, d2, rs, d, ov, fn, fx, fy, fxi, fyi, invd
-    cdef double ovs = 0.0, ov2 = 0.0, nco = 0.0
-    cdef const double* pos = s.pos
-    cdef const double* vel = s.vel
-    cdef const double* rad = s.rad
+    """Rows i0..i1-1 of the half list into force buffer fb; acc[2] <- contacts.
+
+    The pair forces come from the SIMD pair loop; the scatter runs row by row in list
+    order (the order of the former row-by-row kernel, hence the same bits).
+    """
+    cdef long i, k, j, k0, k1
+    cdef double fx, fy, fxi, fyi
     cdef const int* nbr = s.nbr
     cdef const int* start = s.start
-    cdef const i8* sh = s.sh
-    k1 = start[i0]
-    for i in range(i0, i1):
-        xi = pos[2 * i]
-        yi = pos[2 * i + 1]
-        ri = rad[i]
-        vxi = vel[2 * i]
-        vyi = vel[2 * i + 1]
-        fxi = 0.0
-        fyi = 0.0
-        k0 = k1
-        k1 = start[i + 1]
-        for k in range(k0, k1):
-            j = nbr[k]
-            dx = pos[2 * j] + sh[2 * k] * L - xi
-            dy = pos[2 * j + 1] + sh[2 * k + 1] * L - yi
-            d2 = dx * dx + dy * dy
-            rs = ri + rad[j]
-            if d2 < rs * rs:
-                d = sqrt(d2)
-                invd = 1.0 / d
-                ov = rs - d
-                fn = kn * ov
-                if damped:
-                    fn = fn - etan * ((vel[2 * j] - vxi) * dx + (vel[2 * j + 1] - vyi) * dy) * invd
-                fn = fn * invd
-                fx = fn * dx
-                fy = fn * dy
-                fb[2 * j] += fx
-                fb[2 * j + 1] += fy
-                fxi -= fx
-                fyi -= fy
-                ovs += ov
-                ov2 += ov * ov
-                nco += 1.0
-        fb[2 * i] += fxi
-        fb[2 * i + 1] += fyi
-    acc[0] = ovs
-    acc[1] = ov2
-    acc[2] = nco
-    acc[3] = 0.0
+    cdef const double* pfx = s.pfx
+    cdef const double* pfy = s.pfy
+    acc[2] = gs_pairs_nf(start[i0], start[i1], s.pos, s.vel, s.rad, s.prow, s.nbr,
+                         s.offx, s.offy, s.kn, s.etan, damped, s.pfx, s.pfy, s.pov)
+    # flat scatter (no per-row loop: its varying trip count mispredicts every row)
+    for k in range(start[i0], start[i1]):
+        i = s.prow[k]
+        j = nbr[k]
+        fx = pfx[k]
+        fy = pfy[k]
+        fb[2 * j] += fx
+        fb[2 * j + 1] += fy
+        fb[2 * i] -= fx
+        fb[2 * i + 1] -= fy
 
 
 cdef void _rows_frictional(Sys* s, long i0, long i1, double* fb, double* tb, double dt,
                            double* acc) noexcept nogil:
-    """Rows i0..i1-1, frictional law; acc <- (sum x, sum x^2, K, sum |y|^2)."""
-    cdef long n = s.n, i, k, j, k0, k1
-    cdef double L = s.L, kn = s.kn, etan = s.etan, kt = s.kt, etat = s.etat, mu = s.mu
-    cdef double xi, yi, ri, rj, vxi, vyi, wi, dx, dy, d2, rs, d, ov, fn, nx, ny
-    cdef double dvx, dvy, vn, w, vtx, vty, hx, hy, hn, ftx, fty, fm2, fcap, sc, fsx, fsy
-    cdef double fxi, fyi, tqi, fs, invd
-    cdef double ovs = 0.0, ov2 = 0.0, yts = 0.0, nco = 0.0
-    cdef const double* pos = s.pos
-    cdef const double* vel = s.vel
+    """Rows i0..i1-1, frictional law (SIMD pair loop, then scatter); acc[2] <- contacts."""
+    cdef long i, k, j, k0, k1
+    cdef double ri, fsx, fsy, fs, fxi, fyi, tqi
     cdef const double* rad = s.rad
-    cdef const double* omg = s.omg
-    cdef double* hist = s.hist
     cdef const int* nbr = s.nbr
     cdef const int* start = s.start
-    cdef const i8* sh = s.sh
-    k1 = start[i0]
-    for i in range(i0, i1):
-        xi = pos[2 * i]
-        yi = pos[2 * i + 1]
-        ri = rad[i]
-        vxi = vel[2 * i]
-        vyi = vel[2 * i + 1]
-        wi = omg[i] * ri
-        fxi = 0.0
-        fyi = 0.0
-        tqi = 0.0
-        k0 = k1
-        k1 = start[i + 1]
-        for k in range(k0, k1):
-            j = nbr[k]
-            dx = pos[2 * j] + sh[2 * k] * L - xi
-            dy = pos[2 * j + 1] + sh[2 * k + 1] * L - yi
-            d2 = dx * dx + dy * dy
-            rj = rad[j]
-            rs = ri + rj
-            if d2 < rs * rs:
-                d = sqrt(d2)
-                invd = 1.0 / d
-                ov = rs - d
-                nx = dx * invd
-                ny = dy * invd
-                dvx = vel[2 * j] - vxi
-                dvy = vel[2 * j + 1] - vyi
-                vn = dvx * nx + dvy * ny
-                fn = kn * ov - etan * vn
-                w = wi + omg[j] * rj
-                # tangential contact-point velocity: dv - vn n - w t, t = (-ny, nx)
-                vtx = dvx - vn * nx + w * ny
-                vty = dvy - vn * ny - w * nx
-                hx = hist[2 * k]
-                hy = hist[2 * k + 1]
-                hn = hx * nx + hy * ny
-                hx = hx - hn * nx + vtx * dt
-                hy = hy - hn * ny + vty * dt
-                ftx = -(kt * hx + etat * vtx)
-                fty = -(kt * hy + etat * vty)
-                fm2 = ftx * ftx + fty * fty
-                fcap = mu * fabs(fn)
-                if fm2 > fcap * fcap:
-                    sc = fcap / sqrt(fm2)
-                    ftx = ftx * sc
-                    fty = fty * sc
-                    hx = -(ftx + etat * vtx) / kt
-                    hy = -(fty + etat * vty) / kt
-                hist[2 * k] = hx
-                hist[2 * k + 1] = hy
-                fsx = fn * nx + ftx
-                fsy = fn * ny + fty
-                fb[2 * j] += fsx
-                fb[2 * j + 1] += fsy
-                fxi -= fsx
-                fyi -= fsy
-                fs = fty * nx - ftx * ny
-                tqi -= ri * fs
-                tb[j] -= rj * fs
-                ovs += ov
-                ov2 += ov * ov
-                yts += hx * hx + hy * hy
-                nco += 1.0
-            else:
-                hist[2 * k] = 0.0
-                hist[2 * k + 1] = 0.0
-        fb[2 * i] += fxi
-        fb[2 * i + 1] += fyi
-        tb[i] += tqi
-    acc[0] = ovs
-    acc[1] = ov2
-    acc[2] = nco
-    acc[3] = yts
+    cdef const double* pfx = s.pfx
+    cdef const double* pfy = s.pfy
+    cdef const double* pfs = s.pfs
+    acc[2] = gs_pairs_fr(start[i0], start[i1], s.pos, s.vel, s.omg, s.rad, s.prow,
+                         s.nbr, s.offx, s.offy, s.kn, s.etan, s.kt, s.etat, s.mu, dt,
+                         s.hist, s.pfx, s.pfy, s.pfs, s.pov, s.pyt)
+    for k in range(start[i0], start[i1]):
+        i = s.prow[k]
+        j = nbr[k]
+        fsx = pfx[k]
+        fsy = pfy[k]
+        fs = pfs[k]
+        fb[2 * j] += fsx
+        fb[2 * j + 1] += fsy
+        fb[2 * i] -= fsx
+        fb[2 * i + 1] -= fsy
+        tb[i] -= rad[i] * fs
+        tb[j] -= rad[j] * fs
+
+
+cdef void _pair_sums(Sys* s, int mode) noexcept nogil:
+    """s.ovsum, s.ov2sum, s.ytsum of the last force evaluation (list order, as before)."""
+    cdef long k, m = s.npairs
+    cdef double ovs = 0.0, ov2 = 0.0, yts = 0.0, ov
+    cdef const double* pov = s.pov
+    for k in range(m):
+        ov = pov[k]
+        ovs += ov
+        ov2 += ov * ov
+    if mode == 2:
+        for k in range(m):
+            yts += s.pyt[k]
+    s.ovsum = ovs
+    s.ov2sum = ov2
+    s.ytsum = yts
+    s.sums_dirty = 0
+
+
+cdef inline void _sums(Sys* s) noexcept nogil:
+    if s.sums_dirty:
+        _pair_sums(s, s.last_mode)
 
 
 cdef enum:
@@ -497,14 +643,11 @@ cdef void _forces(Sys* s, int mode, double dt) noexcept nogil:
                 _rows_frictionless(s, i0, i1, s.fbuf + 2 * n * t, mode == 1, acc + 4 * t)
         _reduce_buffers(s)
         for t in range(1, nthr):
-            acc[0] += acc[4 * t]
-            acc[1] += acc[4 * t + 1]
             acc[2] += acc[4 * t + 2]
-            acc[3] += acc[4 * t + 3]
-    s.ovsum = acc[0]
-    s.ov2sum = acc[1]
     s.ncont = <long>acc[2]
-    s.ytsum = acc[3]
+    # the overlap sums are taken on demand from the per-pair buffers (_sums)
+    s.last_mode = mode
+    s.sums_dirty = 1
 
 
 cdef inline void forces_frictionless(Sys* s, bint damped) noexcept nogil:
@@ -542,17 +685,11 @@ cdef int md_block(Sys* s, long nsteps, double dt, double gam, int mode, int conv
     cdef bint fr = (mode == 2)
     cdef double h = 0.5 * dt, a2, v2, am2, vm2, xm, fac, c2, tol2 = tol * tol
     cdef double vtol2 = vtol * vtol, ri, ax, ay, m2, d2
+    cdef double mx[2]
     while done[0] < nsteps:
         m2 = 0.0
         if not resume:
-            for i in range(n):
-                s.vel[2 * i] += h * (s.frc[2 * i] * s.invm[i] - gam * s.vel[2 * i])
-                s.vel[2 * i + 1] += h * (s.frc[2 * i + 1] * s.invm[i] - gam * s.vel[2 * i + 1])
-                s.pos[2 * i] += dt * s.vel[2 * i]
-                s.pos[2 * i + 1] += dt * s.vel[2 * i + 1]
-                d2 = _disp2(s, i)
-                if d2 > m2:
-                    m2 = d2
+            m2 = gs_kick_drift(n, h, dt, gam, s.vel, s.frc, s.invm, s.pos, s.ref)
             if fr:
                 for i in range(n):
                     s.omg[i] += h * (s.trq[i] * s.invI[i] - gam * s.omg[i])
@@ -562,19 +699,9 @@ cdef int md_block(Sys* s, long nsteps, double dt, double gam, int mode, int conv
             return st
         compute_forces(s, mode, dt)
         c2 = 1.0 / (1.0 + h * gam)
-        am2 = 0.0
-        vm2 = 0.0
-        for i in range(n):
-            ax = s.frc[2 * i] * s.invm[i]
-            ay = s.frc[2 * i + 1] * s.invm[i]
-            s.vel[2 * i] = (s.vel[2 * i] + h * ax) * c2
-            s.vel[2 * i + 1] = (s.vel[2 * i + 1] + h * ay) * c2
-            a2 = ax * ax + ay * ay
-            if a2 > am2:
-                am2 = a2
-            v2 = s.vel[2 * i] * s.vel[2 * i] + s.vel[2 * i + 1] * s.vel[2 * i + 1]
-            if v2 > vm2:
-                vm2 = v2
+        gs_kick2(n, h, c2, s.vel, s.frc, s.invm, mx)
+        am2 = mx[0]
+        vm2 = mx[1]
         if fr:
             for i in range(n):
                 s.omg[i] = (s.omg[i] + h * s.trq[i] * s.invI[i]) * c2
@@ -589,6 +716,7 @@ cdef int md_block(Sys* s, long nsteps, double dt, double gam, int mode, int conv
         if not (am2 < 1e300 and vm2 < 1e300):
             return ST_NONFINITE
         if prep:
+            _sums(s)
             # xt, lam and tol in units of the current mean diameter s.dmean
             xm = (s.ovsum / s.ncont if s.ncont > 0 else 0.0) / s.dmean
             if conv and am2 < tol2 * s.dmean * s.dmean and fabs(xm - xt) < rtol * xt:
@@ -731,6 +859,7 @@ cdef class Engine:
     cdef Sys s
     cdef public object pos, vel, frc, rad, invm, omg, trq, invI, ref, wpos, wrapk
     cdef public object start, nbr, sh, hist, start2, nbr2, sh2, hist2, chead, cnext
+    cdef public object prow, offx, offy, pfx, pfy, pfs, pov, pyt
     cdef public object fbuf, tbuf
     cdef public int nthreads
     cdef public object perm
@@ -764,6 +893,8 @@ cdef class Engine:
         self.s.nthr = self.nthreads
         self.s.nbuilds = 0
         self.s.npairs = 0
+        self.s.sums_dirty = 0
+        self.s.last_mode = 0
         if frictional:
             self.omg = (np.zeros(n) if omegas is None
                         else np.array(omegas, dtype=np.float64, order="C"))
@@ -789,7 +920,8 @@ cdef class Engine:
                                np.asarray(hist_springs, dtype=np.float64))
 
     def _alloc_list(self, long cap, bint keep):
-        old = (self.nbr, self.sh, self.hist) if keep else None
+        _sums(&self.s)      # the overlap sums read the per-pair buffers replaced here
+        old = (self.nbr, self.sh, self.hist, self.prow, self.offx, self.offy) if keep else None
         self.nbr = np.zeros(cap, dtype=np.intc)
         self.sh = np.zeros((cap, 2), dtype=np.int8)
         # keep the old rows: the frictional rebuild matches springs against them
@@ -797,6 +929,22 @@ cdef class Engine:
         if k:
             self.nbr[:k] = old[0][:k]
             self.sh[:k] = old[1][:k]
+        self.prow = np.zeros(cap, dtype=np.intc)
+        self.offx = np.zeros(cap)
+        self.offy = np.zeros(cap)
+        self.pfx = np.zeros(cap)
+        self.pfy = np.zeros(cap)
+        self.pov = np.zeros(cap)
+        if k:
+            # the flat per-pair form stays valid for the kept rows (reserve without rebuild)
+            self.prow[:k] = old[3][:k]
+            self.offx[:k] = old[4][:k]
+            self.offy[:k] = old[5][:k]
+        if self.s.frictional:
+            self.pfs = np.zeros(cap)
+            self.pyt = np.zeros(cap)
+        else:
+            self.pfs = self.pyt = np.zeros(1)
         if self.s.frictional:
             self.hist = np.zeros((cap, 2))
             self.nbr2 = np.zeros(cap, dtype=np.intc)
@@ -830,6 +978,22 @@ cdef class Engine:
         cdef double[::1] hist2 = self.hist2.reshape(-1)
         cdef int[::1] chead = self.chead
         cdef int[::1] cnext = self.cnext
+        cdef int[::1] prow = self.prow
+        cdef double[::1] offx = self.offx
+        cdef double[::1] offy = self.offy
+        cdef double[::1] pfx = self.pfx
+        cdef double[::1] pfy = self.pfy
+        cdef double[::1] pfs = self.pfs
+        cdef double[::1] pov = self.pov
+        cdef double[::1] pyt = self.pyt
+        self.s.prow = &prow[0]
+        self.s.offx = &offx[0]
+        self.s.offy = &offy[0]
+        self.s.pfx = &pfx[0]
+        self.s.pfy = &pfy[0]
+        self.s.pfs = &pfs[0]
+        self.s.pov = &pov[0]
+        self.s.pyt = &pyt[0]
         cdef double[::1] fbuf = self.fbuf.reshape(-1)
         cdef double[::1] tbuf = self.tbuf.reshape(-1)
         self.s.pos = &pos[0, 0]
@@ -987,14 +1151,17 @@ cdef class Engine:
 
     @property
     def overlap_sum(self):
+        _sums(&self.s)
         return self.s.ovsum
 
     @property
     def overlap2_sum(self):
+        _sums(&self.s)
         return self.s.ov2sum
 
     @property
     def spring2_sum(self):
+        _sums(&self.s)
         return self.s.ytsum
 
     @property
