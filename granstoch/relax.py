@@ -117,7 +117,11 @@ def spatial_order(positions, box, cell=2.0):
     that contact partners sit within about one row of cells in memory.
     """
     nc = max(1, int(box // cell))
-    c = np.floor(np.asarray(positions) / box * nc).astype(np.int64) % nc
+    pos = np.asarray(positions, dtype=np.float64)
+    if pos.ndim == 2 and pos.shape[1] == 2 and len(pos) and np.abs(pos).max() < 1e15 * box:
+        # O(N) counting sort in the core (the same permutation as the argsort below)
+        return _engine.cell_order(np.ascontiguousarray(pos), float(box), nc)
+    c = np.floor(pos / box * nc).astype(np.int64) % nc
     cx = np.where(c[:, 1] % 2 == 0, c[:, 0], nc - 1 - c[:, 0])
     return np.argsort(c[:, 1] * nc + cx, kind="stable")
 

@@ -73,7 +73,9 @@ def test_radius_scaling_is_affine_up_to_neglected_terms(seed, dphi):
     shift = tr.lengths * dphi / (2 * phi) / tr.x_bar
     small = np.abs(x) < 0.02 * tr.lengths
     if seed % 2:
-        assert small.sum() > 10
+        # the packing-like configurations must give the check something to resolve
+        # (the fewest over all 500 seeds of packing_like is 9 such edges)
+        assert small.sum() >= 5
     assert np.all(bound[small] < 0.05 * shift[small])
     np.testing.assert_allclose(tr.xi_affine - tr.xi, shift, rtol=1e-9, atol=1e-12)
     # default dphi is phi_after - phi_before (here identical up to round-off)

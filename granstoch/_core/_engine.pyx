@@ -239,6 +239,82 @@ cdef extern from *:
         out[0] = am2;
         out[1] = vm2;
     }
+
+    /* FIRE helpers, split so that the per-particle work vectorises while the sums are
+       still taken one particle after the other (the bits of the former scalar loops) */
+    GS_CLONES static double gs_fire_terms(long n, const double* restrict frc,
+            const double* restrict vel, const double* restrict invm, double* restrict tp,
+            double* restrict tf)
+    {
+        double am2 = 0.0;
+        long i;
+        #pragma omp simd reduction(max:am2)
+        for (i = 0; i < n; i++) {
+            double fx = frc[2 * i], fy = frc[2 * i + 1];
+            double a2 = (fx * fx + fy * fy) * invm[i] * invm[i];
+            am2 = a2 > am2 ? a2 : am2;
+            tp[i] = fx * vel[2 * i] + fy * vel[2 * i + 1];
+            tf[i] = fx * fx + fy * fy;
+        }
+        return am2;
+    }
+
+    static void gs_sum2(long n, const double* restrict a, const double* restrict b,
+                        double* out)
+    {
+        double sa = 0.0, sb = 0.0;
+        long i;
+        for (i = 0; i < n; i++) {
+            sa += a[i];
+            sb += b[i];
+        }
+        out[0] = sa;
+        out[1] = sb;
+    }
+
+    /* v += dt F/m; returns |v|^2 (summed in particle order) */
+    GS_CLONES static double gs_fire_kick(long n, double dt, double* restrict vel,
+            const double* restrict frc, const double* restrict invm, double* restrict tv)
+    {
+        double vn2 = 0.0;
+        long i;
+        #pragma omp simd
+        for (i = 0; i < n; i++) {
+            double vx = vel[2 * i] + dt * frc[2 * i] * invm[i];
+            double vy = vel[2 * i + 1] + dt * frc[2 * i + 1] * invm[i];
+            vel[2 * i] = vx;
+            vel[2 * i + 1] = vy;
+            tv[i] = vx * vx + vy * vy;
+        }
+        for (i = 0; i < n; i++)
+            vn2 += tv[i];
+        return vn2;
+    }
+
+    /* FIRE mixing and drift; returns the largest squared displacement since the build */
+    GS_CLONES static double gs_fire_move(long n, double c1, double c2, double dt,
+            double* restrict vel, const double* restrict frc, double* restrict pos,
+            const double* restrict ref)
+    {
+        double m2 = 0.0;
+        long i;
+        #pragma omp simd reduction(max:m2)
+        for (i = 0; i < n; i++) {
+            double vx = c1 * vel[2 * i] + c2 * frc[2 * i];
+            double vy = c1 * vel[2 * i + 1] + c2 * frc[2 * i + 1];
+            vel[2 * i] = vx;
+            vel[2 * i + 1] = vy;
+            double x = pos[2 * i] + dt * vx;
+            double y = pos[2 * i + 1] + dt * vy;
+            pos[2 * i] = x;
+            pos[2 * i + 1] = y;
+            double dx = x - ref[2 * i];
+            double dy = y - ref[2 * i + 1];
+            double d2 = dx * dx + dy * dy;
+            m2 = d2 > m2 ? d2 : m2;
+        }
+        return m2;
+    }
     """
     double gs_pairs_nf(long k0, long k1, const double* pos, const double* vel,
                        const double* rad, const int* row, const int* nbr,
@@ -255,6 +331,13 @@ cdef extern from *:
                          const double* ref) noexcept nogil
     void gs_kick2(long n, double h, double c2, double* vel, const double* frc,
                   const double* invm, double* out) noexcept nogil
+    double gs_fire_terms(long n, const double* frc, const double* vel,
+                         const double* invm, double* tp, double* tf) noexcept nogil
+    void gs_sum2(long n, const double* a, const double* b, double* out) noexcept nogil
+    double gs_fire_kick(long n, double dt, double* vel, const double* frc,
+                        const double* invm, double* tv) noexcept nogil
+    double gs_fire_move(long n, double c1, double c2, double dt, double* vel,
+                        const double* frc, double* pos, const double* ref) noexcept nogil
 
 
 cdef enum:
@@ -305,6 +388,8 @@ ctypedef struct Sys:
     double* pyt
     int* chead
     int* cnext
+    int* ccell
+    double* cpk
     long ccap
     long cap
     long need
@@ -338,6 +423,92 @@ cdef inline long _cell(double x, double cs, long nc) noexcept nogil:
     if c < 0:
         c = 0
     return c
+
+
+cdef inline long _scan_range(long i, long k0, long k1, int sx, int sy, double sxl,
+                             double syl, double xi, double yi, double ri, double skin,
+                             const int* cid, const double* cpk, int* tnbr, i8* tsh,
+                             long cnt, long cap) noexcept nogil:
+    cdef long k, j
+    cdef int hit
+    cdef double ddx, ddy, rc
+    if cnt + (k1 - k0) <= cap:
+        for k in range(k0, k1):
+            j = cid[k]
+            ddx = cpk[3 * k] + sxl - xi
+            ddy = cpk[3 * k + 1] + syl - yi
+            rc = ri + cpk[3 * k + 2] + skin
+            hit = (j > i) & (ddx * ddx + ddy * ddy < rc * rc)
+            tnbr[cnt] = <int>j
+            tsh[2 * cnt] = <i8>sx
+            tsh[2 * cnt + 1] = <i8>sy
+            cnt += hit
+    else:
+        for k in range(k0, k1):
+            j = cid[k]
+            ddx = cpk[3 * k] + sxl - xi
+            ddy = cpk[3 * k + 1] + syl - yi
+            rc = ri + cpk[3 * k + 2] + skin
+            if j > i and ddx * ddx + ddy * ddy < rc * rc:
+                if cnt < cap:
+                    tnbr[cnt] = <int>j
+                    tsh[2 * cnt] = <i8>sx
+                    tsh[2 * cnt + 1] = <i8>sy
+                cnt += 1
+    return cnt
+
+
+cdef long _scan_cells(Sys* s, long nc, int* tstart, int* tnbr, i8* tsh) noexcept nogil:
+    """Pairs j > i within R_i + R_j + skin over the 9 cells around each i (branch-free
+    append: every candidate is written at slot cnt, which advances only on a hit)."""
+    cdef long n = s.n, i, j, k, k0, k1, cnt = 0, cap = s.cap, cx, cy, ccx, ccy, c
+    cdef int dxc, dyc, sx, sy, hit
+    cdef double L = s.L, skin = s.skin, xi, yi, ri, ddx, ddy, rc, sxl, syl
+    cdef const int* cid = s.cnext
+    cdef const double* cpk = s.cpk
+    cdef const int* cend = s.chead
+    for i in range(n):
+        xi = s.wpos[2 * i]
+        yi = s.wpos[2 * i + 1]
+        ri = s.rad[i]
+        c = s.ccell[i]
+        cy = c // nc
+        cx = c - cy * nc
+        tstart[i] = <int>cnt
+        for dyc in range(-1, 2):
+            ccy = cy + dyc
+            sy = 0
+            if ccy < 0:
+                ccy += nc
+                sy = -1
+            elif ccy >= nc:
+                ccy -= nc
+                sy = 1
+            syl = sy * L
+            if cx >= 1 and cx <= nc - 2:
+                # the three cells of this row are adjacent slots of cpk: one range, sx = 0
+                c = ccy * nc + cx - 1
+                k0 = cend[c - 1] if c > 0 else 0
+                k1 = cend[c + 2]
+                cnt = _scan_range(i, k0, k1, 0, sy, 0.0, syl, xi, yi, ri, skin, cid, cpk,
+                                  tnbr, tsh, cnt, cap)
+            else:
+                for dxc in range(-1, 2):
+                    ccx = cx + dxc
+                    sx = 0
+                    if ccx < 0:
+                        ccx += nc
+                        sx = -1
+                    elif ccx >= nc:
+                        ccx -= nc
+                        sx = 1
+                    sxl = sx * L
+                    c = ccy * nc + ccx
+                    k0 = cend[c - 1] if c > 0 else 0
+                    k1 = cend[c]
+                    cnt = _scan_range(i, k0, k1, sx, sy, sxl, syl, xi, yi, ri, skin, cid,
+                                      cpk, tnbr, tsh, cnt, cap)
+    return cnt
 
 
 cdef int build(Sys* s) noexcept nogil:
@@ -379,54 +550,30 @@ cdef int build(Sys* s) noexcept nogil:
         tnbr = s.nbr
         tsh = s.sh
     nc = <long>floor(L / (2.0 * rmax + s.skin))
-    while nc * nc > s.ccap:
+    while nc * nc + 1 > s.ccap:
         nc -= 1
     if nc >= 3:
         cs = L / nc
-        for c in range(nc * nc):
-            s.chead[c] = -1
-        for i in range(n - 1, -1, -1):
-            c = _cell(s.wpos[2 * i + 1], cs, nc) * nc + _cell(s.wpos[2 * i], cs, nc)
-            s.cnext[i] = s.chead[c]
-            s.chead[c] = i
+        # counting sort into cells (stable: ascending ids within a cell, the order of the
+        # former linked list, hence the same list); cell c holds slots
+        # [chead[c-1], chead[c]) of cnext (ids) and cpk (packed x, y, R)
+        memset(s.chead, 0, (nc * nc + 1) * sizeof(int))
         for i in range(n):
-            tstart[i] = <int>cnt
-            xi = s.wpos[2 * i]
-            yi = s.wpos[2 * i + 1]
-            ri = s.rad[i]
-            cx = _cell(xi, cs, nc)
-            cy = _cell(yi, cs, nc)
-            for dyc in range(-1, 2):
-                ccy = cy + dyc
-                sy = 0
-                if ccy < 0:
-                    ccy += nc
-                    sy = -1
-                elif ccy >= nc:
-                    ccy -= nc
-                    sy = 1
-                for dxc in range(-1, 2):
-                    ccx = cx + dxc
-                    sx = 0
-                    if ccx < 0:
-                        ccx += nc
-                        sx = -1
-                    elif ccx >= nc:
-                        ccx -= nc
-                        sx = 1
-                    j = s.chead[ccy * nc + ccx]
-                    while j >= 0:
-                        if j > i:
-                            ddx = s.wpos[2 * j] + sx * L - xi
-                            ddy = s.wpos[2 * j + 1] + sy * L - yi
-                            rc = ri + s.rad[j] + s.skin
-                            if ddx * ddx + ddy * ddy < rc * rc:
-                                if cnt < s.cap:
-                                    tnbr[cnt] = <int>j
-                                    tsh[2 * cnt] = <i8>sx
-                                    tsh[2 * cnt + 1] = <i8>sy
-                                cnt += 1
-                        j = s.cnext[j]
+            c = _cell(s.wpos[2 * i + 1], cs, nc) * nc + _cell(s.wpos[2 * i], cs, nc)
+            s.ccell[i] = <int>c
+            s.chead[c + 1] += 1
+        for c in range(nc * nc):
+            s.chead[c + 1] += s.chead[c]
+        for i in range(n):
+            c = s.ccell[i]
+            a = s.chead[c]
+            s.chead[c] = <int>(a + 1)
+            s.cnext[a] = <int>i
+            s.cpk[3 * a] = s.wpos[2 * i]
+            s.cpk[3 * a + 1] = s.wpos[2 * i + 1]
+            s.cpk[3 * a + 2] = s.rad[i]
+        # now cell c ends at chead[c] and starts at chead[c - 1] (0 for c = 0)
+        cnt = _scan_cells(s, nc, tstart, tnbr, tsh)
     else:
         # tiny box: every pair, every one of the 9 images
         for i in range(n):
@@ -745,6 +892,7 @@ cdef int fire_block(Sys* s, long nsteps, double tol, double* dst, long* ist,
     cdef double dtmax = dst[2], dtmin = dst[3], finc = dst[4], fdec = dst[5]
     cdef double alpha0 = dst[6], falpha = dst[7]
     cdef long ndelay = ist[4], nnegmax = ist[5]
+    cdef double sums[2]
     dt = dst[0]
     alpha = dst[1]
     P = 0.0
@@ -781,25 +929,15 @@ cdef int fire_block(Sys* s, long nsteps, double tol, double* dst, long* ist,
                     s.pos[i] -= 0.5 * dt * s.vel[i]
                     s.vel[i] = 0.0
             # semi-implicit Euler: v(t+dt) = v(t) + dt F(t)/m, then the FIRE mixing
-            vn2 = 0.0
-            for i in range(n):
-                s.vel[2 * i] += dt * s.frc[2 * i] * s.invm[i]
-                s.vel[2 * i + 1] += dt * s.frc[2 * i + 1] * s.invm[i]
-                vn2 += s.vel[2 * i] * s.vel[2 * i] + s.vel[2 * i + 1] * s.vel[2 * i + 1]
+            # (cpk: list-build scratch, free between builds)
+            vn2 = gs_fire_kick(n, dt, s.vel, s.frc, s.invm, s.cpk)
             if fn2 > 0.0:
                 c1 = 1.0 - alpha
                 c2 = alpha * sqrt(vn2) / sqrt(fn2)
             else:
                 c1 = 1.0
                 c2 = 0.0
-            for i in range(n):
-                s.vel[2 * i] = c1 * s.vel[2 * i] + c2 * s.frc[2 * i]
-                s.vel[2 * i + 1] = c1 * s.vel[2 * i + 1] + c2 * s.frc[2 * i + 1]
-                s.pos[2 * i] += dt * s.vel[2 * i]
-                s.pos[2 * i + 1] += dt * s.vel[2 * i + 1]
-                d2 = _disp2(s, i)
-                if d2 > m2:
-                    m2 = d2
+            m2 = gs_fire_move(n, c1, c2, dt, s.vel, s.frc, s.pos, s.ref)
             if dt > dst[9]:
                 dst[9] = dt
         st = rebuild_if_needed(s, m2, resume)
@@ -811,17 +949,10 @@ cdef int fire_block(Sys* s, long nsteps, double tol, double* dst, long* ist,
         forces_frictionless(s, False)
         ist[1] += 1
         ist[0] += 1
-        am2 = 0.0
-        P = 0.0
-        fn2 = 0.0
-        for i in range(n):
-            fx = s.frc[2 * i]
-            fy = s.frc[2 * i + 1]
-            a2 = (fx * fx + fy * fy) * s.invm[i] * s.invm[i]
-            if a2 > am2:
-                am2 = a2
-            P += fx * s.vel[2 * i] + fy * s.vel[2 * i + 1]
-            fn2 += fx * fx + fy * fy
+        am2 = gs_fire_terms(n, s.frc, s.vel, s.invm, s.cpk, s.cpk + n)
+        gs_sum2(n, s.cpk, s.cpk + n, sums)
+        P = sums[0]
+        fn2 = sums[1]
         dst[8] = sqrt(am2)
         if not (am2 < 1e300):
             dst[0] = dt
@@ -860,7 +991,7 @@ cdef class Engine:
     cdef public object pos, vel, frc, rad, invm, omg, trq, invI, ref, wpos, wrapk
     cdef public object start, nbr, sh, hist, start2, nbr2, sh2, hist2, chead, cnext
     cdef public object prow, offx, offy, pfx, pfy, pfs, pov, pyt
-    cdef public object fbuf, tbuf
+    cdef public object fbuf, tbuf, ccell, cpk
     cdef public int nthreads
     cdef public object perm
 
@@ -880,6 +1011,8 @@ cdef class Engine:
         self.wrapk = np.zeros((n, 2), dtype=np.int8)
         self.start = np.zeros(n + 1, dtype=np.intc)
         self.cnext = np.zeros(n, dtype=np.intc)
+        self.ccell = np.zeros(n, dtype=np.intc)
+        self.cpk = np.zeros(3 * n)
         self.nthreads = min(64, max(1, int(nthreads)))
         self.s.n = n
         self.s.L = box
@@ -978,6 +1111,8 @@ cdef class Engine:
         cdef double[::1] hist2 = self.hist2.reshape(-1)
         cdef int[::1] chead = self.chead
         cdef int[::1] cnext = self.cnext
+        cdef int[::1] ccell = self.ccell
+        cdef double[::1] cpk = self.cpk
         cdef int[::1] prow = self.prow
         cdef double[::1] offx = self.offx
         cdef double[::1] offy = self.offy
@@ -1018,6 +1153,8 @@ cdef class Engine:
         self.s.chead = &chead[0]
         self.s.ccap = self.chead.shape[0]
         self.s.cnext = &cnext[0]
+        self.s.ccell = &ccell[0]
+        self.s.cpk = &cpk[0]
         self.s.fbuf = &fbuf[0]
         self.s.tbuf = &tbuf[0]
 
@@ -1188,3 +1325,34 @@ def openmp_enabled():
     for t in prange(2, num_threads=2, nogil=True):
         k += threadid()
     return k > 0
+
+
+def cell_order(const double[:, ::1] pos, double box, long nc):
+    """The permutation of :func:`granstoch.relax.spatial_order` in O(N) (a stable
+    counting sort on the serpentine cell key; identical to a stable argsort)."""
+    cdef long n = pos.shape[0], i, c, cx, cy, a
+    cdef double dnc = <double>nc
+    key_a = np.empty(n, dtype=np.int64)
+    cnt_a = np.zeros(nc * nc + 1, dtype=np.int64)
+    perm_a = np.empty(n, dtype=np.int64)
+    cdef long[::1] key = key_a
+    cdef long[::1] cnt = cnt_a
+    cdef long[::1] perm = perm_a
+    with nogil:
+        for i in range(n):
+            cx = <long>floor(pos[i, 0] / box * dnc)
+            cy = <long>floor(pos[i, 1] / box * dnc)
+            cx = ((cx % nc) + nc) % nc
+            cy = ((cy % nc) + nc) % nc
+            if cy % 2 != 0:
+                cx = nc - 1 - cx
+            c = cy * nc + cx
+            key[i] = c
+            cnt[c + 1] += 1
+        for c in range(nc * nc):
+            cnt[c + 1] += cnt[c]
+        for i in range(n):
+            a = cnt[key[i]]
+            cnt[key[i]] = a + 1
+            perm[a] = i
+    return perm_a
