@@ -45,7 +45,13 @@ def check_schema(group: h5py.Group, schema: str, max_version: int) -> int:
         raise FileFormatError(
             f"group {group.name!r} in {group.file.filename!r} is not a {schema!r} "
             f"(schema attribute: {got!r})")
-    version = int(group.attrs.get("schema_version", -1))
+    raw = group.attrs.get("schema_version", -1)
+    try:
+        version = int(raw)
+    except (TypeError, ValueError):
+        raise FileFormatError(
+            f"{schema} in {group.file.filename!r} has a corrupt schema_version {raw!r}"
+        ) from None
     if not 1 <= version <= max_version:
         raise FileFormatError(
             f"{schema} schema_version {version} in {group.file.filename!r} is not "

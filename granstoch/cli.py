@@ -159,7 +159,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "relaxation to the packing's tolerance.")
     p.add_argument("input", help="packing HDF5 file (from 'prepare')")
     p.add_argument("--dphi", type=float, required=True, help="area-fraction increment")
-    p.add_argument("--steps", type=int, default=1, help="repeat the step this many times")
+    p.add_argument("--steps", type=_positive_int, default=1,
+                   help="repeat the step this many times (>= 1)")
     p.add_argument("-o", "--output", required=True, help="output HDF5 file")
 
     p = sub.add_parser("analyse", aliases=["analyze"],
@@ -196,12 +197,30 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _positive_int(text):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {v}")
+    return v
+
+
+def _executor(text):
+    if text in ("process", "serial", "dask") or text.startswith("tcp://"):
+        return text
+    raise argparse.ArgumentTypeError(
+        f"must be process, serial, dask or tcp://host:port, got {text!r}")
+
+
 def _exec_args(p):
     g = p.add_argument_group("execution")
-    g.add_argument("--executor", default="process",
+    g.add_argument("--executor", default="process", type=_executor,
                    help="process (default), serial, dask, or a dask scheduler address "
                         "tcp://host:port")
-    g.add_argument("--workers", type=int, help="worker processes (default: CPU count)")
+    g.add_argument("--workers", type=_positive_int,
+                   help="worker processes (default: CPU count)")
     g.add_argument("-q", "--quiet", action="store_true", help="no progress bar or lines")
 
 
@@ -251,7 +270,9 @@ def _cmd_analyse(args):
            "VC": int(counts[3]),
            **{c: getattr(f, c) for c in ("a_c", "b_c", "v_c", "a_v", "b_v", "v_v")}}
     if args.json:
-        print(json.dumps(out, indent=1))
+        # JSON has no NaN: an undetermined value (gamma without --phi-j) is null
+        print(json.dumps({k: (None if isinstance(v, float) and v != v else v)
+                          for k, v in out.items()}, indent=1))
     else:
         for k, v in out.items():
             print(f"{k:>6} = {v:.6g}" if isinstance(v, float) else f"{k:>6} = {v}")

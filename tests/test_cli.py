@@ -66,6 +66,9 @@ def test_prepare_compress_analyse_chain(tmp_path, capsys):
     # every Delaunay edge of a periodic triangulation: E = 3 N; kinds partition the edges
     assert out["edges"] == 3 * 64 == out["CC"] + out["VV"] + out["CV"] + out["VC"]
     assert out["gamma"] == pytest.approx(4e-5 / 4e-3)
+    # without --phi-j gamma is undetermined: valid JSON null, not NaN
+    assert main(["analyse", a, b, "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["gamma"] is None
     # x_bar is the mean overlap of the contact edges (all contacts are Delaunay edges)
     assert out["x_bar"] == pytest.approx(pa.mean_overlap, rel=1e-12)
 
@@ -73,6 +76,23 @@ def test_prepare_compress_analyse_chain(tmp_path, capsys):
 def test_bad_input_is_a_clear_error(tmp_path, capsys):
     rc = main(["compress", str(tmp_path / "missing.h5"), "--dphi", "1e-4", "-o", "x.h5"])
     assert rc == 2 and "missing.h5" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["compress", "a.h5", "--dphi", "1e-4", "--steps", "-1", "-o", "b.h5"],
+     "--steps: must be an integer >= 1, got -1"),
+    (["sweep", "--preset", "PL", "--store", "{tmp}/st", "--workers", "0"],
+     "--workers: must be an integer >= 1, got 0"),
+    (["sweep", "--preset", "PL", "--store", "{tmp}/st", "--executor", "bogus"],
+     "--executor: must be process, serial, dask or tcp://host:port, got 'bogus'"),
+])
+def test_bad_options_rejected_before_any_work(tmp_path, capsys, argv, match):
+    argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    assert match in capsys.readouterr().err
+    assert not (tmp_path / "st").exists()   # the store is not created
 
 
 def test_sweep_and_status_commands(tmp_path, capsys):

@@ -154,6 +154,10 @@ def test_interrupted_group_write_leaves_no_valid_group(tmp_path):
         g.attrs["schema_version"] = 1
     with pytest.raises(FileFormatError, match="incomplete"):
         Packing.load(f, group="h")
+    with h5py.File(f, "a") as fh:
+        fh["h"].attrs["schema_version"] = "x"
+    with pytest.raises(FileFormatError, match="corrupt schema_version 'x'"):
+        Packing.load(f, group="h")
 
 
 def test_from_npz_and_lammps_data(tmp_path):
