@@ -15,7 +15,7 @@ import time
 from typing import Iterator
 
 from .packing import Packing
-from .relax import DampedMD, FIRE, _check_positive, default_relaxer
+from .relax import DampedMD, FIRE, _check_int, _check_packing, _check_positive, default_relaxer
 
 __all__ = ["Compressor", "CompressionResult"]
 
@@ -62,7 +62,7 @@ class Compressor:
     tol : float, optional
         Relaxation tolerance (default the scene's).
     max_steps : int
-        Step budget of each relaxation.
+        Step budget of each relaxation, >= 1.
     raise_on_failure : bool
         Passed to the relaxer (ConvergenceError / NotJammedError, or a result with
         ``converged`` False).
@@ -81,7 +81,7 @@ class Compressor:
             raise TypeError(f"relaxer must have a relax() method, got {relaxer!r}")
         self.relaxer = relaxer
         self.tol = None if tol is None else _check_positive("tol", tol)
-        self.max_steps = int(max_steps)
+        self.max_steps = _check_int("max_steps", max_steps)
         self.raise_on_failure = bool(raise_on_failure)
 
     def __repr__(self):
@@ -103,6 +103,7 @@ class Compressor:
     def compress(self, packing: Packing):
         """Compress once; returns (new Packing, CompressionResult)."""
         t0 = time.perf_counter()
+        _check_packing(packing)
         relaxer = self.relaxer if self.relaxer is not None else default_relaxer(packing.scene)
         extra = dict(compression_dphi=self.dphi, phi_before=packing.phi)
         if isinstance(relaxer, (FIRE, DampedMD)):

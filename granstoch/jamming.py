@@ -79,7 +79,17 @@ def estimate_phi_j(packings: Optional[Iterable] = None, *, phi: Optional[Sequenc
         (e.g. packings below jamming, whose mean overlap is zero).
     """
     if packings is not None:
-        packings = list(packings)
+        from .packing import Packing
+
+        try:
+            packings = list(packings)
+        except TypeError:
+            raise TypeError(f"packings must be an iterable of granstoch.Packing, got "
+                            f"{packings!r}") from None
+        for k, p in enumerate(packings):
+            if not isinstance(p, Packing):
+                raise TypeError(f"packings must contain granstoch.Packing objects, got "
+                                f"{type(p).__name__} {p!r} at index {k}")
         phi = [p.phi for p in packings]
         x_m = [p.mean_overlap for p in packings]
     if phi is None or x_m is None:

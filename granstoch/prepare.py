@@ -33,6 +33,12 @@ rattler fraction at equal x_m agree.  Cost: "fire" 4 s (PL, x = 3e-6) and 21 s (
 x = 1e-5); "rescale" 22 s (PL, 1e-3), 108 s (PL, 1e-4), 250 s (BL, 1e-3), growing like
 1 / x_target.
 
+Reproducibility: the result is a deterministic function of the scene (its ``seed``),
+the arguments and ``threads``: bit-identical for the same seed and thread count.  With a
+different thread count the OpenMP force sums run in another order, so positions may
+differ in the last bits (measured 1.3e-11 sigma_bar, N = 32, x_target = 1e-3, threads 1
+vs 2); for the "fire" route such a difference can occasionally change the search path.
+
 In both routes the relaxation tolerance is ``min(tol, 1e-2 k_n x_target)`` so that the
 residual forces are at most 1 % of a typical contact force; the tolerance used is
 stored in the metadata.  Finally lengths are rescaled so the mean diameter is exactly 1
@@ -66,7 +72,13 @@ def random_placement(radii, box, rng, max_tries=100000):
 
     Parameters
     ----------
-    radii : (N,) radii; box : float; rng : numpy Generator.
+    radii : array_like, shape (N,)
+        Finite radii > 0 [length].
+    box : float
+        Side of the periodic square box [length], larger than the largest diameter.
+    rng : numpy.random.Generator
+    max_tries : int
+        Attempts per disk.
 
     Returns
     -------
@@ -74,9 +86,28 @@ def random_placement(radii, box, rng, max_tries=100000):
 
     Raises
     ------
+    TypeError, ValueError
+        Bad arguments (named in the message).
     ConvergenceError
         A disk found no free spot in ``max_tries`` attempts (phi too high).
     """
+    try:
+        radii = np.asarray(radii, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError(f"radii must be an array of real numbers, got {radii!r}") from None
+    if radii.ndim != 1 or radii.size == 0:
+        raise ValueError(f"radii must have shape (N,) with N >= 1, got shape {radii.shape}")
+    bad = ~(np.isfinite(radii) & (radii > 0))
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise ValueError(f"radii must be finite and > 0, got {float(radii[k])!r} at index {k}")
+    box = _check_positive("box", box)
+    if not box > 2.0 * float(radii.max()):
+        raise ValueError(f"box must exceed the largest diameter {2.0 * float(radii.max())!r}, "
+                         f"got {box!r}")
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError(f"rng must be a numpy.random.Generator, got {rng!r}")
+    max_tries = _check_int("max_tries", max_tries)
     n = len(radii)
     cs = 2.0 * float(np.max(radii))
     nc = max(1, int(box // cs))
@@ -158,6 +189,11 @@ def prepare(scene, x_target=None, *, method="fire", tol=None, rtol=1e-2, max_ite
     relaxer : FIRE, optional
         FIRE instance used by the "fire" route.
 
+    Notes
+    -----
+    Bit-identical for the same seed and thread count; across thread counts the result
+    may differ in the last bits (see the module docstring).
+
     Returns
     -------
     Packing
@@ -186,6 +222,14 @@ def prepare(scene, x_target=None, *, method="fire", tol=None, rtol=1e-2, max_ite
     max_iter = _check_int("max_iter", max_iter)
     if method not in ("fire", "rescale"):
         raise ValueError(f"method must be 'fire' or 'rescale', got {method!r}")
+    if relaxer is not None and not isinstance(relaxer, FIRE):
+        raise TypeError(f"relaxer must be a granstoch.FIRE instance or None, got {relaxer!r}")
+    if phi_start is not None:
+        phi_start = _check_positive("phi_start", phi_start)
+        top = PHI_MAX if method == "fire" else 0.6
+        if not phi_start < top:
+            raise ValueError(f"phi_start must be in (0, {top}) for method={method!r}, "
+                             f"got {phi_start!r}")
     fl_scene = scene.replace(mu=0.0) if scene.frictional else scene
     t0 = time.perf_counter()
     if method == "fire":
@@ -324,7 +368,7 @@ def _prepare_rescale(scene, x_target, tol, rtol, max_steps, threads, phi_start, 
     s = float(ratio.min()) if ratio.size else 1.5
     radii = radii * min(s, 1.5)
     pk = Packing(pos, radii, box, scene=scene)
-    dt = _time_step(scene, None)
+    dt = _time_step(scene, None, pk.masses)
     eng = make_engine(pk, threads, skin=0.2 * 2 * float(np.mean(radii)), frictional=False,
                       sort=True)
     mode = 1 if scene.eta_n_eff > 0 else 0
@@ -342,9 +386,10 @@ def _prepare_rescale(scene, x_target, tol, rtol, max_steps, threads, phi_start, 
         if st == _engine.CONVERGED:
             status = "converged"
             break
-        if st == _engine.NONFINITE:
-            raise ConvergenceError(f"non-finite state in the rescaling run after {steps} "
-                                   f"steps")
+        if st == _engine.NONFINITE or not (np.isfinite(eng.pos).all()
+                                           and np.isfinite(eng.vel).all()):
+            raise ConvergenceError(f"non-finite state in the rescaling run by step {steps} "
+                                   f"with dt = {dt!r} (status nonfinite)")
         if verbose:
             xm = eng.overlap_sum / max(1, eng.n_contacts)
             print(f"prepare[rescale] steps {steps}: x_m/d = {xm / eng.dmean:.4e} "

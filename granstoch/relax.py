@@ -27,6 +27,22 @@ reported by :class:`granstoch.errors.NotJammedError`: the packing is jammed when
 contacts whose elastic force k_n x exceeds tol, with rattlers (fewer than 3 such contacts)
 removed iteratively, leave a non-empty backbone.
 
+Time step: the MD step ``dt`` (default ``scene.dt_eff``) is checked against
+:meth:`granstoch.scene.Scene.dt_limit` for the smallest particle mass of the packing
+(``Packing.masses`` may differ from ``scene.mass``), with the contact dashpots for
+:class:`DampedMD` and :func:`run_nve` and without them for :class:`FIRE` (which integrates
+the conservative springs only); a step above it raises
+:class:`granstoch.errors.UnstableTimeStepError`.  A state that still becomes non-finite
+(NaN / inf positions, velocities or forces, tested after every block of steps) raises
+:class:`granstoch.errors.ConvergenceError` with ``status = "nonfinite"`` (also with
+``raise_on_failure=False``: no Packing can hold such a state), naming dt and the step.
+
+Reproducibility: the kernels are deterministic for a given thread count, so results are
+bit-identical for the same input (seed) and the same ``threads``.  The OpenMP force loop
+sums the per-particle forces in a thread-dependent order, so results with different
+thread counts may differ in the last bits (about 1e-11 sigma_bar in positions after a
+relaxation; larger after many steps of chaotic MD).
+
 Neighbour list skin: 0.2 sigma_bar by default (0.2 times the mean diameter).  A skin of
 that size costs about 30 % more candidate pairs than the contact pairs themselves, while
 near-static relaxations then rebuild only every ~10^3-10^5 steps.
@@ -87,22 +103,52 @@ def _check_int(name, value, minimum=1):
     return int(value)
 
 
-def _time_step(scene, dt):
-    """The MD time step: ``dt`` if given (checked against ``scene.dt_max``), else dt_eff."""
-    if dt is None:
-        return scene.dt_eff
-    dt = _check_positive("dt", dt)
-    if dt > scene.dt_max:
+def _time_step(scene, dt, masses=None, damped=True):
+    """The MD time step: ``dt`` (default ``scene.dt_eff``) checked against the limit.
+
+    The limit is :meth:`Scene.dt_limit` for the smallest of ``masses`` (default
+    ``scene.mass``), with the dashpots if ``damped``.
+    """
+    given = dt is not None
+    dt = _check_positive("dt", dt) if given else scene.dt_eff
+    m = scene.mass if masses is None or len(masses) == 0 else float(np.min(masses))
+    limit = scene.dt_limit(m, damped=damped)
+    if dt > limit:
+        what = f"dt = {dt!r}" if given else f"the default time step dt_eff = {dt!r}"
         raise UnstableTimeStepError(
-            f"dt = {dt!r} exceeds the stability limit dt_max = {scene.dt_max:.6g} "
-            f"(k_n = {scene.k_n}, m = {scene.mass}, frictional = {scene.frictional})")
+            f"{what} exceeds the stability limit {limit:.6g} (k_n = {scene.k_n}, "
+            f"eta_n = {scene.eta_n_eff if damped else 0.0:.6g}, smallest mass = {m!r}, "
+            f"frictional = {scene.frictional}); pass dt <= {limit:.6g}")
     return dt
+
+
+def _finite_state(eng, fr):
+    """True if positions, velocities and forces (and spins, torques) are all finite."""
+    arrays = [eng.pos, eng.vel, eng.frc]
+    if fr:
+        arrays += [eng.omg, eng.trq]
+    return all(bool(np.isfinite(a).all()) for a in arrays)
+
+
+def _nonfinite_error(relaxer, dt, steps, result=None):
+    return ConvergenceError(
+        f"{relaxer}: the state became non-finite (NaN or inf) by step {steps} with "
+        f"dt = {dt!r} (status nonfinite): the time step is too large for the stiffness, "
+        f"damping and masses, or the velocities / parameters are unphysical",
+        result=result, packing=None)
 
 
 def _skin(packing, skin):
     if skin is None:
         return DEFAULT_SKIN * 2.0 * float(np.mean(packing.radii))
     return _check_positive("skin", skin)
+
+
+def _check_open_unit(name, value):
+    v = _check_positive(name, value)
+    if not v < 1:
+        raise ValueError(f"{name} must be in (0, 1), got {value!r}")
+    return v
 
 
 def _check_packing(packing):
@@ -280,6 +326,14 @@ def _max_acc(eng, scene, fr):
 
 def _finish(packing, eng, result, fr, tol, raise_on_failure, require_jammed, metadata,
             zero_velocities=False, radii=None, t0=None):
+    # a non-finite state cannot be stored in a Packing: report it before building one
+    if result.status == "nonfinite" or not _finite_state(eng, fr):
+        result.status = "nonfinite"
+        result.converged = False
+        if t0 is not None:
+            result.wall_time = time.perf_counter() - t0
+        raise _nonfinite_error(result.relaxer, result.params.get("dt"), result.steps,
+                               result)
     vel = np.zeros_like(eng.vel) if zero_velocities else engine_array(eng, eng.vel)
     md = packing.metadata
     md.update(metadata)
@@ -321,16 +375,18 @@ class FIRE:
     Parameters
     ----------
     n_delay, n_neg_max, f_inc, f_dec, alpha0, f_alpha : FIRE 2.0 parameters.
+        n_delay >= 0, n_neg_max >= 1, f_inc > 1, f_dec, alpha0 and f_alpha in (0, 1).
     dt_max_factor, dt_min_factor : float
         dt_max and dt_min in units of the MD time step ``dt`` (10 and 0.02).
     dt : float, optional
-        The MD time step (default ``scene.dt_eff``); must not exceed ``scene.dt_max``.
+        The MD time step (default ``scene.dt_eff``); must not exceed the stability limit
+        for the smallest particle mass (see the module docstring).
     threads : int
         OpenMP threads of the force loop.
     block : int
         Iterations per nogil call.
     skin : float, optional
-        Verlet skin [sigma_bar] (default 0.2 mean diameters).
+        Verlet skin [sigma_bar], > 0 (default 0.2 mean diameters).
     """
 
     name = "fire"
@@ -341,15 +397,17 @@ class FIRE:
         self.n_delay = _check_int("n_delay", n_delay, 0)
         self.n_neg_max = _check_int("n_neg_max", n_neg_max, 1)
         self.f_inc = _check_positive("f_inc", f_inc)
-        self.f_dec = _check_positive("f_dec", f_dec)
-        self.alpha0 = _check_positive("alpha0", alpha0)
-        self.f_alpha = _check_positive("f_alpha", f_alpha)
+        if not self.f_inc > 1:
+            raise ValueError(f"f_inc must be > 1, got {f_inc!r}")
+        self.f_dec = _check_open_unit("f_dec", f_dec)
+        self.alpha0 = _check_open_unit("alpha0", alpha0)
+        self.f_alpha = _check_open_unit("f_alpha", f_alpha)
         self.dt_max_factor = _check_positive("dt_max_factor", dt_max_factor)
         self.dt_min_factor = _check_positive("dt_min_factor", dt_min_factor)
         self.dt = None if dt is None else _check_positive("dt", dt)
         self.threads = _check_threads(threads)
         self.block = _check_int("block", block)
-        self.skin = skin
+        self.skin = None if skin is None else _check_positive("skin", skin)
 
     @property
     def params(self):
@@ -375,6 +433,11 @@ class FIRE:
         ConvergenceError
             Not converged in ``max_steps`` iterations or FIRE stuck (N_neg_max); the
             partial packing is ``exc.packing``.  Not raised with raise_on_failure=False.
+            A state that became non-finite raises ConvergenceError with
+            ``exc.result.status == "nonfinite"`` and ``exc.packing`` None, also with
+            raise_on_failure=False.
+        UnstableTimeStepError
+            ``dt`` above the stability limit for the smallest particle mass.
         NotJammedError
             Converged to a state below jamming (``require_jammed``).
         """
@@ -386,7 +449,8 @@ class FIRE:
                              f"use DampedMD")
         tol = scene.tol if tol is None else _check_positive("tol", tol)
         max_steps = _check_int("max_steps", max_steps)
-        dt = _time_step(scene, self.dt)
+        # FIRE integrates the conservative springs only: the undamped limit applies
+        dt = _time_step(scene, self.dt, packing.masses, damped=False)
         eng = make_engine(packing, self.threads, self.skin, frictional=False, radii=_radii,
                           sort=True, velocities=np.zeros((packing.n, 2)))
         eng.forces(0)
@@ -405,7 +469,7 @@ class FIRE:
             if st == _engine.FIRE_STUCK:
                 status = "fire_stuck"
                 break
-            if st == _engine.NONFINITE:
+            if st == _engine.NONFINITE or not _finite_state(eng, False):
                 status = "nonfinite"
                 break
         amax, _ = _max_acc(eng, scene, False)
@@ -443,7 +507,7 @@ class DampedMD:
         self.dt = None if dt is None else _check_positive("dt", dt)
         self.threads = _check_threads(threads)
         self.block = _check_int("block", block)
-        self.skin = skin
+        self.skin = None if skin is None else _check_positive("skin", skin)
 
     def gamma(self, scene):
         if self.background_damping is not None:
@@ -468,7 +532,7 @@ class DampedMD:
         scene = packing.scene
         tol = scene.tol if tol is None else _check_positive("tol", tol)
         max_steps = _check_int("max_steps", max_steps)
-        dt = _time_step(scene, self.dt)
+        dt = _time_step(scene, self.dt, packing.masses)
         gam = self.gamma(scene)
         vtol = self.velocity_tol_factor * tol * scene.t_contact
         fr = scene.frictional
@@ -484,7 +548,7 @@ class DampedMD:
             steps += done
             if st == _engine.CONVERGED:
                 status = "converged"
-            elif st == _engine.NONFINITE:
+            elif st == _engine.NONFINITE or not _finite_state(eng, fr):
                 status = "nonfinite"
                 break
         amax, vmax = _max_acc(eng, scene, fr)
@@ -543,7 +607,9 @@ def run_nve(packing, n_steps, dt=None, threads=1, sample_every=None, skin=None):
     packing : Packing
     n_steps : int
     dt : float, optional
-        Default ``scene.dt_eff``; above ``scene.dt_max`` raises UnstableTimeStepError.
+        Default ``scene.dt_eff``; above the stability limit for the smallest particle
+        mass (``scene.dt_limit(min(packing.masses))``, dashpots included) raises
+        UnstableTimeStepError.
     threads : int
     sample_every : int, optional
         Steps between energy samples (default n_steps // 100, at least 1).
@@ -553,11 +619,19 @@ def run_nve(packing, n_steps, dt=None, threads=1, sample_every=None, skin=None):
     (Packing, energies)
         energies is a float array (M, 4): step, time, kinetic, potential energy
         (potential: k_n x^2 / 2 over contacts plus k_t |y|^2 / 2 of the springs).
+
+    Raises
+    ------
+    UnstableTimeStepError
+        ``dt`` above the stability limit.
+    ConvergenceError
+        The state became non-finite (message names dt and the step; checked after every
+        block of ``sample_every`` steps).
     """
     _check_packing(packing)
     n_steps = _check_int("n_steps", n_steps, 0)
     scene = packing.scene
-    dt = _time_step(scene, dt)
+    dt = _time_step(scene, dt, packing.masses)
     fr = scene.frictional
     mode = _mode(scene)
     sample_every = (max(1, n_steps // 100) if sample_every is None
@@ -571,8 +645,10 @@ def run_nve(packing, n_steps, dt=None, threads=1, sample_every=None, skin=None):
         k = min(sample_every, n_steps - step)
         st, done = eng.md(k, dt, 0.0, mode)
         step += done
-        if st == _engine.NONFINITE:
-            raise FloatingPointError(f"non-finite state after {step} MD steps (dt = {dt})")
+        # the kernel flags non-finite forces; positions that overflowed while no contact
+        # existed are only seen here (checked once per sample block)
+        if st == _engine.NONFINITE or not _finite_state(eng, fr):
+            raise _nonfinite_error("run_nve", dt, step)
         rows.append((step, step * dt) + energies_of(eng, scene, fr))
     wall = time.perf_counter() - t0
     md = packing.metadata

@@ -27,7 +27,19 @@ of a contact network in which a particle has at most ``Z_MAX = 8`` contacts:
 ``omega_max^2 <= 2 Z_MAX k / m`` with ``k = k_n`` (frictionless) or ``k = 1.5 k_n``
 (frictional: the tangential spring acting with rotation has stiffness k_t and inverse
 effective mass 6/m, i.e. 3 k_n / m against 2 k_n / m for the normal mode), and the
-Verlet limit ``omega dt < 2``.
+Verlet limit ``omega dt < 2``.  The dashpots lower that limit: the damping matrix of the
+network has the structure of its stiffness matrix (eta instead of k), so the fastest mode
+has the damping ratio ``zeta = eta omega_max / (2 k)`` (the larger of eta_n / k_n and, when
+frictional, eta_t / k_t is used: conservative), and velocity Verlet with the dashpot
+evaluated at the half-step velocity (as the kernel does) is stable for
+``omega_max dt < 2 (sqrt(1 + zeta^2) - zeta)`` (exact for a single damped oscillator under
+this scheme; Belytschko's bound for explicit central differences).  :meth:`Scene.dt_limit`
+gives the limit for any particle mass (the relaxers and :func:`granstoch.relax.run_nve`
+use the smallest mass of the packing), :attr:`Scene.dt_max` for ``mass``.  Contacts that
+overdamp (``eta_n >= 2 sqrt(k_n m / 2)``, no contact duration) are rejected.
+
+The default time step is ``min(t_c / 50, dt_max / 2)`` (the second term only matters for
+nearly critically damped contacts, where t_c grows without bound).
 """
 
 from __future__ import annotations
@@ -101,9 +113,9 @@ class Scene:
     tol : float
         Relaxation tolerance on every |acceleration| [k_n sigma_bar / m].
     dt : float, optional
-        Time step; default ``t_c / 50``.  Must not exceed :attr:`dt_max`.
+        Time step; default ``min(t_c / 50, dt_max / 2)``.  Must not exceed :attr:`dt_max`.
     seed : int
-        Seed of the random placement (numpy Generator, PCG64).
+        Seed of the random placement (numpy Generator, PCG64), >= 0.
     rescale_length : float
         The length lambda of the paper's radius-rescaling protocol [sigma_bar].
     background_damping : float, optional
@@ -173,7 +185,16 @@ class Scene:
                 f"relaxer must be 'auto', 'fire' or 'damped', got {self.relaxer!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)):
             raise TypeError(f"seed must be an int, got {self.seed!r}")
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed}")
         set_("seed", int(self.seed))
+        # an overdamped contact has no contact duration (t_c) and no default time step
+        mr = self.reduced_mass
+        eta_c = 2.0 * math.sqrt(self.k_n * mr)
+        if self.eta_n_eff >= eta_c:
+            raise ValueError(
+                f"eta_n must be < 2 sqrt(k_n m / 2) = {eta_c:.6g} (critical damping of a "
+                f"pair; larger values overdamp the contact), got {self.eta_n_eff!r}")
         if self.dt is not None:
             dt = _positive("dt", self.dt)
             if dt > self.dt_max:
@@ -252,16 +273,48 @@ class Scene:
                 f"eta_n = {self.eta_n_eff!r} overdamps the contact (k_n = {self.k_n})")
         return math.pi / math.sqrt(w2)
 
+    def dt_limit(self, mass: Optional[float] = None, damped: bool = True) -> float:
+        """Stability limit of the time step for particles of mass ``mass``.
+
+        Parameters
+        ----------
+        mass : float, optional
+            The smallest particle mass (default ``self.mass``).
+        damped : bool
+            Include the contact dashpots (False: the conservative springs alone, as
+            FIRE integrates them).
+
+        Returns
+        -------
+        float
+            ``2 (sqrt(1 + zeta^2) - zeta) / omega_max`` [time] (see the module docstring).
+        """
+        m = self.mass if mass is None else _positive("mass", mass)
+        fr = self.frictional
+        k = self.k_n * (1.5 if fr else 1.0)
+        if fr:
+            # the tangential mode (stiffness k_t, inverse effective mass 6/m) if stiffer
+            k = max(k, 3.0 * self.k_t_eff)
+        omega = math.sqrt(2 * Z_MAX * k / m)
+        zeta = 0.0
+        if damped:
+            ratio = self.eta_n_eff / self.k_n
+            if fr:
+                ratio = max(ratio, self.eta_t_eff / self.k_t_eff)
+            zeta = 0.5 * ratio * omega
+        return 2.0 * (math.sqrt(1.0 + zeta * zeta) - zeta) / omega
+
     @property
     def dt_max(self) -> float:
-        """Stability limit of the time step (see the module docstring)."""
-        k = self.k_n * (1.5 if self.frictional else 1.0)
-        return 2.0 / math.sqrt(2 * Z_MAX * k / self.mass)
+        """Stability limit of the time step for ``mass`` (see the module docstring)."""
+        return self.dt_limit()
 
     @property
     def dt_eff(self) -> float:
-        """The time step a run uses: ``dt`` or ``t_c / 50``."""
-        return self.dt if self.dt is not None else self.t_contact / 50.0
+        """The time step a run uses: ``dt`` or ``min(t_c / 50, dt_max / 2)``."""
+        if self.dt is not None:
+            return self.dt
+        return min(self.t_contact / 50.0, 0.5 * self.dt_max)
 
     @property
     def relaxer_eff(self) -> str:
@@ -275,6 +328,8 @@ class Scene:
 
         Species are assigned to ids in a random order drawn from ``rng``.
         """
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError(f"rng must be a numpy.random.Generator, got {rng!r}")
         species = np.repeat(np.arange(len(self.diameters)), self.counts)
         rng.shuffle(species)
         d = np.asarray(self.diameters)[species]

@@ -56,3 +56,12 @@ def test_bad_arguments(packing):
         Compressor("a")
     with pytest.raises(ValueError, match="dphi"):
         Compressor(0.5).compress(packing)
+
+
+def test_argument_types():
+    with pytest.raises(TypeError, match="max_steps"):
+        Compressor(1e-3, max_steps=float("nan"))
+    with pytest.raises(ValueError, match="max_steps"):
+        Compressor(1e-3, max_steps=0)
+    with pytest.raises(TypeError, match="packing"):
+        Compressor(1e-3).compress(3)

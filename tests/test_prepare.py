@@ -85,3 +85,39 @@ def test_fire_search_does_not_stall_at_small_targets():
     p = prepare(Scene.preset("PL", n=400, seed=3), x_target=2e-4)
     assert abs(p.mean_overlap - 2e-4) < 1e-2 * 2e-4
     assert p.max_acceleration < p.scene.tol
+
+
+def test_random_placement_validates():
+    rng = np.random.default_rng(0)
+    with pytest.raises(ValueError, match="radii"):
+        random_placement(np.array([0.5, -0.5]), 10.0, rng)
+    with pytest.raises(ValueError, match="radii"):
+        random_placement(-0.5, 10.0, rng)
+    with pytest.raises(ValueError, match="radii.*nan.*index 1"):
+        random_placement([0.5, np.nan], 10.0, rng)
+    for box in (np.nan, -1.0, 0.9):
+        with pytest.raises(ValueError, match="box"):
+            random_placement([0.5, 0.5], box, rng)
+    with pytest.raises(TypeError, match="rng"):
+        random_placement([0.5, 0.5], 10.0, 0)
+    pos = random_placement([0.5, 0.5, 0.3], 10.0, rng)
+    assert pos.shape == (3, 2)
+
+
+def test_prepare_argument_messages():
+    scene = Scene(n=16, seed=1)
+    with pytest.raises(TypeError, match="relaxer"):
+        prepare(scene, 1e-3, relaxer=3)
+    with pytest.raises(ValueError, match="phi_start"):
+        prepare(scene, 1e-3, phi_start=1.5)
+    with pytest.raises(ValueError, match="phi_start"):
+        prepare(scene, 1e-3, method="rescale", phi_start=0.7)
+
+
+def test_estimate_phi_j_rejects_non_packings():
+    from granstoch.jamming import estimate_phi_j
+
+    with pytest.raises(TypeError, match="packings.*index 0"):
+        estimate_phi_j([1, 2])
+    with pytest.raises(TypeError, match="packings"):
+        estimate_phi_j(3)

@@ -183,7 +183,7 @@ def test_bad_input():
     with pytest.raises(UnstableTimeStepError):
         run_nve(p, 10, dt=10 * scene.dt_max)
     with pytest.raises(UnstableTimeStepError):
-        FIRE(dt=2 * scene.dt_max).relax(p)
+        FIRE(dt=2 * scene.dt_limit(damped=False)).relax(p)   # FIRE: springs only
     with pytest.raises(ValueError, match="tol"):
         FIRE().relax(p, tol=-1.0)
     with pytest.raises(ValueError, match="threads"):
@@ -231,3 +231,57 @@ def test_neighbour_list_overflow_reallocates_and_resumes(mu):
         assert len(out[0][2][0]) > 0
         assert np.array_equal(out[0][2][0], out[1][2][0])
         assert np.array_equal(out[0][2][1], out[1][2][1])
+
+
+# ---------------------------------------------------------------- review fixes
+def test_stability_check_uses_the_smallest_mass():
+    scene = Scene.preset("BL", n=64)
+    p = random_packing(scene, 0.9)
+    m = np.ones(64)
+    m[7] = 1e-4
+    light = p.replace(masses=m)
+    # the default dt (from scene.mass) is far above the limit of the light particle
+    for call in (lambda: run_nve(light, 10), lambda: FIRE().relax(light),
+                 lambda: DampedMD().relax(light)):
+        with pytest.raises(UnstableTimeStepError, match="smallest mass = 0.0001"):
+            call()
+    # the limit scales like sqrt(m) (undamped): a dt below it is accepted
+    dt_ok = 0.9 * scene.dt_limit(1e-4, damped=False)
+    FIRE(dt=dt_ok).relax(light, max_steps=5, raise_on_failure=False)
+
+
+def test_damping_lowers_the_limit_for_md_not_for_fire():
+    scene = Scene.preset("BL", n=64)
+    p = random_packing(scene, 0.9)
+    dt = 0.5 * (scene.dt_max + scene.dt_limit(damped=False))   # between the two limits
+    with pytest.raises(UnstableTimeStepError, match="dt"):
+        run_nve(p, 10, dt=dt)
+    with pytest.raises(UnstableTimeStepError, match="dt"):
+        DampedMD(dt=dt).relax(p)
+    FIRE(dt=dt).relax(p, max_steps=5, raise_on_failure=False)  # conservative springs
+
+
+def test_nonfinite_states_raise_convergence_error():
+    scene = Scene.preset("BL", n=64)
+    p = random_packing(scene, 0.9)
+    fast = p.replace(velocities=np.full((64, 2), 1e300))
+    with pytest.raises(ConvergenceError, match=r"non-finite.*step \d+.*dt = ") as ei:
+        run_nve(fast, 50, sample_every=5)
+    with pytest.raises(ConvergenceError, match="non-finite") as ei:
+        DampedMD().relax(fast, raise_on_failure=False)   # no Packing can hold it
+    assert ei.value.result.status == "nonfinite" and ei.value.packing is None
+    wild = FIRE(dt_max_factor=1e300, f_inc=1e10, n_delay=0, f_dec=0.999)
+    with pytest.raises(ConvergenceError, match="non-finite") as ei:
+        wild.relax(p, max_steps=2000, raise_on_failure=False)
+    assert ei.value.result.status == "nonfinite" and not ei.value.result.converged
+
+
+@pytest.mark.parametrize("kw", [dict(f_dec=2.0), dict(f_dec=1.0), dict(f_inc=0.5),
+                                dict(f_inc=1.0), dict(alpha0=2.0), dict(f_alpha=1.5),
+                                dict(skin=-1.0), dict(skin=0.0)])
+def test_fire_parameter_ranges(kw):
+    with pytest.raises(ValueError, match=next(iter(kw))):
+        FIRE(**kw)
+    if "skin" in kw:
+        with pytest.raises(ValueError, match="skin"):
+            DampedMD(**kw)

@@ -88,3 +88,64 @@ def test_dict_and_json_round_trip():
     assert Scene.from_json(s.to_json()) == s
     with pytest.raises(ValueError, match="unknown Scene fields"):
         Scene.from_dict({"bogus": 1})
+
+
+# ---------------------------------------------------------------- review fixes
+def _amplification_radius(omega, zeta, dt):
+    """Spectral radius of one velocity-Verlet step of x'' = -omega^2 x - 2 zeta omega v
+    with the dashpot evaluated at the half-step velocity (the kernel's scheme), written
+    out by hand on the state (x, v, a)."""
+    c, h = 2 * zeta * omega, dt / 2
+    m = np.zeros((3, 3))
+    for k in range(3):
+        x, v, a = np.eye(3)[k]
+        vh = v + h * a
+        x2 = x + dt * vh
+        a2 = -omega ** 2 * x2 - c * vh
+        m[:, k] = [x2, vh + h * a2, a2]
+    return np.abs(np.linalg.eigvals(m)).max()
+
+
+@pytest.mark.parametrize("kw", [dict(restitution=1.0), dict(), dict(restitution=0.05),
+                                dict(eta_n=1.1, mass=0.7)])
+def test_dt_max_is_the_verlet_threshold_of_the_fastest_damped_mode(kw):
+    s = Scene(**kw)
+    # fastest mode of the Gershgorin bound (Z = 8), damping ratio from C = (eta/k) K
+    omega = math.sqrt(2 * 8 * s.k_n / s.mass)
+    zeta = s.eta_n_eff * omega / (2 * s.k_n)
+    assert _amplification_radius(omega, zeta, 0.995 * s.dt_max) <= 1 + 1e-12
+    assert _amplification_radius(omega, zeta, 1.005 * s.dt_max) > 1 + 1e-4
+    # damping lowers the limit; a lighter particle too (dt ~ sqrt(m) without damping)
+    assert s.dt_max <= Scene(restitution=1.0, mass=s.mass).dt_max
+    und = Scene(restitution=1.0)
+    assert und.dt_limit(0.25) == pytest.approx(0.5 * und.dt_limit(1.0), rel=1e-12)
+    assert s.dt_limit(damped=False) == pytest.approx(2 / omega, rel=1e-12)
+
+
+def test_damped_dt_check_at_construction():
+    s = Scene()
+    assert s.dt_max < s.dt_limit(damped=False)
+    with pytest.raises(UnstableTimeStepError, match="dt"):
+        Scene(dt=0.5 * (s.dt_max + s.dt_limit(damped=False)))   # was accepted before
+
+
+def test_default_dt_stays_below_the_limit_near_critical_damping():
+    s = Scene(eta_n=1.4)         # t_c / 50 = 0.31 would exceed dt_max = 0.087
+    assert s.t_contact / 50 > s.dt_max
+    assert s.dt_eff == pytest.approx(0.5 * s.dt_max, rel=1e-12)
+    assert Scene().dt_eff == pytest.approx(Scene().t_contact / 50, rel=1e-12)
+
+
+def test_seed_and_overdamping_rejected():
+    with pytest.raises(ValueError, match="seed must be >= 0, got -1"):
+        Scene(seed=-1)
+    crit = 2 * math.sqrt(1.0 * 0.5)       # 2 sqrt(k_n m_r), m_r = m / 2
+    Scene(eta_n=0.99 * crit)
+    for eta in (crit, 10.0):
+        with pytest.raises(ValueError, match="eta_n"):
+            Scene(eta_n=eta)
+
+
+def test_sample_radii_needs_a_generator():
+    with pytest.raises(TypeError, match="rng"):
+        Scene(n=4).sample_radii(3)
