@@ -55,8 +55,15 @@ _PARAMS = ("q_c", "q_v", "V_c", "V_v", "A_c", "B_c", "B_v", "a_v")
 
 
 def nu_from_q(q):
-    """Degrees of freedom ``nu = (3 - q)/(q - 1)`` of the q-Gaussian with index ``q`` in (1, 3)."""
+    """Degrees of freedom ``nu = (3 - q)/(q - 1)`` of the q-Gaussian with index ``q`` in (1, 3).
+
+    Raises ValueError for q outside (1, 3) (q = 1 is the Gaussian, nu infinite).
+    """
     q = np.asarray(q, dtype=float)
+    bad = ~((q > 1.0) & (q < 3.0))
+    if np.any(bad):
+        val = float(q[bad].flat[0]) if q.ndim else float(q)
+        raise ValueError(f"q must be in (1, 3) (q-Gaussian index), got {val!r}")
     return (3.0 - q) / (q - 1.0)
 
 
@@ -67,7 +74,12 @@ def q_from_nu(nu):
 
 
 def _check_q(name, q):
-    q = float(q)
+    if isinstance(q, (str, bytes)) or q is None:
+        raise TypeError(f"{name} must be a real number, got {q!r}")
+    try:
+        q = float(q)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be a real number, got {q!r}") from None
     if not (1.0 < q < 3.0):
         raise ValueError(f"{name} must be in (1, 3) (q-Gaussian index), got {q!r}")
     return q
@@ -98,6 +110,18 @@ def q_gaussian(q, scale=1.0, loc=0.0):
     if nu > NU_GAUSS:
         return stats.norm(loc=loc, scale=scale)
     return stats.t(df=nu, loc=loc, scale=scale)
+
+
+def _check_finite(name, a):
+    """Raise ValueError naming ``name``, the first non-finite index and its value."""
+    bad = ~np.isfinite(a)
+    if np.any(bad):
+        if a.ndim == 0:
+            raise ValueError(f"{name} must be finite, got {float(a)!r}")
+        k = tuple(int(v) for v in np.argwhere(bad)[0])
+        idx = k[0] if len(k) == 1 else k
+        raise ValueError(f"{name} must be finite, got {float(a[k])!r} at index {idx}")
+    return a
 
 
 # --------------------------------------------------------------------------------------
@@ -271,11 +295,23 @@ class TransitionKernel:
         return out
 
     def mean(self, xi, gamma):
-        """Mean line m_s(xi) (Eq. 6 with Eq. 7); branch by sign of xi. Broadcasts."""
-        xi = np.asarray(xi, dtype=float)
+        """Mean line m_s(xi) (Eq. 6 with Eq. 7); branch by sign of xi. Broadcasts.
+
+        Raises ValueError for non-finite xi and, like :meth:`branch`, for a gamma that makes
+        the slope 1 + A_s gamma of a branch in use <= 0.
+        """
+        xi = _check_finite("xi", np.asarray(xi, dtype=float))
         g = self._check_gamma(gamma, allow_zero=True)
         pos = xi > 0
         slope = np.where(pos, 1.0 + self.A_c * g, 1.0 + self.a_v * g)
+        bad = ~(slope > 0)
+        if np.any(bad):
+            k = tuple(int(v) for v in np.argwhere(bad)[0]) if slope.ndim else ()
+            gk = float(np.broadcast_to(g, slope.shape)[k])
+            s = "c" if bool(np.broadcast_to(pos, slope.shape)[k]) else "v"
+            raise ValueError(
+                f"gamma={gk!r} makes the {s}-branch mean line non-increasing (slope {float(slope[k])!r} <= 0); "
+                "the kernel is not valid for such large steps")
         off = np.where(pos, self.B_c * g, self.B_v * g)
         return slope * xi + off
 
@@ -286,7 +322,7 @@ class TransitionKernel:
         return np.where(xi > 0, self.V_c, self.V_v) * g
 
     def _standardise(self, xi_after, xi, gamma):
-        xi_after = np.asarray(xi_after, dtype=float)
+        xi_after = _check_finite("xi_after", np.asarray(xi_after, dtype=float))
         xi = np.asarray(xi, dtype=float)
         g = self._check_gamma(gamma)
         m = self.mean(xi, g)
@@ -418,16 +454,22 @@ class TransitionKernel:
             schema = schema.decode()
         if schema != SCHEMA:
             raise FileFormatError(f"group {group.name!r} is not a {SCHEMA} group (schema={schema!r})")
-        version = int(group.attrs.get("schema_version", -1))
+        try:
+            version = int(group.attrs.get("schema_version", -1))
+        except (TypeError, ValueError):
+            raise FileFormatError(f"kernel group {group.name!r} has a corrupt schema_version "
+                                  f"{group.attrs.get('schema_version')!r}") from None
         if version != SCHEMA_VERSION:
             raise FileFormatError(f"unsupported {SCHEMA} schema_version {version} (expected {SCHEMA_VERSION})")
         try:
             d = {k: float(group.attrs[k]) for k in _PARAMS}
         except KeyError as exc:
             raise FileFormatError(f"kernel group {group.name!r} lacks attribute {exc}") from None
+        except (TypeError, ValueError) as exc:
+            raise FileFormatError(f"kernel group {group.name!r} holds a non-numeric parameter: {exc}") from None
         try:
             return cls.from_dict(d)
-        except ValueError as exc:
+        except (TypeError, ValueError) as exc:
             raise FileFormatError(f"kernel group {group.name!r} holds invalid parameters: {exc}") from exc
 
     def __eq__(self, other):

@@ -74,10 +74,15 @@ def _check_grid(grid):
     e = np.array(grid, dtype=float)
     if e.ndim != 1 or e.size < 2:
         raise ValueError(f"grid must be a 1-d array of at least 2 bin edges, got shape {e.shape}")
-    if not np.all(np.isfinite(e)):
-        raise ValueError("grid edges must be finite")
-    if not np.all(np.diff(e) > 0):
-        raise ValueError("grid edges must be strictly increasing")
+    bad = ~np.isfinite(e)
+    if np.any(bad):
+        k = int(np.argmax(bad))
+        raise ValueError(f"grid edges must be finite, got {float(e[k])!r} at index {k}")
+    d = np.diff(e)
+    if not np.all(d > 0):
+        k = int(np.argmax(~(d > 0)))
+        raise ValueError(f"grid edges must be strictly increasing, got grid[{k}]={float(e[k])!r} "
+                         f">= grid[{k + 1}]={float(e[k + 1])!r}")
     e.setflags(write=False)
     return e
 
@@ -133,15 +138,48 @@ def positive_moment(P, grid):
     return np.tensordot(w, np.asarray(P, dtype=float), axes=(0, 0))
 
 
-def _check_P(P, m):
+def _check_P(P, m, name="P", ndim=(1, 2)):
     P = np.array(P, dtype=float)
-    if P.ndim not in (1, 2) or P.shape[0] != m:
-        raise ValueError(f"P must be bin masses of shape ({m},) or ({m}, k), got shape {P.shape}")
-    if not np.all(np.isfinite(P)):
-        raise ValueError("P must be finite")
-    if np.any(P < 0):
-        raise ValueError(f"P must be non-negative (bin masses), got min {P.min()!r}")
+    if P.ndim not in ndim or P.shape[0] != m:
+        shapes = " or ".join([f"({m},)", f"({m}, k)"][: len(ndim)])
+        raise ValueError(f"{name} must be bin masses of shape {shapes}, got shape {P.shape}")
+    bad = ~np.isfinite(P) | (P < 0)
+    if np.any(bad):
+        k = tuple(int(v) for v in np.argwhere(bad)[0])
+        idx = k[0] if len(k) == 1 else k
+        raise ValueError(f"{name} must be finite and non-negative (bin masses), got {float(P[k])!r} "
+                         f"at index {idx}")
     return P
+
+
+def _check_int(name, value, minimum):
+    """An integer >= minimum (bool, non-integral and non-finite values are refused, named)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer, float, np.floating)):
+        raise TypeError(f"{name} must be an integer, got {value!r}")
+    if isinstance(value, (float, np.floating)) and not (math.isfinite(value) and float(value).is_integer()):
+        raise ValueError(f"{name} must be an integer, got {value!r}")
+    value = int(value)
+    if value < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {value}")
+    return value
+
+
+def _check_max_loss(max_loss):
+    if max_loss is None:
+        return None
+    try:
+        v = float(max_loss)
+    except (TypeError, ValueError):
+        raise TypeError(f"max_loss must be a real number or None, got {max_loss!r}") from None
+    if not (math.isfinite(v) and v >= 0):
+        raise ValueError(f"max_loss must be finite and >= 0 (or None), got {max_loss!r}")
+    return v
+
+
+def _readonly(*arrays):
+    for a in arrays:
+        a.setflags(write=False)
+    return arrays
 
 
 @dataclass(frozen=True)
@@ -257,7 +295,8 @@ class _GridPropagator:
         if key not in self._rescale_cache:
             if len(self._rescale_cache) > 8:
                 self._rescale_cache.clear()
-            self._rescale_cache[key] = rescale_matrix(self.grid, key)
+            # read-only: the cache is shared by every later call
+            self._rescale_cache[key] = _readonly(*rescale_matrix(self.grid, key))
         W, lo, hi = self._rescale_cache[key]
         return Propagated(W @ P, lo @ P, hi @ P, {"method": "rescale", "factor": key})
 
@@ -279,7 +318,7 @@ class ChapmanKolmogorov(_GridPropagator):
     def __init__(self, kernel, grid, cache_size=8):
         super().__init__(kernel, grid)
         self._cache = {}
-        self._cache_size = int(cache_size)
+        self._cache_size = _check_int("cache_size", cache_size, 1)
 
     def matrix(self, gamma):
         """(W (M, M), lost_low (M,), lost_high (M,)) for step gamma >= 0; W[j, i]: bin i -> bin j."""
@@ -290,6 +329,8 @@ class ChapmanKolmogorov(_GridPropagator):
             out = (np.eye(self.M), np.zeros(self.M), np.zeros(self.M))
         else:
             out = _transfer(self.grid, *_branches_for(self.kernel, g))
+        # read-only: the cached arrays are returned to every later caller and used by step()
+        out = _readonly(*out)
         if len(self._cache) >= self._cache_size:
             self._cache.pop(next(iter(self._cache)))
         self._cache[g] = out
@@ -310,6 +351,7 @@ class ChapmanKolmogorov(_GridPropagator):
         Propagated
         """
         P = _check_P(P, self.M)
+        max_loss = _check_max_loss(max_loss)
         t0 = time.perf_counter()
         W, lo, hi = self.matrix(gamma)
         out = Propagated(W @ P, lo @ P, hi @ P, {"method": "ck", "gamma": float(gamma),
@@ -359,6 +401,8 @@ class MasterEquation(_GridPropagator):
             G[M, :M] = lo / h
             G[M + 1, :M] = hi / h
             self.generator = sparse.csc_matrix(G)
+        # read-only: a modified generator would silently change every later integration
+        _readonly(self.generator.data, self.generator.indices, self.generator.indptr)
 
     def _rates(self, x, branch):
         k = self.kernel
@@ -409,9 +453,8 @@ class MasterEquation(_GridPropagator):
         """
         P = _check_P(P, self.M)
         g = float(TransitionKernel._check_gamma(gamma_total, allow_zero=True))
-        n_steps = int(n_steps)
-        if n_steps < 1:
-            raise ValueError(f"n_steps must be >= 1, got {n_steps}")
+        n_steps = _check_int("n_steps", n_steps, 1)
+        max_loss = _check_max_loss(max_loss)
         t0 = time.perf_counter()
         squeeze = P.ndim == 1
         Y = np.vstack([P.reshape(self.M, -1), np.zeros((2, 1 if squeeze else P.shape[1]))])
@@ -553,6 +596,11 @@ def monte_carlo_path(kernel, samples, phis, phi_j, rng, rescale=True):
     """
     phis, gammas = _check_path(phis, float(phi_j))
     x = np.array(samples, dtype=float)
+    bad = ~np.isfinite(x)
+    if np.any(bad):
+        k = tuple(int(v) for v in np.argwhere(bad)[0])
+        idx = k[0] if len(k) == 1 else k
+        raise ValueError(f"samples must be finite, got {float(x[k])!r} at index {idx}")
     out = [x.copy()]
     for g in gammas:
         x = kernel.sample(x, g, rng)
@@ -591,16 +639,18 @@ def compare_pdfs(predicted, measured, grid, kind="masses"):
     """
     e = _check_grid(grid)
     if isinstance(predicted, Propagated):
-        p, plo, phi_ = np.asarray(predicted.P, float), float(predicted.lost_low), float(predicted.lost_high)
+        p, plo, phi_ = predicted.P, float(predicted.lost_low), float(predicted.lost_high)
+        for name, v in (("predicted.lost_low", plo), ("predicted.lost_high", phi_)):
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
     else:
-        p, plo, phi_ = np.asarray(predicted, float), 0.0, 0.0
-    if p.shape != (e.size - 1,):
-        raise ValueError(f"predicted must have {e.size - 1} bin masses, got shape {p.shape}")
+        p, plo, phi_ = predicted, 0.0, 0.0
+    p = _check_P(p, e.size - 1, name="predicted", ndim=(1,))
     Fp_edges = plo + np.concatenate([[0.0], np.cumsum(p)])
     if kind == "masses":
-        m = np.asarray(measured, float)
-        if m.shape != p.shape or np.any(m < 0):
-            raise ValueError(f"measured must be {p.shape[0]} non-negative bin masses, got shape {m.shape}")
+        m = _check_P(measured, p.shape[0], name="measured", ndim=(1,))
+        if not m.sum() > 0:
+            raise ValueError("measured bin masses must not all be zero")
         m = m / m.sum()
         l1 = float(np.abs(p - m).sum() + plo + phi_)
         Fm = np.concatenate([[0.0], np.cumsum(m)])
@@ -611,6 +661,8 @@ def compare_pdfs(predicted, measured, grid, kind="masses"):
         x = np.sort(np.asarray(measured, float).ravel())
         if x.size == 0:
             raise ValueError("measured samples must not be empty")
+        if not np.all(np.isfinite(x)):
+            raise ValueError(f"measured samples must be finite, got {float(x[~np.isfinite(x)][0])!r}")
         m, mlo, mhi = histogram_masses(x, e)
         l1 = float(np.abs(p - m).sum() + abs(plo - mlo) + abs(phi_ - mhi))
         Fp = np.interp(x, e, Fp_edges, left=plo, right=Fp_edges[-1])

@@ -122,14 +122,22 @@ def as_arrays(data):
     xa = np.asarray(xa, dtype=float)
     if xi.ndim != 1 or xi.shape != xa.shape:
         raise ValueError(f"xi and xi_after must be 1-d of equal length, got shapes {xi.shape} and {xa.shape}")
-    if not (np.all(np.isfinite(xi)) and np.all(np.isfinite(xa))):
-        raise ValueError("xi and xi_after must be finite")
+    for name, a in (("xi", xi), ("xi_after", xa)):
+        bad = ~np.isfinite(a)
+        if bad.any():
+            k = int(np.argmax(bad))
+            raise ValueError(f"{name} must be finite, got {float(a[k])!r} at index {k}")
     if kind is None:
         kind = _kind_codes(xi, xa)
     else:
         kind = np.asarray(kind)
         if kind.shape != xi.shape:
             raise ValueError(f"kind must have shape {xi.shape}, got {kind.shape}")
+        bad = ~np.isin(kind, (CC, VV, CV, VC))
+        if bad.any():
+            k = int(np.argmax(bad))
+            raise ValueError(f"kind codes must be in {{0, 1, 2, 3}} (CC, VV, CV, VC), got "
+                             f"{kind[k].item()!r} at index {k}")
     gamma = float("nan") if gamma is None else float(gamma)
     return xi, xa, kind, gamma
 
@@ -200,8 +208,19 @@ def fit_mean_lines(transitions, region="seed"):
     Returns
     -------
     MeanLineFit
+
+    Raises
+    ------
+    ValueError
+        Fewer than 3 edges in both regions (nothing can be fitted); one region with fewer
+        than 3 edges only gives NaN entries for that branch.
     """
     xi, xa, kind, gamma = as_arrays(transitions)
+    n_c = int(np.count_nonzero(_region_mask(xi, xa, kind, "c", region)))
+    n_v = int(np.count_nonzero(_region_mask(xi, xa, kind, "v", region)))
+    if n_c < 3 and n_v < 3:
+        raise ValueError(f"too few CC/VV edges to fit a mean line (need >= 3 in a region): "
+                         f"n_c={n_c}, n_v={n_v} (region={region!r})")
     out, errs, ns = {}, {}, {}
     for s in ("c", "v"):
         m = _region_mask(xi, xa, kind, s, region)
@@ -412,10 +431,27 @@ def fit_q_gaussian(samples, loc=0.0, n_boot=200, ci_level=0.95, rng=0):
     x = np.asarray(samples, dtype=float).ravel()
     if x.size < 10:
         raise ValueError(f"samples must hold at least 10 values, got {x.size}")
-    if not np.all(np.isfinite(x)):
-        raise ValueError("samples must be finite")
+    bad = ~np.isfinite(x)
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise ValueError(f"samples must be finite, got {float(x[k])!r} at (flattened) index {k}")
+    if not np.ptp(x) > 0:
+        raise ValueError(f"samples have zero spread (all equal to {float(x[0])!r}): no scale to fit")
+    if loc is not None:
+        if isinstance(loc, (str, bytes)):
+            raise TypeError(f"loc must be a real number or None, got {loc!r}")
+        try:
+            loc = float(loc)
+        except (TypeError, ValueError):
+            raise TypeError(f"loc must be a real number or None, got {loc!r}") from None
+        if not math.isfinite(loc):
+            raise ValueError(f"loc must be finite (or None to fit it), got {loc!r}")
     if not 0 < ci_level < 1:
         raise ValueError(f"ci_level must be in (0, 1), got {ci_level!r}")
+    if isinstance(n_boot, (bool, np.bool_)) or not isinstance(n_boot, (int, np.integer, float, np.floating)):
+        raise TypeError(f"n_boot must be an integer >= 0, got {n_boot!r}")
+    if isinstance(n_boot, (float, np.floating)) and not (math.isfinite(n_boot) and float(n_boot).is_integer()):
+        raise ValueError(f"n_boot must be an integer >= 0, got {n_boot!r}")
     n_boot = int(n_boot)
     if n_boot < 0:
         raise ValueError(f"n_boot must be >= 0, got {n_boot}")

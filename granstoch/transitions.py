@@ -66,6 +66,27 @@ def _state(obj, name):
     return pos, rad, box, float(phi)
 
 
+def _float_scalar(name, value):
+    """float(value), finite (NaN allowed only where the caller handles it: phi_j)."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a real number, got {value!r}") from None
+    if not math.isfinite(v) and not (name == "phi_j" and math.isnan(v)):
+        raise ValueError(f"{name} must be finite, got {v!r}")
+    return v
+
+
+def _int_scalar(name, value):
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be an integer, got {value!r}") from None
+    if not (math.isfinite(v) and v.is_integer()):
+        raise ValueError(f"{name} must be an integer, got {value!r}")
+    return int(v)
+
+
 class Transitions:
     """Per-edge overlaps before/after one compression step and their classification.
 
@@ -100,7 +121,9 @@ class Transitions:
     def __init__(self, *, n, edges, edge_shifts, edge_shifts_after, lengths, overlaps,
                  overlaps_after, xi, xi_affine, xi_after, kind, flipped, x_bar, dphi, phi,
                  phi_after, phi_j, gamma, box, box_after):
-        self.n = int(n)
+        self.n = _int_scalar("n", n)
+        if self.n < 1:
+            raise ValueError(f"n must be >= 1, got {self.n}")
         arrays = dict(edges=(edges, np.int64, (-1, 2)),
                       edge_shifts=(edge_shifts, np.int64, (-1, 2)),
                       edge_shifts_after=(edge_shifts_after, np.int64, (-1, 2)),
@@ -112,24 +135,52 @@ class Transitions:
                       flipped=(flipped, np.bool_, (-1,)))
         e = None
         for name, (value, dtype, shape) in arrays.items():
-            a = np.array(value, dtype=dtype, copy=True)
+            try:
+                raw = np.asarray(value)
+                if dtype is not np.float64 and raw.dtype.kind == "f" and not \
+                        np.all(np.isfinite(raw) & (raw == np.round(raw))):
+                    raise ValueError(f"{name} must hold integers, got a non-integral value")
+                a = np.array(raw, dtype=dtype, copy=True)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"{name} must be an array of {np.dtype(dtype).name}: {exc}") from None
             if a.ndim != len(shape) or (len(shape) == 2 and a.shape[1] != shape[1]):
                 raise ValueError(f"{name} must have shape {shape} (E = edges), got {a.shape}")
             if e is None:
                 e = a.shape[0]
             elif a.shape[0] != e:
                 raise ValueError(f"{name} has {a.shape[0]} rows, expected E={e}")
+            if dtype is np.float64:
+                bad = ~np.isfinite(a)
+                if bad.any():
+                    k = int(np.argmax(bad))
+                    raise ValueError(f"{name} must be finite, got {float(a[k])!r} at index {k}")
             a.setflags(write=False)
             setattr(self, name, a)
-        self.x_bar = float(x_bar)
-        self.dphi = float(dphi)
-        self.phi = float(phi)
-        self.phi_after = float(phi_after)
-        self.phi_j = None if phi_j is None or (isinstance(phi_j, float) and math.isnan(phi_j)) \
-            else float(phi_j)
-        self.gamma = None if self.phi_j is None else float(gamma)
-        self.box = float(box)
-        self.box_after = float(box_after)
+        bad = (self.edges < 0) | (self.edges >= self.n)
+        if bad.any():
+            k = tuple(int(v) for v in np.argwhere(bad)[0])
+            raise ValueError(f"edges must hold particle ids in [0, n={self.n}), got "
+                             f"{int(self.edges[k])} at index {k}")
+        bad = (self.kind < CC) | (self.kind > VC)
+        if bad.any():
+            k = int(np.argmax(bad))
+            raise ValueError(f"kind codes must be in {{0, 1, 2, 3}} (CC, VV, CV, VC), got "
+                             f"{int(self.kind[k])} at index {k}")
+        self.x_bar = _float_scalar("x_bar", x_bar)
+        if not self.x_bar > 0:
+            raise ValueError(f"x_bar must be > 0 (mean contact overlap), got {self.x_bar!r}")
+        self.dphi = _float_scalar("dphi", dphi)
+        self.phi = _float_scalar("phi", phi)
+        self.phi_after = _float_scalar("phi_after", phi_after)
+        # phi_j None or NaN (the HDF5 encoding of None): no jamming point, no gamma
+        phi_j = None if phi_j is None else _float_scalar("phi_j", phi_j)
+        self.phi_j = None if phi_j is None or math.isnan(phi_j) else phi_j
+        self.gamma = None if self.phi_j is None else _float_scalar("gamma", gamma)
+        self.box = _float_scalar("box", box)
+        self.box_after = _float_scalar("box_after", box_after)
+        for name in ("box", "box_after"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -306,13 +357,12 @@ class Transitions:
             raise FileFormatError(f"truncated transitions group {where}: {exc}") from exc
         except OSError as exc:
             raise FileFormatError(f"unreadable transitions group {where}: {exc}") from exc
-        kw["n"] = int(kw["n"])
-        for name in ("x_bar", "dphi", "phi", "phi_after", "phi_j", "gamma", "box",
-                     "box_after"):
-            kw[name] = float(kw[name])
-        if math.isnan(kw["phi_j"]):
-            kw["phi_j"] = None
         try:
+            # conversions inside the wrapper: a corrupt attribute is a FileFormatError too
+            phi_j = _float_scalar("phi_j", kw["phi_j"])
+            kw["phi_j"] = None if math.isnan(phi_j) else phi_j
+            if kw["phi_j"] is None:
+                kw["gamma"] = None
             return cls(**kw)
         except (TypeError, ValueError) as exc:
             raise FileFormatError(f"corrupt transitions group {where}: {exc}") from exc

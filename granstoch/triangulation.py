@@ -120,6 +120,18 @@ def _validate(positions, radii, box):
     pos = np.mod(pos, box)
     # np.mod can round a tiny negative coordinate up to exactly L: fold it back to 0
     pos[pos >= box] = 0.0
+    # coincident centres (same point after wrapping) lift to one vertical line: Qhull keeps
+    # at most one of them and the others would silently vanish, so refuse them
+    _, first, inv, cnt = np.unique(pos, axis=0, return_index=True, return_inverse=True,
+                                   return_counts=True)
+    inv = inv.reshape(-1)
+    if np.any(cnt > 1):
+        dup = np.flatnonzero(cnt[inv] > 1)
+        grp = dup[inv[dup] == inv[dup[0]]]
+        raise TriangulationError(
+            f"coincident particle centres: ids {grp[:10].tolist()}"
+            f"{' ...' if grp.size > 10 else ''} are all at {pos[grp[0]].tolist()} "
+            f"({int(np.sum(cnt[cnt > 1]))} particles in {int(np.sum(cnt > 1))} coincident groups)")
     return pos, rad, box
 
 
@@ -136,11 +148,24 @@ def edge_codes(i, j, shifts, n, h):
     Returns
     -------
     (E,) int64
+
+    Raises
+    ------
+    ValueError
+        h not an integer >= 1, or a shift component outside ``[-h, h]`` (codes would collide).
     """
-    m = 2 * int(h) + 1
+    if isinstance(h, (bool, np.bool_)) or not isinstance(h, (int, np.integer)):
+        raise TypeError(f"h must be an integer >= 1, got {h!r}")
+    if h < 1:
+        raise ValueError(f"h must be >= 1 (bound on |shift|), got {h!r}")
+    h = int(h)
+    m = 2 * h + 1
     i = np.asarray(i, dtype=np.int64)
     j = np.asarray(j, dtype=np.int64)
     s = np.asarray(shifts, dtype=np.int64)
+    smax = int(np.abs(s).max(initial=0))
+    if smax > h:
+        raise ValueError(f"shift components must lie in [-h, h] = [-{h}, {h}], got |shift| = {smax}")
     return ((i * n + j) * m + (s[:, 0] + h)) * m + (s[:, 1] + h)
 
 

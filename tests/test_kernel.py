@@ -168,3 +168,66 @@ def test_dict_and_hdf5_roundtrip(tmp_path):
     (tmp_path / "junk.h5").write_bytes(b"not hdf5")
     with pytest.raises(FileFormatError):
         TransitionKernel.load(tmp_path / "junk.h5")
+
+
+# ---- review fixes: validation of arguments and of stored files ---------------------------
+@pytest.mark.parametrize("bad", ["a", None, [1.2, 1.3]])
+def test_q_must_be_a_number_named(bad):
+    with pytest.raises(TypeError, match="q_c"):
+        TransitionKernel(**{**BL, "q_c": bad})
+
+
+@pytest.mark.parametrize("q", [1.0, 3.0, 0.5, float("nan")])
+def test_nu_from_q_outside_range_raises(q):
+    with pytest.raises(ValueError, match=r"q must be in \(1, 3\)"):
+        nu_from_q(q)
+    with pytest.raises(ValueError, match=r"q must be in \(1, 3\)"):
+        nu_from_q([1.5, q])
+    # hand values inside the range: nu(5/3) = 2, nu(2) = 1
+    np.testing.assert_allclose(nu_from_q([5 / 3, 2.0]), [2.0, 1.0])
+
+
+def test_non_increasing_mean_line_raises_everywhere():
+    # A_c = -1, gamma = 2: slope 1 + A_c gamma = -1 <= 0 (hand value)
+    k = TransitionKernel(**{**BL, "A_c": -1.0})
+    rng = np.random.default_rng(0)
+    for call in (lambda: k.pdf(1.0, 0.5, 2.0), lambda: k.cdf(1.0, 0.5, 2.0),
+                 lambda: k.sample([0.5, -0.5], 2.0, rng), lambda: k.mean(0.5, 2.0),
+                 lambda: k.mean([-0.5, 0.5], [0.1, 2.0])):
+        with pytest.raises(ValueError, match=r"gamma=2\.0 makes the c-branch.*slope -1\.0"):
+            call()
+    # the v branch is untouched by A_c: a source xi <= 0 is fine at the same gamma
+    assert k.mean(-0.5, 2.0) == pytest.approx(-0.5 + BL["B_v"] * 2.0)
+    kv = TransitionKernel(**BL, a_v=-1.0)
+    with pytest.raises(ValueError, match="v-branch"):
+        kv.cdf(0.0, -0.5, 2.0)
+
+
+def test_non_finite_xi_raises_naming_index():
+    k = TransitionKernel(**BL)
+    rng = np.random.default_rng(0)
+    with pytest.raises(ValueError, match=r"xi must be finite, got nan"):
+        k.pdf(0.3, np.nan, 0.1)
+    with pytest.raises(ValueError, match=r"xi must be finite, got nan at index 0"):
+        k.sample([np.nan, 1.0], 0.1, rng)
+    with pytest.raises(ValueError, match=r"xi must be finite, got inf at index 2"):
+        k.sample([0.1, 1.0, np.inf], 0.1, rng)
+    with pytest.raises(ValueError, match=r"xi_after must be finite, got nan at index 1"):
+        k.cdf([0.1, np.nan], 0.5, 0.1)
+    from granstoch.statistics import synthetic_transitions
+    with pytest.raises(ValueError, match=r"xi must be finite, got nan at index 3"):
+        synthetic_transitions(k, [0.1, 0.2, -0.1, np.nan], 0.05, rng)
+
+
+@pytest.mark.parametrize("attr, value", [("q_c", "abc"), ("V_c", "x"), ("schema_version", "x"),
+                                         ("q_v", 7.0)])
+def test_load_corrupt_attributes_is_file_format_error(tmp_path, attr, value):
+    path = tmp_path / "k.h5"
+    with h5py.File(path, "w") as fh:
+        TransitionKernel(**BL).save(fh)
+        fh.attrs[attr] = value
+    with h5py.File(path, "r") as fh:
+        with pytest.raises(FileFormatError):
+            TransitionKernel.load(fh)
+    with pytest.raises(FileFormatError):
+        TransitionKernel.load(path)

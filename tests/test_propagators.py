@@ -339,3 +339,108 @@ def test_leave_one_out_prediction():
     cmp, out, kf = predict_step(trs, 2, grid, region="source")
     assert cmp.ks < 0.015
     assert kf.q_c == pytest.approx(1.13, abs=0.08)
+
+
+# ---- review fixes ---------------------------------------------------------------------
+def _small():
+    k = TransitionKernel(**BL)
+    grid = uniform_grid(-3, 5, 40)
+    P0 = np.zeros(grid.size - 1)
+    P0[20] = 1.0
+    return k, grid, P0
+
+
+def test_cached_matrices_and_generator_are_read_only():
+    k, grid, P0 = _small()
+    ck = ChapmanKolmogorov(k, grid)
+    for g in (0.1, 0.0):
+        W, lo, hi = ck.matrix(g)
+        for a in (W, lo, hi):
+            with pytest.raises(ValueError, match="read-only"):
+                a[...] = 0.0
+    # conservation law still holds on the cached matrix after the attempted write
+    out = ck.step(P0, 0.1)
+    assert out.total == pytest.approx(1.0, abs=1e-12)
+    r = ck.rescale(P0, 0.9)
+    W, _, _ = ck._rescale_cache[next(iter(ck._rescale_cache))]
+    with pytest.raises(ValueError, match="read-only"):
+        W[0, 0] = 1.0
+    assert r.total == pytest.approx(1.0, abs=1e-12)
+    for me in (MasterEquation(k, grid), MasterEquation(k, grid, h=0.05)):
+        with pytest.raises(ValueError, match="read-only"):
+            me.generator.data[...] = 0.0
+        assert me.integrate(P0, 0.05).total == pytest.approx(1.0, abs=1e-9)
+
+
+@pytest.mark.parametrize("size, exc", [(0, ValueError), (-1, ValueError), (1.5, ValueError),
+                                       ("a", TypeError)])
+def test_cache_size_validated(size, exc):
+    k, grid, _ = _small()
+    with pytest.raises(exc, match="cache_size"):
+        ChapmanKolmogorov(k, grid, cache_size=size)
+
+
+def test_cache_size_one_works():
+    k, grid, P0 = _small()
+    ck = ChapmanKolmogorov(k, grid, cache_size=1)
+    a = ck.step(P0, 0.1).P
+    ck.step(P0, 0.2)
+    np.testing.assert_array_equal(ck.step(P0, 0.1).P, a)
+    assert len(ck._cache) == 1
+
+
+def test_messages_name_index_and_value():
+    k, grid, P0 = _small()
+    g = np.array(grid)
+    g[3] = np.nan
+    with pytest.raises(ValueError, match=r"grid edges must be finite, got nan at index 3"):
+        ChapmanKolmogorov(k, g)
+    ck = ChapmanKolmogorov(k, grid)
+    P = P0.copy()
+    P[5] = np.inf
+    with pytest.raises(ValueError, match=r"P must be finite.*got inf at index 5"):
+        ck.step(P, 0.1)
+    P[5] = -0.25
+    with pytest.raises(ValueError, match=r"P must be .*non-negative.*got -0\.25 at index 5"):
+        ck.step(P, 0.1)
+
+
+def test_max_loss_and_n_steps_validated():
+    k, grid, P0 = _small()
+    ck = ChapmanKolmogorov(k, grid)
+    me = MasterEquation(k, grid)
+    for bad in (float("nan"), -1.0):
+        with pytest.raises(ValueError, match="max_loss"):
+            ck.step(P0, 0.1, max_loss=bad)
+        with pytest.raises(ValueError, match="max_loss"):
+            me.integrate(P0, 0.1, max_loss=bad)
+    for bad, exc in ((1.7, ValueError), (0, ValueError), (float("nan"), ValueError), ("2", TypeError)):
+        with pytest.raises(exc, match="n_steps"):
+            me.integrate(P0, 0.1, n_steps=bad)
+    # an integral float is accepted and equals the int (same sub-intervals)
+    np.testing.assert_array_equal(me.integrate(P0, 0.1, n_steps=2.0).P, me.integrate(P0, 0.1, n_steps=2).P)
+
+
+def test_compare_pdfs_rejects_bad_prediction():
+    k, grid, P0 = _small()
+    p = P0.copy()
+    p[7] = np.nan
+    with pytest.raises(ValueError, match=r"predicted must be finite.*nan at index 7"):
+        compare_pdfs(p, P0, grid)
+    p[7] = -0.5
+    with pytest.raises(ValueError, match=r"predicted .*non-negative.*-0\.5 at index 7"):
+        compare_pdfs(p, P0, grid)
+    with pytest.raises(ValueError, match="predicted.lost_low"):
+        compare_pdfs(Propagated(P0, float("nan"), 0.0), P0, grid)
+    m = P0.copy()
+    m[2] = np.nan
+    with pytest.raises(ValueError, match=r"measured must be finite.*index 2"):
+        compare_pdfs(P0, m, grid)
+    with pytest.raises(ValueError, match="measured samples must be finite"):
+        compare_pdfs(P0, [0.1, np.nan], grid, kind="samples")
+
+
+def test_monte_carlo_path_rejects_nan_samples():
+    k, _, _ = _small()
+    with pytest.raises(ValueError, match=r"samples must be finite, got nan at index 1"):
+        monte_carlo_path(k, [0.2, np.nan], [0.85, 0.86], 0.84, np.random.default_rng(0))

@@ -73,9 +73,48 @@ def test_seed_region_truncation_bias_has_expected_sign():
 
 
 def test_mean_line_fit_small_region_is_nan():
-    f = fit_mean_lines((np.array([1.0, 2.0, -1.0]), np.array([1.0, 2.0, -1.0]), None, 0.1))
+    # 3 CC edges on the line xi' = 2 xi + 1 (hand value a_c = 1, b_c = 1), 1 VV edge
+    xi = np.array([1.0, 2.0, 3.0, -1.0])
+    f = fit_mean_lines((xi, np.array([3.0, 5.0, 7.0, -1.0]), None, 0.1))
     assert np.isnan(f.a_v) and f.n_v == 1
-    assert f.a_c == pytest.approx(0.0) and f.n_c == 2 or np.isnan(f.a_c)
+    assert f.n_c == 3 and f.a_c == pytest.approx(1.0) and f.b_c == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("data", [
+    (np.array([]), np.array([]), None),                                   # empty
+    (np.array([1.0, -1.0]), np.array([1.0, -1.0]), None),                 # 2 points
+    (np.array([1.0, 2.0, -1.0]), np.array([1.0, 2.0, -1.0]), None),       # 2 CC + 1 VV
+])
+def test_mean_line_fit_too_few_edges_raises(data):
+    with pytest.raises(ValueError, match="too few CC/VV edges.*n_c="):
+        fit_mean_lines(data)
+
+
+def test_as_arrays_rejects_bad_kind_and_nan_naming_index():
+    xi = np.array([1.0, 2.0, 3.0, -1.0])
+    with pytest.raises(ValueError, match=r"kind codes.*got 7 at index 2"):
+        fit_mean_lines((xi, xi, np.array([0, 0, 7, 1], dtype=np.int8)))
+    with pytest.raises(ValueError, match=r"kind codes.*got 9 at index 0"):
+        fit_mean_lines((xi, xi, np.full(4, 9, np.int8)))
+    with pytest.raises(ValueError, match=r"xi_after must be finite, got nan at index 1"):
+        fit_mean_lines((xi, np.array([1.0, np.nan, 3.0, -1.0]), None))
+
+
+def test_fit_q_gaussian_rejects_degenerate_input():
+    x = np.random.default_rng(3).standard_t(3, 50)
+    with pytest.raises(ValueError, match="zero spread"):
+        fit_q_gaussian(np.ones(100), n_boot=0)
+    with pytest.raises(ValueError, match="loc must be finite.*nan"):
+        fit_q_gaussian(x, loc=float("nan"), n_boot=0)
+    with pytest.raises(TypeError, match="loc"):
+        fit_q_gaussian(x, loc="a", n_boot=0)
+    with pytest.raises(ValueError, match=r"samples must be finite, got inf at .*index 50"):
+        fit_q_gaussian(np.r_[x, np.inf], n_boot=0)
+    for bad in (float("nan"), 2.5):
+        with pytest.raises(ValueError, match="n_boot must be an integer"):
+            fit_q_gaussian(x, n_boot=bad)
+    with pytest.raises(TypeError, match="n_boot"):
+        fit_q_gaussian(x, n_boot="3")
 
 
 def test_scaling_exact_and_selection():

@@ -261,3 +261,69 @@ def test_load_rejects_foreign_and_truncated_groups(tmp_path):
     (tmp_path / "junk.h5").write_bytes(b"not hdf5 at all")
     with pytest.raises(FileFormatError):
         Transitions.load(tmp_path / "junk.h5")
+
+
+# ---- review fixes: validation on construction and load -------------------------------
+def _kw(tr):
+    from granstoch.transitions import _ARRAYS, _SCALARS
+    kw = {name: np.array(getattr(tr, name)) for name in _ARRAYS}
+    kw.update({name: getattr(tr, name) for name in _SCALARS})
+    return kw
+
+
+def _corrupt(kw, name, k, value):
+    a = kw[name].copy()
+    a[k] = value
+    return {**kw, name: a}
+
+
+def test_constructor_validates_arrays_and_scalars():
+    tr = make_transitions()
+    kw = _kw(tr)
+    assert Transitions(**kw).n_edges == tr.n_edges          # the unmodified record is fine
+    for name in ("xi", "xi_affine", "xi_after", "overlaps", "overlaps_after", "lengths"):
+        with pytest.raises(ValueError, match=rf"{name} must be finite, got nan at index 4"):
+            Transitions(**_corrupt(kw, name, 4, np.nan))
+    with pytest.raises(ValueError, match=r"kind codes .*got 9 at index 2"):
+        Transitions(**_corrupt(kw, "kind", 2, 9))
+    with pytest.raises(ValueError, match=rf"edges must hold particle ids in \[0, n={tr.n}\)"):
+        Transitions(**_corrupt(kw, "edges", (1, 1), tr.n))
+    with pytest.raises(ValueError, match="edges must hold particle ids"):
+        Transitions(**_corrupt(kw, "edges", (0, 0), -1))
+    with pytest.raises(ValueError, match="edges must hold integers"):
+        Transitions(**{**kw, "edges": kw["edges"] + 0.5})
+    for bad in (-1.0, 0.0, np.nan):
+        with pytest.raises(ValueError, match="x_bar"):
+            Transitions(**{**kw, "x_bar": bad})
+    with pytest.raises(ValueError, match="x_bar must be a real number"):
+        Transitions(**{**kw, "x_bar": "a"})
+    with pytest.raises(ValueError, match="box"):
+        Transitions(**{**kw, "box": -2.0})
+    with pytest.raises(ValueError, match="gamma"):
+        Transitions(**{**kw, "gamma": np.inf})
+
+
+@pytest.mark.parametrize("what", ["xi_nan", "kind_9", "x_bar_neg", "ids_out", "x_bar_str",
+                                  "n_str", "gamma_str"])
+def test_load_rejects_corrupt_content(tmp_path, what):
+    tr = make_transitions()
+    path = tmp_path / "t.h5"
+    tr.save(path, group="g")
+    with h5py.File(path, "a") as fh:
+        g = fh["g"]
+        if what == "xi_nan":
+            g["xi"][...] = np.nan
+        elif what == "kind_9":
+            g["kind"][...] = 9
+        elif what == "x_bar_neg":
+            g.attrs["x_bar"] = -1.0
+        elif what == "ids_out":
+            g["edges"][0, 1] = tr.n + 5
+        elif what == "x_bar_str":
+            g.attrs["x_bar"] = "a"
+        elif what == "n_str":
+            g.attrs["n"] = "many"
+        else:
+            g.attrs["gamma"] = "x"
+    with pytest.raises(FileFormatError, match="corrupt transitions group"):
+        Transitions.load(path, group="g")

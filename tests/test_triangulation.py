@@ -384,3 +384,36 @@ def test_qhull_failure_becomes_triangulation_error(monkeypatch):
         Triangulation.from_arrays(pos, r, box)
     assert "QH" in str(info.value)
     assert isinstance(info.value, RuntimeError)
+
+
+# ---- review fixes ---------------------------------------------------------------------
+def test_coincident_points_raise_naming_ids():
+    rng = np.random.default_rng(5)
+    pos = rng.random((32, 2)) * 8.0
+    r = np.full(32, 0.3)
+    with pytest.raises(TriangulationError, match=r"coincident particle centres: ids \[0, 1, 2"):
+        Triangulation.from_arrays(np.zeros((32, 2)), r, 8.0)
+    dup = np.vstack([pos, pos[7:8]])
+    with pytest.raises(TriangulationError, match=r"ids \[7, 32\]"):
+        Triangulation.from_arrays(dup, np.r_[r, 0.2], 8.0)
+    # coincident through the periodic wrap (x and x + L are the same point)
+    wrapped = pos.copy()
+    wrapped[3] = pos[11] + np.array([8.0, -8.0])
+    with pytest.raises(TriangulationError, match=r"ids \[3, 11\]"):
+        Triangulation.from_arrays(wrapped, r, 8.0)
+
+
+def test_edge_codes_validates_h():
+    pos = np.random.default_rng(1).random((20, 2)) * 5.0
+    t = Triangulation.from_arrays(pos, np.full(20, 0.2), 5.0)
+    for h in (0, -1):
+        with pytest.raises(ValueError, match="h must be >= 1"):
+            t.edge_codes(h)
+    with pytest.raises(TypeError, match="h must be an integer"):
+        t.edge_codes(1.5)
+    with pytest.raises(ValueError, match=r"shift components must lie in \[-h, h\]"):
+        gtri.edge_codes([0], [1], [[3, 0]], 4, 2)
+    # codes are unique (the canonical edges are distinct) for any valid h
+    for h in (None, 1, 4):
+        c = t.edge_codes(h)
+        assert np.unique(c).size == t.n_edges
