@@ -51,7 +51,6 @@ near-static relaxations then rebuild only every ~10^3-10^5 steps.
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from typing import Optional
 
@@ -61,6 +60,7 @@ import numpy as np  # noqa: E402
 
 from .errors import ConvergenceError, NotJammedError, UnstableTimeStepError  # noqa: E402
 from .packing import Packing  # noqa: E402
+from .scene import _positive  # noqa: E402
 from ._core import _engine  # noqa: E402
 
 __all__ = ["FIRE", "DampedMD", "RelaxResult", "evaluate_forces", "run_nve",
@@ -84,15 +84,8 @@ def _check_threads(threads):
     return int(threads)
 
 
-def _check_positive(name, value, allow_zero=False):
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise TypeError(f"{name} must be a real number, got {value!r}") from None
-    if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
-        raise ValueError(f"{name} must be finite and {'>= 0' if allow_zero else '> 0'}, "
-                         f"got {value!r}")
-    return v
+# one validator for every positive real argument, shared with Scene
+_check_positive = _positive
 
 
 def _check_int(name, value, minimum=1):
