@@ -94,7 +94,6 @@ def load_design(args):
             kw["scenes"] = scenes
     if "scenes" not in kw:
         if args.preset and "," in args.preset:
-            from .scene import Scene
 
             names = args.preset.split(",")
             scenes = []
@@ -300,7 +299,7 @@ def _cmd_sweep(args):
 
 
 def _cmd_table2(args):
-    from .sweep import analyse_store, table2_checks, write_table2
+    from .sweep import analyse_store, write_table2
 
     an = analyse_store(args.store)
     out = args.out or os.path.join(args.store, "out")

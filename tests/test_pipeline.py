@@ -35,7 +35,6 @@ def test_paper_uses_public_api_only():
 def tiny_run(tmp_path_factory):
     sys.path.insert(0, SCRIPTS)
     try:
-        import figures
         import run
         import table2
     finally:

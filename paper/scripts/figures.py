@@ -9,7 +9,6 @@ test can check figures and table against each other).  Uses the public granstoch
 import argparse
 import json
 import os
-import sys
 import time
 
 import matplotlib

@@ -6,7 +6,6 @@ Rerunning the same command resumes: finished tasks are skipped (the store surviv
 interruption, SIGKILL included).  Uses the public granstoch API only.
 """
 import argparse
-import os
 import sys
 import time
 
