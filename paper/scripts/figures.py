@@ -44,7 +44,6 @@ def fig1(an, store, out, label, index):
     sa = pick_scene(an)
     st = gs.Store(store)
     # the packing closest to jamming of sample 0 (the seed shows x = 3e-6 sigma)
-    design = an["design"]
     recs = [r for r in st.records("prepare")
             if json.loads(r["_meta"]["task"])["scene"]["name"] == sa.name
             and json.loads(r["_meta"]["task"])["sample"] == 0]
