@@ -15,6 +15,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from scipy.spatial import Delaunay
 
+import _configs  # noqa: E402  (shared with test_triangulation)
 from granstoch.errors import FileFormatError
 from granstoch.transitions import CC, CV, VC, VV, Transitions
 from granstoch.triangulation import Triangulation
@@ -36,19 +37,7 @@ def dense_config(seed, n=150, ratio=1.4, phi=0.86):
 def packing_like(seed, n=120, ratio=1.4, phi=0.45, inflate=1.1):
     """Non-overlapping disks by random sequential addition, radii then inflated: small
     overlaps and gaps, as in a real packing."""
-    rng = np.random.default_rng(seed)
-    r = 0.5 * np.where(rng.random(n) < 0.5, 1.0, ratio)
-    box = math.sqrt(math.pi * np.sum(r * r) / phi)
-    pos = np.empty((n, 2))
-    k = 0
-    while k < n:
-        p = rng.random(2) * box
-        d = pos[:k] - p
-        d -= np.rint(d / box) * box
-        if np.all(np.hypot(d[:, 0], d[:, 1]) >= r[:k] + r[k]):
-            pos[k] = p
-            k += 1
-    return pos, r * inflate, box
+    return _configs.packing_like(seed, n=n, ratio=ratio, phi=phi, inflate=inflate)
 
 
 def phi_of(r, box):
