@@ -34,6 +34,26 @@ def _openmp_flags():
     return ["-fopenmp"], ["-fopenmp"]
 
 
+def _accepted(flags):
+    """The subset of ``flags`` the C compiler accepts (each tried on an empty file)."""
+    cc = os.environ.get("CC", "cc")
+    if shutil.which(cc) is None:
+        return []
+    ok = []
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "t.c")
+        with open(path, "w") as fh:
+            fh.write("int main(void){return 0;}\n")
+        for f in flags:
+            try:
+                subprocess.run([cc, "-Werror", f, "-c", path, "-o", os.path.join(tmp, "t.o")],
+                               check=True, capture_output=True)
+            except (OSError, subprocess.CalledProcessError):
+                continue
+            ok.append(f)
+    return ok
+
+
 omp_c, omp_l = _openmp_flags()
 # -fopenmp-simd: the "omp simd" loops of the pair kernels vectorise even without OpenMP;
 # -ffp-contract=off: no FMA contraction in the vector clones, so that every ISA gives the
@@ -41,6 +61,13 @@ omp_c, omp_l = _openmp_flags()
 compile_args = ["-O3", "-fno-math-errno", "-ffp-contract=off"] + omp_c
 if sys.platform != "win32":
     compile_args.append("-fopenmp-simd")
+# Tuning only (no ISA change, so the wheel still runs on any x86-64): GCC's generic tuning
+# loads the neighbours of a vectorised pair loop element by element; the hardware gathers
+# and 512-bit vectors of the AVX-512 clone are faster (measured on a Sapphire Rapids class
+# Xeon: force evaluation 85 -> 54 us per 21930 pairs; benchmarks/README.md).
+if os.environ.get("GRANSTOCH_GENERIC_TUNING") is None and not sys.platform.startswith("win"):
+    compile_args += _accepted(["-mtune-ctrl=use_gather_2parts,use_gather_4parts,use_gather",
+                               "-mprefer-vector-width=512"])
 extensions = [
     Extension(
         "granstoch._core." + os.path.splitext(os.path.basename(p))[0],
