@@ -73,13 +73,14 @@ cdef extern from *:
     #define GS_CLONES
     #endif
 
-    /* frictionless pairs k0..k1-1: force on j (fx, fy; 0 if not touching), overlap
-       (0 if not touching); returns the number of contacts */
+    /* frictionless pairs k0..k1-1: force on j (pf[2k], pf[2k + 1]; 0 if not touching),
+       overlap (0 if not touching); prs[k] = R_i + R_j of the pair (kept by the list, so
+       the loop gathers no radii); returns the number of contacts */
     GS_CLONES static double gs_pairs_nf(long k0, long k1, const double* restrict pos,
-            const double* restrict vel, const double* restrict rad,
+            const double* restrict vel, const double* restrict prs,
             const int* restrict row, const int* restrict nbr,
             const double* restrict ox, const double* restrict oy, double kn, double etan,
-            int damped, double* restrict pfx, double* restrict pfy, double* restrict pov)
+            int damped, double* restrict pf, double* restrict pov)
     {
         double nco = 0.0;
         long k;
@@ -90,7 +91,7 @@ cdef extern from *:
                 double dx = pos[2 * j] + ox[k] - pos[2 * i];
                 double dy = pos[2 * j + 1] + oy[k] - pos[2 * i + 1];
                 double d2 = dx * dx + dy * dy;
-                double rs = rad[i] + rad[j];
+                double rs = prs[k];
                 double d = sqrt(d2);
                 double invd = 1.0 / d;
                 double ov = rs - d;
@@ -99,8 +100,8 @@ cdef extern from *:
                                   + (vel[2 * j + 1] - vel[2 * i + 1]) * dy) * invd;
                 fn = fn * invd;
                 int c = d2 < rs * rs;
-                pfx[k] = c ? fn * dx : 0.0;
-                pfy[k] = c ? fn * dy : 0.0;
+                pf[2 * k] = c ? fn * dx : 0.0;
+                pf[2 * k + 1] = c ? fn * dy : 0.0;
                 pov[k] = c ? ov : 0.0;
                 nco += c ? 1.0 : 0.0;
             }
@@ -111,15 +112,15 @@ cdef extern from *:
                 double dx = pos[2 * j] + ox[k] - pos[2 * i];
                 double dy = pos[2 * j + 1] + oy[k] - pos[2 * i + 1];
                 double d2 = dx * dx + dy * dy;
-                double rs = rad[i] + rad[j];
+                double rs = prs[k];
                 double d = sqrt(d2);
                 double invd = 1.0 / d;
                 double ov = rs - d;
                 double fn = kn * ov;
                 fn = fn * invd;
                 int c = d2 < rs * rs;
-                pfx[k] = c ? fn * dx : 0.0;
-                pfy[k] = c ? fn * dy : 0.0;
+                pf[2 * k] = c ? fn * dx : 0.0;
+                pf[2 * k + 1] = c ? fn * dy : 0.0;
                 pov[k] = c ? ov : 0.0;
                 nco += c ? 1.0 : 0.0;
             }
@@ -128,13 +129,14 @@ cdef extern from *:
     }
 
     /* frictional pairs k0..k1-1 (see the module doc for the law); advances the springs
-       in hist; pfx, pfy: force on j; pfs: f_t . t; pov: overlap; pyt: |y|^2 */
+       in hist; pf[2k], pf[2k + 1]: force on j; pfs: f_t . t; pov: overlap;
+       pyt: |y|^2 */
     GS_CLONES static double gs_pairs_fr(long k0, long k1, const double* restrict pos,
             const double* restrict vel, const double* restrict omg,
             const double* restrict rad, const int* restrict row, const int* restrict nbr,
             const double* restrict ox, const double* restrict oy, double kn, double etan,
             double kt, double etat, double mu, double dt, double* restrict hist,
-            double* restrict pfx, double* restrict pfy, double* restrict pfs,
+            double* restrict pf, double* restrict pfs,
             double* restrict pov, double* restrict pyt)
     {
         double nco = 0.0;
@@ -181,14 +183,59 @@ cdef extern from *:
             hy = slide ? hy2 : hy;
             hist[2 * k] = c ? hx : 0.0;
             hist[2 * k + 1] = c ? hy : 0.0;
-            pfx[k] = c ? fn * nx + ftx : 0.0;
-            pfy[k] = c ? fn * ny + fty : 0.0;
+            pf[2 * k] = c ? fn * nx + ftx : 0.0;
+            pf[2 * k + 1] = c ? fn * ny + fty : 0.0;
             pfs[k] = c ? fty * nx - ftx * ny : 0.0;
             pov[k] = c ? ov : 0.0;
             pyt[k] = c ? hx * hx + hy * hy : 0.0;
             nco += c ? 1.0 : 0.0;
         }
         return nco;
+    }
+
+    /* scatter of pair forces onto the particles, pair after pair in list order: fb[j] +=
+       f, fb[i] -= f (the order, hence the bits, of a plain row-by-row loop); the (x, y)
+       pair moves as one 128-bit vector, which halves the loads and stores */
+    #if defined(__GNUC__)
+    typedef double gs_v2 __attribute__((vector_size(16)));
+    static void gs_scatter(long k0, long k1, const int* restrict row,
+            const int* restrict nbr, const double* restrict pf, double* restrict fb)
+    {
+        long k;
+        for (k = k0; k < k1; k++) {
+            gs_v2 f, a, b;
+            int i = row[k], j = nbr[k];
+            __builtin_memcpy(&f, pf + 2 * k, sizeof f);
+            __builtin_memcpy(&a, fb + 2 * j, sizeof a);
+            a = a + f;
+            __builtin_memcpy(fb + 2 * j, &a, sizeof a);
+            __builtin_memcpy(&b, fb + 2 * i, sizeof b);
+            b = b - f;
+            __builtin_memcpy(fb + 2 * i, &b, sizeof b);
+        }
+    }
+    #else
+    static void gs_scatter(long k0, long k1, const int* row, const int* nbr,
+                           const double* pf, double* fb)
+    {
+        long k;
+        for (k = k0; k < k1; k++) {
+            int i = row[k], j = nbr[k];
+            fb[2 * j] += pf[2 * k];
+            fb[2 * j + 1] += pf[2 * k + 1];
+            fb[2 * i] -= pf[2 * k];
+            fb[2 * i + 1] -= pf[2 * k + 1];
+        }
+    }
+    #endif
+
+    /* prs[k] = R_i + R_j for the listed pairs (after a build or a change of radii) */
+    static void gs_pair_radii(long m, const int* restrict row, const int* restrict nbr,
+            const double* restrict rad, double* restrict prs)
+    {
+        long k;
+        for (k = 0; k < m; k++)
+            prs[k] = rad[row[k]] + rad[nbr[k]];
     }
 
     /* velocity-Verlet first half: kick (with background damping), drift; returns the
@@ -317,15 +364,19 @@ cdef extern from *:
     }
     """
     double gs_pairs_nf(long k0, long k1, const double* pos, const double* vel,
-                       const double* rad, const int* row, const int* nbr,
+                       const double* prs, const int* row, const int* nbr,
                        const double* ox, const double* oy, double kn, double etan,
-                       int damped, double* pfx, double* pfy, double* pov) noexcept nogil
+                       int damped, double* pf, double* pov) noexcept nogil
     double gs_pairs_fr(long k0, long k1, const double* pos, const double* vel,
                        const double* omg, const double* rad, const int* row,
                        const int* nbr, const double* ox, const double* oy, double kn,
                        double etan, double kt, double etat, double mu, double dt,
-                       double* hist, double* pfx, double* pfy, double* pfs,
+                       double* hist, double* pf, double* pfs,
                        double* pov, double* pyt) noexcept nogil
+    void gs_scatter(long k0, long k1, const int* row, const int* nbr, const double* pf,
+                    double* fb) noexcept nogil
+    void gs_pair_radii(long m, const int* row, const int* nbr, const double* rad,
+                       double* prs) noexcept nogil
     double gs_kick_drift(long n, double h, double dt, double gam, double* vel,
                          const double* frc, const double* invm, double* pos,
                          const double* ref) noexcept nogil
@@ -381,8 +432,8 @@ ctypedef struct Sys:
     int* prow
     double* offx
     double* offy
-    double* pfx
-    double* pfy
+    double* pf
+    double* prs
     double* pfs
     double* pov
     double* pyt
@@ -625,6 +676,7 @@ cdef int build(Sys* s) noexcept nogil:
             s.prow[k] = <int>i
             s.offx[k] = s.sh[2 * k] * L
             s.offy[k] = s.sh[2 * k + 1] * L
+    gs_pair_radii(cnt, s.prow, s.nbr, s.rad, s.prs)
     s.rmax_ref = rmax
     s.rmax_cur = rmax
     s.npairs = cnt
@@ -690,50 +742,31 @@ cdef void _rows_frictionless(Sys* s, long i0, long i1, double* fb, bint damped,
     The pair forces come from the SIMD pair loop; the scatter runs row by row in list
     order (the order of the former row-by-row kernel, hence the same bits).
     """
-    cdef long i, k, j, k0, k1
-    cdef double fx, fy, fxi, fyi
-    cdef const int* nbr = s.nbr
     cdef const int* start = s.start
-    cdef const double* pfx = s.pfx
-    cdef const double* pfy = s.pfy
-    acc[2] = gs_pairs_nf(start[i0], start[i1], s.pos, s.vel, s.rad, s.prow, s.nbr,
-                         s.offx, s.offy, s.kn, s.etan, damped, s.pfx, s.pfy, s.pov)
+    acc[2] = gs_pairs_nf(start[i0], start[i1], s.pos, s.vel, s.prs, s.prow, s.nbr,
+                         s.offx, s.offy, s.kn, s.etan, damped, s.pf, s.pov)
     # flat scatter (no per-row loop: its varying trip count mispredicts every row)
-    for k in range(start[i0], start[i1]):
-        i = s.prow[k]
-        j = nbr[k]
-        fx = pfx[k]
-        fy = pfy[k]
-        fb[2 * j] += fx
-        fb[2 * j + 1] += fy
-        fb[2 * i] -= fx
-        fb[2 * i + 1] -= fy
+    gs_scatter(start[i0], start[i1], s.prow, s.nbr, s.pf, fb)
 
 
 cdef void _rows_frictional(Sys* s, long i0, long i1, double* fb, double* tb, double dt,
                            double* acc) noexcept nogil:
     """Rows i0..i1-1, frictional law (SIMD pair loop, then scatter); acc[2] <- contacts."""
-    cdef long i, k, j, k0, k1
-    cdef double ri, fsx, fsy, fs, fxi, fyi, tqi
+    cdef long i, k, j
+    cdef double fs
     cdef const double* rad = s.rad
     cdef const int* nbr = s.nbr
     cdef const int* start = s.start
-    cdef const double* pfx = s.pfx
-    cdef const double* pfy = s.pfy
     cdef const double* pfs = s.pfs
     acc[2] = gs_pairs_fr(start[i0], start[i1], s.pos, s.vel, s.omg, s.rad, s.prow,
                          s.nbr, s.offx, s.offy, s.kn, s.etan, s.kt, s.etat, s.mu, dt,
-                         s.hist, s.pfx, s.pfy, s.pfs, s.pov, s.pyt)
+                         s.hist, s.pf, s.pfs, s.pov, s.pyt)
+    gs_scatter(start[i0], start[i1], s.prow, s.nbr, s.pf, fb)
+    # torques after the forces: each particle still receives its terms in list order
     for k in range(start[i0], start[i1]):
         i = s.prow[k]
         j = nbr[k]
-        fsx = pfx[k]
-        fsy = pfy[k]
         fs = pfs[k]
-        fb[2 * j] += fsx
-        fb[2 * j + 1] += fsy
-        fb[2 * i] -= fsx
-        fb[2 * i + 1] -= fsy
         tb[i] -= rad[i] * fs
         tb[j] -= rad[j] * fs
 
@@ -872,6 +905,7 @@ cdef int md_block(Sys* s, long nsteps, double dt, double gam, int mode, int conv
             s.dmean *= fac
             for i in range(n):
                 s.rad[i] *= fac
+            gs_pair_radii(s.npairs, s.prow, s.nbr, s.rad, s.prs)
             s.rmax_cur *= fac
         elif conv and am2 < tol2 and vm2 < vtol2:
             return ST_CONVERGED
@@ -990,7 +1024,7 @@ cdef class Engine:
     cdef Sys s
     cdef public object pos, vel, frc, rad, invm, omg, trq, invI, ref, wpos, wrapk
     cdef public object start, nbr, sh, hist, start2, nbr2, sh2, hist2, chead, cnext
-    cdef public object prow, offx, offy, pfx, pfy, pfs, pov, pyt
+    cdef public object prow, offx, offy, pf, prs, pfs, pov, pyt
     cdef public object fbuf, tbuf, ccell, cpk
     cdef public int nthreads
     cdef public object perm
@@ -1054,7 +1088,8 @@ cdef class Engine:
 
     def _alloc_list(self, long cap, bint keep):
         _sums(&self.s)      # the overlap sums read the per-pair buffers replaced here
-        old = (self.nbr, self.sh, self.hist, self.prow, self.offx, self.offy) if keep else None
+        old = ((self.nbr, self.sh, self.hist, self.prow, self.offx, self.offy, self.prs)
+               if keep else None)
         self.nbr = np.zeros(cap, dtype=np.intc)
         self.sh = np.zeros((cap, 2), dtype=np.int8)
         # keep the old rows: the frictional rebuild matches springs against them
@@ -1065,14 +1100,15 @@ cdef class Engine:
         self.prow = np.zeros(cap, dtype=np.intc)
         self.offx = np.zeros(cap)
         self.offy = np.zeros(cap)
-        self.pfx = np.zeros(cap)
-        self.pfy = np.zeros(cap)
+        self.pf = np.zeros(2 * cap)
+        self.prs = np.zeros(cap)
         self.pov = np.zeros(cap)
         if k:
             # the flat per-pair form stays valid for the kept rows (reserve without rebuild)
             self.prow[:k] = old[3][:k]
             self.offx[:k] = old[4][:k]
             self.offy[:k] = old[5][:k]
+            self.prs[:k] = old[6][:k]
         if self.s.frictional:
             self.pfs = np.zeros(cap)
             self.pyt = np.zeros(cap)
@@ -1116,16 +1152,16 @@ cdef class Engine:
         cdef int[::1] prow = self.prow
         cdef double[::1] offx = self.offx
         cdef double[::1] offy = self.offy
-        cdef double[::1] pfx = self.pfx
-        cdef double[::1] pfy = self.pfy
+        cdef double[::1] pf = self.pf
+        cdef double[::1] prs = self.prs
         cdef double[::1] pfs = self.pfs
         cdef double[::1] pov = self.pov
         cdef double[::1] pyt = self.pyt
         self.s.prow = &prow[0]
         self.s.offx = &offx[0]
         self.s.offy = &offy[0]
-        self.s.pfx = &pfx[0]
-        self.s.pfy = &pfy[0]
+        self.s.pf = &pf[0]
+        self.s.prs = &prs[0]
         self.s.pfs = &pfs[0]
         self.s.pov = &pov[0]
         self.s.pyt = &pyt[0]
