@@ -301,20 +301,13 @@ def is_jammed(packing, tol=None) -> bool:
 
 
 def _engine_jammed(eng, scene, tol):
-    i, j = eng.contact_pairs(tol / scene.k_n)
-    return _backbone(i, j, int(eng.rad.shape[0]))
+    # the compiled 3-core peeling over the engine's list (same rule as _backbone)
+    return eng.jammed(tol / scene.k_n)
 
 
 def _max_acc(eng, scene, fr):
-    f = eng.frc
-    a = np.sqrt(np.einsum("ij,ij->i", f, f)) * eng.invm
-    amax = float(a.max())
-    v = eng.vel
-    vmax = float(np.sqrt(np.einsum("ij,ij->i", v, v)).max())
-    if fr:
-        amax = max(amax, float(np.max(eng.rad * np.abs(eng.trq) * eng.invI)))
-        vmax = max(vmax, float(np.max(eng.rad * np.abs(eng.omg))))
-    return amax, vmax
+    # one compiled pass (includes R|T|/I and R|omega| when the engine is frictional)
+    return eng.max_norms()
 
 
 def _finish(packing, eng, result, fr, tol, raise_on_failure, require_jammed, metadata,

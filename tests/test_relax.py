@@ -285,3 +285,78 @@ def test_fire_parameter_ranges(kw):
     if "skin" in kw:
         with pytest.raises(ValueError, match="skin"):
             DampedMD(**kw)
+
+
+def _sweep_backbone(i, j, n):
+    """Reference 3-core by repeated sweeps over the whole contact list (numpy)."""
+    alive = np.ones(n, dtype=bool)
+    while True:
+        k = alive[i] & alive[j]
+        z = np.bincount(i[k], minlength=n) + np.bincount(j[k], minlength=n)
+        drop = alive & (z < 3)
+        if not drop.any():
+            return alive
+        alive &= ~drop
+
+
+def _brute_contacts(p, min_overlap):
+    pos, rad, box = p.positions, p.radii, p.box
+    d = pos[None, :, :] - pos[:, None, :]
+    d -= box * np.rint(d / box)
+    x = rad[:, None] + rad[None, :] - np.sqrt((d ** 2).sum(-1))
+    i, j = np.nonzero(np.triu(x > min_overlap, 1))
+    return i, j
+
+
+@pytest.mark.parametrize("phi, seed", [(0.80, 1), (0.84, 2), (0.86, 3), (0.90, 4)])
+def test_compiled_backbone_matches_sweeps(phi, seed):
+    from granstoch.relax import make_engine
+    scene = Scene.preset("BL", n=300)
+    p = random_packing(scene, phi, seed=seed)
+    p, _ = FIRE().relax(p, tol=1e-7, require_jammed=False, raise_on_failure=False)
+    for thr in (0.0, 1e-4, 1e-3, 5e-3):
+        i, j = _brute_contacts(p, thr)
+        expect = bool(_sweep_backbone(i, j, p.n).any())
+        assert make_engine(p, sort=True).jammed(thr) is expect
+        assert make_engine(p).jammed(thr) is expect
+
+
+def test_compiled_backbone_small_graphs():
+    from granstoch.relax import make_engine
+    scene = Scene.preset("BL", n=4)
+    # a square of 4 touching disks: every disk has 2 contacts -> no 3-core
+    r = np.full(4, 0.5)
+    pos = np.array([[2.0, 2.0], [2.99, 2.0], [2.0, 2.99], [2.99, 2.99]])
+    p = Packing(pos, r, 10.0, scene=scene)
+    assert make_engine(p).jammed(0.0) is False
+    # a triangle lattice patch: the 7 disks of a hexagon with centre all overlap
+    a = 0.99
+    ang = np.arange(6) * np.pi / 3
+    pos = np.vstack([[5.0, 5.0], np.c_[5 + a * np.cos(ang), 5 + a * np.sin(ang)]])
+    p = Packing(pos, np.full(7, 0.5), 10.0, scene=Scene.preset("BL", n=7))
+    i, j = _brute_contacts(p, 0.0)
+    # centre 6 contacts, rim 3 each: the whole patch is the 3-core
+    assert _sweep_backbone(i, j, 7).all()
+    assert make_engine(p).jammed(0.0) is True
+    assert make_engine(p).jammed(0.02) is False     # overlaps are 0.01
+
+
+def test_max_norms_match_numpy():
+    from granstoch.relax import make_engine
+    for name in ("BL", "BN"):
+        scene = Scene.preset(name, n=200)
+        p = random_packing(scene, 0.88, seed=5)
+        rng = np.random.default_rng(0)
+        kw = dict(omegas=rng.normal(size=p.n)) if scene.frictional else {}
+        p = p.replace(velocities=rng.normal(size=(p.n, 2)), **kw)
+        e = make_engine(p)
+        e.forces(2 if scene.frictional else 1, scene.dt_eff)
+        am, vm = e.max_norms()
+        a = np.hypot(e.frc[:, 0], e.frc[:, 1]) * e.invm
+        v = np.hypot(e.vel[:, 0], e.vel[:, 1])
+        if scene.frictional:
+            a = np.r_[a, e.rad * np.abs(e.trq) * e.invI]
+            v = np.r_[v, e.rad * np.abs(e.omg)]
+        assert am == pytest.approx(a.max(), rel=1e-15) and vm == pytest.approx(v.max(), rel=1e-15)
+        e.vel[3, 1] = np.nan
+        assert all(math.isnan(x) for x in e.max_norms())

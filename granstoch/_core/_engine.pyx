@@ -287,55 +287,72 @@ cdef extern from *:
         out[1] = vm2;
     }
 
-    /* FIRE helpers, split so that the per-particle work vectorises while the sums are
-       still taken one particle after the other (the bits of the former scalar loops) */
-    GS_CLONES static double gs_fire_terms(long n, const double* restrict frc,
-            const double* restrict vel, const double* restrict invm, double* restrict tp,
-            double* restrict tf)
+    /* FIRE helpers.  Sums over particles use GS_LANES fixed accumulators (particle i
+       goes to lane i % GS_LANES, the lanes are added in a fixed tree at the end): the
+       loops vectorise without any reassociation by the compiler, so every ISA clone
+       gives the same bits, and the sums are not one long chain of dependent adds. */
+    #define GS_LANES 8
+    static double gs_lanes_total(const double* a)
     {
-        double am2 = 0.0;
-        long i;
-        #pragma omp simd reduction(max:am2)
-        for (i = 0; i < n; i++) {
-            double fx = frc[2 * i], fy = frc[2 * i + 1];
-            double a2 = (fx * fx + fy * fy) * invm[i] * invm[i];
-            am2 = a2 > am2 ? a2 : am2;
-            tp[i] = fx * vel[2 * i] + fy * vel[2 * i + 1];
-            tf[i] = fx * fx + fy * fy;
+        return ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7]));
+    }
+
+    /* out[0] = sum F.v, out[1] = sum |F|^2; returns max |F/m|^2 */
+    GS_CLONES static double gs_fire_terms(long n, const double* restrict frc,
+            const double* restrict vel, const double* restrict invm, double* out)
+    {
+        double am2 = 0.0, sp[GS_LANES] = {0.0}, sf[GS_LANES] = {0.0};
+        long i, l, nb = n - n % GS_LANES;
+        for (i = 0; i < nb; i += GS_LANES) {
+            #pragma omp simd reduction(max:am2)
+            for (l = 0; l < GS_LANES; l++) {
+                long q = i + l;
+                double fx = frc[2 * q], fy = frc[2 * q + 1];
+                double f2 = fx * fx + fy * fy;
+                double a2 = f2 * invm[q] * invm[q];
+                am2 = a2 > am2 ? a2 : am2;
+                sp[l] += fx * vel[2 * q] + fy * vel[2 * q + 1];
+                sf[l] += f2;
+            }
         }
+        for (i = nb; i < n; i++) {
+            double fx = frc[2 * i], fy = frc[2 * i + 1];
+            double f2 = fx * fx + fy * fy;
+            double a2 = f2 * invm[i] * invm[i];
+            am2 = a2 > am2 ? a2 : am2;
+            sp[i - nb] += fx * vel[2 * i] + fy * vel[2 * i + 1];
+            sf[i - nb] += f2;
+        }
+        out[0] = gs_lanes_total(sp);
+        out[1] = gs_lanes_total(sf);
         return am2;
     }
 
-    static void gs_sum2(long n, const double* restrict a, const double* restrict b,
-                        double* out)
-    {
-        double sa = 0.0, sb = 0.0;
-        long i;
-        for (i = 0; i < n; i++) {
-            sa += a[i];
-            sb += b[i];
-        }
-        out[0] = sa;
-        out[1] = sb;
-    }
-
-    /* v += dt F/m; returns |v|^2 (summed in particle order) */
+    /* v += dt F/m; returns |v|^2 (lane sums as above) */
     GS_CLONES static double gs_fire_kick(long n, double dt, double* restrict vel,
-            const double* restrict frc, const double* restrict invm, double* restrict tv)
+            const double* restrict frc, const double* restrict invm)
     {
-        double vn2 = 0.0;
-        long i;
-        #pragma omp simd
-        for (i = 0; i < n; i++) {
+        double sv[GS_LANES] = {0.0};
+        long i, l, nb = n - n % GS_LANES;
+        for (i = 0; i < nb; i += GS_LANES) {
+            #pragma omp simd
+            for (l = 0; l < GS_LANES; l++) {
+                long q = i + l;
+                double vx = vel[2 * q] + dt * frc[2 * q] * invm[q];
+                double vy = vel[2 * q + 1] + dt * frc[2 * q + 1] * invm[q];
+                vel[2 * q] = vx;
+                vel[2 * q + 1] = vy;
+                sv[l] += vx * vx + vy * vy;
+            }
+        }
+        for (i = nb; i < n; i++) {
             double vx = vel[2 * i] + dt * frc[2 * i] * invm[i];
             double vy = vel[2 * i + 1] + dt * frc[2 * i + 1] * invm[i];
             vel[2 * i] = vx;
             vel[2 * i + 1] = vy;
-            tv[i] = vx * vx + vy * vy;
+            sv[i - nb] += vx * vx + vy * vy;
         }
-        for (i = 0; i < n; i++)
-            vn2 += tv[i];
-        return vn2;
+        return gs_lanes_total(sv);
     }
 
     /* FIRE mixing and drift; returns the largest squared displacement since the build */
@@ -383,10 +400,9 @@ cdef extern from *:
     void gs_kick2(long n, double h, double c2, double* vel, const double* frc,
                   const double* invm, double* out) noexcept nogil
     double gs_fire_terms(long n, const double* frc, const double* vel,
-                         const double* invm, double* tp, double* tf) noexcept nogil
-    void gs_sum2(long n, const double* a, const double* b, double* out) noexcept nogil
+                         const double* invm, double* out) noexcept nogil
     double gs_fire_kick(long n, double dt, double* vel, const double* frc,
-                        const double* invm, double* tv) noexcept nogil
+                        const double* invm) noexcept nogil
     double gs_fire_move(long n, double c1, double c2, double dt, double* vel,
                         const double* frc, double* pos, const double* ref) noexcept nogil
 
@@ -932,9 +948,9 @@ cdef int fire_block(Sys* s, long nsteps, double tol, double* dst, long* ist,
     P = 0.0
     fn2 = 0.0
     if not resume:
-        for i in range(2 * n):
-            P += s.frc[i] * s.vel[i]
-            fn2 += s.frc[i] * s.frc[i]
+        gs_fire_terms(n, s.frc, s.vel, s.invm, sums)
+        P = sums[0]
+        fn2 = sums[1]
     while ist[0] < nsteps:
         m2 = 0.0
         if not resume:
@@ -963,8 +979,7 @@ cdef int fire_block(Sys* s, long nsteps, double tol, double* dst, long* ist,
                     s.pos[i] -= 0.5 * dt * s.vel[i]
                     s.vel[i] = 0.0
             # semi-implicit Euler: v(t+dt) = v(t) + dt F(t)/m, then the FIRE mixing
-            # (cpk: list-build scratch, free between builds)
-            vn2 = gs_fire_kick(n, dt, s.vel, s.frc, s.invm, s.cpk)
+            vn2 = gs_fire_kick(n, dt, s.vel, s.frc, s.invm)
             if fn2 > 0.0:
                 c1 = 1.0 - alpha
                 c2 = alpha * sqrt(vn2) / sqrt(fn2)
@@ -983,8 +998,7 @@ cdef int fire_block(Sys* s, long nsteps, double tol, double* dst, long* ist,
         forces_frictionless(s, False)
         ist[1] += 1
         ist[0] += 1
-        am2 = gs_fire_terms(n, s.frc, s.vel, s.invm, s.cpk, s.cpk + n)
-        gs_sum2(n, s.cpk, s.cpk + n, sums)
+        am2 = gs_fire_terms(n, s.frc, s.vel, s.invm, sums)
         P = sums[0]
         fn2 = sums[1]
         dst[8] = sqrt(am2)
@@ -1298,6 +1312,113 @@ cdef class Engine:
                             oj[cnt] = j
                             cnt += 1
         return out_i[:cnt], out_j[:cnt]
+
+    def max_norms(self):
+        """(max_i |F_i| / m_i, max_i |v_i|) of the current state, in one pass.
+
+        Frictional engines include R_i |T_i| / I_i and R_i |omega_i|.  Any NaN in the
+        state gives (nan, nan), not a silently smaller maximum.
+        """
+        cdef long n = self.s.n, i
+        cdef double am = 0.0, vm = 0.0, a, v, fx, fy, ux, uy
+        cdef bint bad = False
+        cdef const double* f = self.s.frc
+        cdef const double* u = self.s.vel
+        with nogil:
+            for i in range(n):
+                fx = f[2 * i]
+                fy = f[2 * i + 1]
+                ux = u[2 * i]
+                uy = u[2 * i + 1]
+                a = sqrt(fx * fx + fy * fy) * self.s.invm[i]
+                v = sqrt(ux * ux + uy * uy)
+                bad = bad | (a != a) | (v != v)
+                am = a if a > am else am
+                vm = v if v > vm else vm
+            if self.s.frictional:
+                for i in range(n):
+                    a = self.s.rad[i] * fabs(self.s.trq[i]) * self.s.invI[i]
+                    v = self.s.rad[i] * fabs(self.s.omg[i])
+                    bad = bad | (a != a) | (v != v)
+                    am = a if a > am else am
+                    vm = v if v > vm else vm
+        if bad:
+            return float("nan"), float("nan")
+        return am, vm
+
+    def jammed(self, double min_overlap):
+        """True if the contacts with overlap > ``min_overlap`` have a rigid backbone.
+
+        The backbone is the 3-core of the contact graph: particles with fewer than 3
+        such contacts (rattlers) are removed, each removal lowering its partners'
+        counts, until none is left to remove (O(N + contacts) peeling; the same set as
+        repeated sweeps, since the 3-core is unique).
+        """
+        cdef long n = self.s.n, i, k, j, c = 0, top = 0, a, b, p
+        cdef double dx, dy, rs, d
+        cdef const double* pos = self.s.pos
+        cdef const double* rad = self.s.rad
+        cdef double L = self.s.L
+        m = max(1, int(self.s.npairs))
+        ci_a = np.empty(m, dtype=np.intc)
+        cj_a = np.empty(m, dtype=np.intc)
+        z_a = np.zeros(n, dtype=np.intc)
+        off_a = np.zeros(n + 1, dtype=np.intc)
+        fill_a = np.empty(n, dtype=np.intc)
+        adj_a = np.empty(2 * m, dtype=np.intc)
+        stack_a = np.empty(n, dtype=np.intc)
+        alive_a = np.ones(n, dtype=np.int8)
+        cdef int[::1] ci = ci_a, cj = cj_a, z = z_a, off = off_a, fill = fill_a
+        cdef int[::1] adj = adj_a, stack = stack_a
+        cdef i8[::1] alive = alive_a
+        cdef bint any_alive = False
+        with nogil:
+            for i in range(n):
+                for k in range(self.s.start[i], self.s.start[i + 1]):
+                    j = self.s.nbr[k]
+                    dx = pos[2 * j] + self.s.sh[2 * k] * L - pos[2 * i]
+                    dy = pos[2 * j + 1] + self.s.sh[2 * k + 1] * L - pos[2 * i + 1]
+                    rs = rad[i] + rad[j]
+                    if dx * dx + dy * dy < rs * rs:
+                        d = sqrt(dx * dx + dy * dy)
+                        if rs - d > min_overlap:
+                            ci[c] = <int>i
+                            cj[c] = <int>j
+                            z[i] += 1
+                            z[j] += 1
+                            c += 1
+            # adjacency (CSR): partners of i in adj[off[i] .. off[i + 1])
+            for i in range(n):
+                off[i + 1] = off[i] + z[i]
+                fill[i] = off[i]
+            for k in range(c):
+                a = ci[k]
+                b = cj[k]
+                adj[fill[a]] = <int>b
+                fill[a] += 1
+                adj[fill[b]] = <int>a
+                fill[b] += 1
+            for i in range(n):
+                if z[i] < 3:
+                    alive[i] = 0
+                    stack[top] = <int>i
+                    top += 1
+            while top > 0:
+                top -= 1
+                p = stack[top]
+                for k in range(off[p], off[p + 1]):
+                    b = adj[k]
+                    if alive[b]:
+                        z[b] -= 1
+                        if z[b] < 3:
+                            alive[b] = 0
+                            stack[top] = <int>b
+                            top += 1
+            for i in range(n):
+                if alive[i]:
+                    any_alive = True
+                    break
+        return bool(any_alive)
 
     def history(self):
         """(pairs (K, 2) int64 i < j, springs (K, 2)) of the slots with a non-zero spring.
