@@ -30,7 +30,14 @@ def _readonly(a):
     return a
 
 
+def _freeze(a):
+    """Make a private array read-only (no copy: ``a`` must not be shared)."""
+    a.setflags(write=False)
+    return a
+
+
 def _float_array(name, value, shape):
+    """A private float64 C-contiguous copy of ``value``, validated (shape, finite)."""
     try:
         a = np.array(value, dtype=np.float64, order="C", copy=True)
     except (TypeError, ValueError):
@@ -131,7 +138,7 @@ class Packing:
         velocities = (np.zeros((n, 2)) if velocities is None
                       else _float_array("velocities", velocities, (n, 2)))
         if omegas is not None:
-            omegas = _readonly(_float_array("omegas", omegas, (n,)))
+            omegas = _freeze(_float_array("omegas", omegas, (n,)))
         if history is not None:
             pairs, springs = history
             pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
@@ -139,12 +146,13 @@ class Packing:
             if pairs.size and (pairs.min() < 0 or pairs.max() >= n
                                or (pairs[:, 0] >= pairs[:, 1]).any()):
                 raise ValueError("history pairs must be particle ids with i < j < N")
-            history = (_readonly(pairs), _readonly(springs))
-        self._positions = _readonly(positions)
-        self._radii = _readonly(radii)
+            history = (_readonly(pairs), _freeze(springs))
+        # every array below is a private copy made by _float_array (or np.mod)
+        self._positions = _freeze(positions)
+        self._radii = _freeze(radii)
         self._box = box
-        self._masses = _readonly(masses)
-        self._velocities = _readonly(velocities)
+        self._masses = _freeze(masses)
+        self._velocities = _freeze(velocities)
         self._omegas = omegas
         self._history = history
         self._scene = scene

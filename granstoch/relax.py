@@ -199,31 +199,30 @@ def make_engine(packing, threads=1, skin=None, frictional=None, radii=None, sort
     pairs = springs = None
     if fr and packing.history is not None:
         pairs, springs = packing.history
-    perm = None
+    perm = inv = None
     if sort:
         perm = spatial_order(pos, packing.box)
-        pos, vel, mass, rad = pos[perm], vel[perm], mass[perm], rad[perm]
-        om = om[perm] if om is not None else None
+        inv = np.empty_like(perm)
+        inv[perm] = np.arange(len(perm), dtype=perm.dtype)
+        # np.take: several times faster than fancy indexing of (N, 2) rows
+        pos, vel, mass, rad = (np.take(a, perm, axis=0) for a in (pos, vel, mass, rad))
+        om = np.take(om, perm) if om is not None else None
         if pairs is not None and len(pairs):
-            inv = np.empty_like(perm)
-            inv[perm] = np.arange(len(perm))
             pairs, springs = _map_pairs(pairs, springs, inv)
     eng = _engine.Engine(pos, vel, rad, mass, packing.box, scene.k_n, scene.eta_n_eff,
                          scene.k_t_eff, scene.eta_t_eff, scene.mu, fr, sk,
                          _check_threads(threads), omegas=om if fr else None,
                          hist_pairs=pairs, hist_springs=springs)
     eng.perm = perm
+    eng.inv_perm = inv
     return eng
 
 
 def engine_array(eng, a):
     """Copy of an engine array (first axis over particles) in the packing's order."""
-    a = np.array(a)
     if eng.perm is None:
-        return a
-    out = np.empty_like(a)
-    out[eng.perm] = a
-    return out
+        return np.array(a)
+    return np.take(a, eng.inv_perm, axis=0)
 
 
 def engine_history(eng):

@@ -1041,7 +1041,7 @@ cdef class Engine:
     cdef public object prow, offx, offy, pf, prs, pfs, pov, pyt
     cdef public object fbuf, tbuf, ccell, cpk
     cdef public int nthreads
-    cdef public object perm
+    cdef public object perm, inv_perm
 
     def __init__(self, positions, velocities, radii, masses, double box, double kn,
                  double etan, double kt, double etat, double mu, bint frictional,
@@ -1104,19 +1104,21 @@ cdef class Engine:
         _sums(&self.s)      # the overlap sums read the per-pair buffers replaced here
         old = ((self.nbr, self.sh, self.hist, self.prow, self.offx, self.offy, self.prs)
                if keep else None)
-        self.nbr = np.zeros(cap, dtype=np.intc)
-        self.sh = np.zeros((cap, 2), dtype=np.int8)
+        # np.empty (no zeroing, no page touched) for the per-pair arrays that a build or a
+        # force pass writes before anything reads them; only the springs start at zero
+        self.nbr = np.empty(cap, dtype=np.intc)
+        self.sh = np.empty((cap, 2), dtype=np.int8)
         # keep the old rows: the frictional rebuild matches springs against them
         k = min(old[0].shape[0], cap) if keep else 0
         if k:
             self.nbr[:k] = old[0][:k]
             self.sh[:k] = old[1][:k]
-        self.prow = np.zeros(cap, dtype=np.intc)
-        self.offx = np.zeros(cap)
-        self.offy = np.zeros(cap)
-        self.pf = np.zeros(2 * cap)
-        self.prs = np.zeros(cap)
-        self.pov = np.zeros(cap)
+        self.prow = np.empty(cap, dtype=np.intc)
+        self.offx = np.empty(cap)
+        self.offy = np.empty(cap)
+        self.pf = np.empty(2 * cap)
+        self.prs = np.empty(cap)
+        self.pov = np.empty(cap)
         if k:
             # the flat per-pair form stays valid for the kept rows (reserve without rebuild)
             self.prow[:k] = old[3][:k]
@@ -1124,15 +1126,15 @@ cdef class Engine:
             self.offy[:k] = old[5][:k]
             self.prs[:k] = old[6][:k]
         if self.s.frictional:
-            self.pfs = np.zeros(cap)
-            self.pyt = np.zeros(cap)
+            self.pfs = np.empty(cap)
+            self.pyt = np.empty(cap)
         else:
             self.pfs = self.pyt = np.zeros(1)
         if self.s.frictional:
             self.hist = np.zeros((cap, 2))
-            self.nbr2 = np.zeros(cap, dtype=np.intc)
-            self.sh2 = np.zeros((cap, 2), dtype=np.int8)
-            self.hist2 = np.zeros((cap, 2))
+            self.nbr2 = np.empty(cap, dtype=np.intc)
+            self.sh2 = np.empty((cap, 2), dtype=np.int8)
+            self.hist2 = np.empty((cap, 2))
             if k:
                 self.hist[:k] = old[2][:k]
         else:
