@@ -129,17 +129,18 @@ cdef extern from *:
     }
 
     /* frictional pairs k0..k1-1 (see the module doc for the law); advances the springs
-       in hist; pf[2k], pf[2k + 1]: force on j; pfs: f_t . t; pov: overlap;
+       in hist; omr = omega R per particle and prs = R_i + R_j per pair (no radius is
+       gathered); pf[2k], pf[2k + 1]: force on j; pfs: f_t . t; pov: overlap;
        pyt: |y|^2 */
     GS_CLONES static double gs_pairs_fr(long k0, long k1, const double* restrict pos,
-            const double* restrict vel, const double* restrict omg,
-            const double* restrict rad, const int* restrict row, const int* restrict nbr,
+            const double* restrict vel, const double* restrict omr,
+            const double* restrict prs, const int* restrict row, const int* restrict nbr,
             const double* restrict ox, const double* restrict oy, double kn, double etan,
             double kt, double etat, double mu, double dt, double* restrict hist,
             double* restrict pf, double* restrict pfs,
             double* restrict pov, double* restrict pyt)
     {
-        double nco = 0.0;
+        double nco = 0.0, ikt = 1.0 / kt;
         long k;
         #pragma omp simd reduction(+:nco)
         for (k = k0; k < k1; k++) {
@@ -147,8 +148,7 @@ cdef extern from *:
             double dx = pos[2 * j] + ox[k] - pos[2 * i];
             double dy = pos[2 * j + 1] + oy[k] - pos[2 * i + 1];
             double d2 = dx * dx + dy * dy;
-            double ri = rad[i], rj = rad[j];
-            double rs = ri + rj;
+            double rs = prs[k];
             int c = d2 < rs * rs;
             double d = sqrt(d2);
             double invd = 1.0 / d;
@@ -159,7 +159,7 @@ cdef extern from *:
             double dvy = vel[2 * j + 1] - vel[2 * i + 1];
             double vn = dvx * nx + dvy * ny;
             double fn = kn * ov - etan * vn;
-            double w = omg[i] * ri + omg[j] * rj;
+            double w = omr[i] + omr[j];
             double vtx = dvx - vn * nx + w * ny;
             double vty = dvy - vn * ny - w * nx;
             double hx = hist[2 * k];
@@ -175,8 +175,10 @@ cdef extern from *:
             double sc = fcap / sqrt(fm2);
             double ftx2 = ftx * sc;
             double fty2 = fty * sc;
-            double hx2 = -(ftx2 + etat * vtx) / kt;
-            double hy2 = -(fty2 + etat * vty) / kt;
+            /* the spring at the Coulomb limit; 1/k_t hoisted (a product, not two
+               divisions per pair: the loop is bound by its divider) */
+            double hx2 = -(ftx2 + etat * vtx) * ikt;
+            double hy2 = -(fty2 + etat * vty) * ikt;
             ftx = slide ? ftx2 : ftx;
             fty = slide ? fty2 : fty;
             hx = slide ? hx2 : hx;
@@ -229,6 +231,59 @@ cdef extern from *:
     }
     #endif
 
+    /* frictional scatter: force and the pair's f_t . t in one 4-wide accumulator per
+       particle, f4[4i .. 4i + 3] = (F_x, F_y, sum of f_t . t, unused); the torque is
+       T_i = -R_i * f4[4i + 2] (both partners of a pair get -R f_t . t).  The force
+       components get the adds of gs_scatter in the same order (a + (-f) == a - f). */
+    #if defined(__GNUC__)
+    typedef double gs_v4 __attribute__((vector_size(32)));
+    GS_CLONES static void gs_scatter_fr(long k0, long k1, const int* restrict row,
+            const int* restrict nbr, const double* restrict pf,
+            const double* restrict pfs, double* restrict f4)
+    {
+        long k;
+        for (k = k0; k < k1; k++) {
+            int i = row[k], j = nbr[k];
+            double fx = pf[2 * k], fy = pf[2 * k + 1], fs = pfs[k];
+            gs_v4 fj = {fx, fy, fs, 0.0}, fi = {-fx, -fy, fs, 0.0}, a, b;
+            __builtin_memcpy(&a, f4 + 4 * j, sizeof a);
+            a = a + fj;
+            __builtin_memcpy(f4 + 4 * j, &a, sizeof a);
+            __builtin_memcpy(&b, f4 + 4 * i, sizeof b);
+            b = b + fi;
+            __builtin_memcpy(f4 + 4 * i, &b, sizeof b);
+        }
+    }
+    #else
+    static void gs_scatter_fr(long k0, long k1, const int* row, const int* nbr,
+                              const double* pf, const double* pfs, double* f4)
+    {
+        long k;
+        for (k = k0; k < k1; k++) {
+            int i = row[k], j = nbr[k];
+            f4[4 * j] += pf[2 * k];
+            f4[4 * j + 1] += pf[2 * k + 1];
+            f4[4 * j + 2] += pfs[k];
+            f4[4 * i] -= pf[2 * k];
+            f4[4 * i + 1] -= pf[2 * k + 1];
+            f4[4 * i + 2] += pfs[k];
+        }
+    }
+    #endif
+
+    /* one thread's accumulators -> frc (N, 2) and trq (N,) */
+    GS_CLONES static void gs_unpack_fr(long n, const double* restrict f4,
+            const double* restrict rad, double* restrict frc, double* restrict trq)
+    {
+        long i;
+        #pragma omp simd
+        for (i = 0; i < n; i++) {
+            frc[2 * i] = f4[4 * i];
+            frc[2 * i + 1] = f4[4 * i + 1];
+            trq[i] = -(rad[i] * f4[4 * i + 2]);
+        }
+    }
+
     /* prs[k] = R_i + R_j for the listed pairs (after a build or a change of radii) */
     static void gs_pair_radii(long m, const int* restrict row, const int* restrict nbr,
             const double* restrict rad, double* restrict prs)
@@ -236,6 +291,48 @@ cdef extern from *:
         long k;
         for (k = 0; k < m; k++)
             prs[k] = rad[row[k]] + rad[nbr[k]];
+    }
+
+    /* out = a * b elementwise */
+    GS_CLONES static void gs_times(long n, const double* restrict a,
+            const double* restrict b, double* restrict out)
+    {
+        long i;
+        #pragma omp simd
+        for (i = 0; i < n; i++)
+            out[i] = a[i] * b[i];
+    }
+
+    /* spins, velocity-Verlet first half kick with background damping */
+    GS_CLONES static void gs_spin_kick(long n, double h, double gam, double* restrict omg,
+            const double* restrict trq, const double* restrict invI)
+    {
+        long i;
+        #pragma omp simd
+        for (i = 0; i < n; i++)
+            omg[i] += h * (trq[i] * invI[i] - gam * omg[i]);
+    }
+
+    /* spins, second half kick; out[0] = max(out[0], max (R alpha)^2), out[1] likewise
+       for (R omega)^2 */
+    GS_CLONES static void gs_spin_kick2(long n, double h, double c2, double* restrict omg,
+            const double* restrict trq, const double* restrict invI,
+            const double* restrict rad, double* out)
+    {
+        double am2 = out[0], vm2 = out[1];
+        long i;
+        #pragma omp simd reduction(max:am2, vm2)
+        for (i = 0; i < n; i++) {
+            double w = (omg[i] + h * trq[i] * invI[i]) * c2;
+            double ri = rad[i];
+            omg[i] = w;
+            double a2 = ri * ri * trq[i] * trq[i] * invI[i] * invI[i];
+            am2 = a2 > am2 ? a2 : am2;
+            double v2 = ri * ri * w * w;
+            vm2 = v2 > vm2 ? v2 : vm2;
+        }
+        out[0] = am2;
+        out[1] = vm2;
     }
 
     /* velocity-Verlet first half: kick (with background damping), drift; returns the
@@ -385,7 +482,7 @@ cdef extern from *:
                        const double* ox, const double* oy, double kn, double etan,
                        int damped, double* pf, double* pov) noexcept nogil
     double gs_pairs_fr(long k0, long k1, const double* pos, const double* vel,
-                       const double* omg, const double* rad, const int* row,
+                       const double* omr, const double* prs, const int* row,
                        const int* nbr, const double* ox, const double* oy, double kn,
                        double etan, double kt, double etat, double mu, double dt,
                        double* hist, double* pf, double* pfs,
@@ -394,11 +491,20 @@ cdef extern from *:
                     double* fb) noexcept nogil
     void gs_pair_radii(long m, const int* row, const int* nbr, const double* rad,
                        double* prs) noexcept nogil
+    void gs_scatter_fr(long k0, long k1, const int* row, const int* nbr, const double* pf,
+                       const double* pfs, double* f4) noexcept nogil
+    void gs_unpack_fr(long n, const double* f4, const double* rad, double* frc,
+                      double* trq) noexcept nogil
     double gs_kick_drift(long n, double h, double dt, double gam, double* vel,
                          const double* frc, const double* invm, double* pos,
                          const double* ref) noexcept nogil
     void gs_kick2(long n, double h, double c2, double* vel, const double* frc,
                   const double* invm, double* out) noexcept nogil
+    void gs_times(long n, const double* a, const double* b, double* out) noexcept nogil
+    void gs_spin_kick(long n, double h, double gam, double* omg, const double* trq,
+                      const double* invI) noexcept nogil
+    void gs_spin_kick2(long n, double h, double c2, double* omg, const double* trq,
+                       const double* invI, const double* rad, double* out) noexcept nogil
     double gs_fire_terms(long n, const double* frc, const double* vel,
                          const double* invm, double* out) noexcept nogil
     double gs_fire_kick(long n, double dt, double* vel, const double* frc,
@@ -432,6 +538,7 @@ ctypedef struct Sys:
     double* rad
     double* invm
     double* omg
+    double* omr
     double* trq
     double* invI
     double* ref
@@ -463,7 +570,7 @@ ctypedef struct Sys:
     long npairs
     int nthr
     double* fbuf
-    double* tbuf
+    double* f4
     double kn
     double etan
     double kt
@@ -717,20 +824,21 @@ cdef bint need_rebuild(Sys* s, double m2) noexcept nogil:
 
 # ------------------------------------------------------------------------- forces
 cdef void _zero_buffers(Sys* s) noexcept nogil:
+    """Frictionless modes: zero the force buffers (and the torques of a frictional
+    engine, which the frictionless law leaves at zero)."""
     cdef int t
     cdef long n = s.n
+    if s.frictional:
+        memset(s.trq, 0, n * sizeof(double))
     if s.nthr == 1:
         memset(s.frc, 0, 2 * n * sizeof(double))
-        if s.frictional:
-            memset(s.trq, 0, n * sizeof(double))
     else:
         for t in prange(s.nthr, num_threads=s.nthr, schedule='static'):
             memset(s.fbuf + 2 * n * t, 0, 2 * n * sizeof(double))
-            if s.frictional:
-                memset(s.tbuf + n * t, 0, n * sizeof(double))
 
 
 cdef void _reduce_buffers(Sys* s) noexcept nogil:
+    """Frictionless modes, several threads: frc = the per-thread buffers summed in order."""
     cdef long n = s.n, k
     cdef int t
     cdef double acc, acc2
@@ -744,11 +852,6 @@ cdef void _reduce_buffers(Sys* s) noexcept nogil:
             acc2 = acc2 + s.fbuf[2 * n * t + 2 * k + 1]
         s.frc[2 * k] = acc
         s.frc[2 * k + 1] = acc2
-        if s.frictional:
-            acc = 0.0
-            for t in range(s.nthr):
-                acc = acc + s.tbuf[n * t + k]
-            s.trq[k] = acc
 
 
 cdef void _rows_frictionless(Sys* s, long i0, long i1, double* fb, bint damped,
@@ -765,26 +868,36 @@ cdef void _rows_frictionless(Sys* s, long i0, long i1, double* fb, bint damped,
     gs_scatter(start[i0], start[i1], s.prow, s.nbr, s.pf, fb)
 
 
-cdef void _rows_frictional(Sys* s, long i0, long i1, double* fb, double* tb, double dt,
+cdef void _rows_frictional(Sys* s, long i0, long i1, double* f4, double dt,
                            double* acc) noexcept nogil:
-    """Rows i0..i1-1, frictional law (SIMD pair loop, then scatter); acc[2] <- contacts."""
-    cdef long i, k, j
-    cdef double fs
-    cdef const double* rad = s.rad
-    cdef const int* nbr = s.nbr
+    """Rows i0..i1-1, frictional law (SIMD pair loop, then one scatter of force and
+    f_t . t into the (N, 4) accumulators f4); acc[2] <- contacts."""
     cdef const int* start = s.start
-    cdef const double* pfs = s.pfs
-    acc[2] = gs_pairs_fr(start[i0], start[i1], s.pos, s.vel, s.omg, s.rad, s.prow,
+    acc[2] = gs_pairs_fr(start[i0], start[i1], s.pos, s.vel, s.omr, s.prs, s.prow,
                          s.nbr, s.offx, s.offy, s.kn, s.etan, s.kt, s.etat, s.mu, dt,
                          s.hist, s.pf, s.pfs, s.pov, s.pyt)
-    gs_scatter(start[i0], start[i1], s.prow, s.nbr, s.pf, fb)
-    # torques after the forces: each particle still receives its terms in list order
-    for k in range(start[i0], start[i1]):
-        i = s.prow[k]
-        j = nbr[k]
-        fs = pfs[k]
-        tb[i] -= rad[i] * fs
-        tb[j] -= rad[j] * fs
+    gs_scatter_fr(start[i0], start[i1], s.prow, s.nbr, s.pf, s.pfs, f4)
+
+
+cdef void _unpack_frictional(Sys* s) noexcept nogil:
+    """frc and trq from the per-thread (N, 4) accumulators (threads summed in order)."""
+    cdef long n = s.n, k
+    cdef int t
+    cdef double ax, ay, at
+    if s.nthr == 1:
+        gs_unpack_fr(n, s.f4, s.rad, s.frc, s.trq)
+        return
+    for k in prange(n, num_threads=s.nthr, schedule='static'):
+        ax = 0.0
+        ay = 0.0
+        at = 0.0
+        for t in range(s.nthr):
+            ax = ax + s.f4[4 * n * t + 4 * k]
+            ay = ay + s.f4[4 * n * t + 4 * k + 1]
+            at = at + s.f4[4 * n * t + 4 * k + 2]
+        s.frc[2 * k] = ax
+        s.frc[2 * k + 1] = ay
+        s.trq[k] = -(s.rad[k] * at)
 
 
 cdef void _pair_sums(Sys* s, int mode) noexcept nogil:
@@ -819,24 +932,33 @@ cdef void _forces(Sys* s, int mode, double dt) noexcept nogil:
     cdef int t, nthr = s.nthr
     cdef double acc[4 * MAXTHR]
     cdef long i0, i1
-    if nthr == 1:
-        _zero_buffers(s)
-        if mode == 2:
-            _rows_frictional(s, 0, n, s.frc, s.trq, dt, acc)
+    if mode == 2:
+        # omega_i R_i once per particle (the pair loop then gathers no radii)
+        gs_times(n, s.omg, s.rad, s.omr)
+        if nthr == 1:
+            memset(s.f4, 0, 4 * n * sizeof(double))
+            _rows_frictional(s, 0, n, s.f4, dt, acc)
         else:
-            _rows_frictionless(s, 0, n, s.frc, mode == 1, acc)
+            for t in prange(nthr, num_threads=nthr, schedule='static', chunksize=1):
+                i0 = (n * t) // nthr
+                i1 = (n * (t + 1)) // nthr
+                memset(s.f4 + 4 * n * t, 0, 4 * n * sizeof(double))
+                _rows_frictional(s, i0, i1, s.f4 + 4 * n * t, dt, acc + 4 * t)
+            for t in range(1, nthr):
+                acc[2] += acc[4 * t + 2]
+        _unpack_frictional(s)
+    elif nthr == 1:
+        _zero_buffers(s)
+        _rows_frictionless(s, 0, n, s.frc, mode == 1, acc)
     else:
+        if s.frictional:
+            memset(s.trq, 0, n * sizeof(double))
         for t in prange(nthr, num_threads=nthr, schedule='static', chunksize=1):
             i0 = (n * t) // nthr
             i1 = (n * (t + 1)) // nthr
             # each thread writes only into its own buffer: zero it here (no barrier)
             memset(s.fbuf + 2 * n * t, 0, 2 * n * sizeof(double))
-            if mode == 2:
-                memset(s.tbuf + n * t, 0, n * sizeof(double))
-                _rows_frictional(s, i0, i1, s.fbuf + 2 * n * t, s.tbuf + n * t, dt,
-                                 acc + 4 * t)
-            else:
-                _rows_frictionless(s, i0, i1, s.fbuf + 2 * n * t, mode == 1, acc + 4 * t)
+            _rows_frictionless(s, i0, i1, s.fbuf + 2 * n * t, mode == 1, acc + 4 * t)
         _reduce_buffers(s)
         for t in range(1, nthr):
             acc[2] += acc[4 * t + 2]
@@ -887,8 +1009,7 @@ cdef int md_block(Sys* s, long nsteps, double dt, double gam, int mode, int conv
         if not resume:
             m2 = gs_kick_drift(n, h, dt, gam, s.vel, s.frc, s.invm, s.pos, s.ref)
             if fr:
-                for i in range(n):
-                    s.omg[i] += h * (s.trq[i] * s.invI[i] - gam * s.omg[i])
+                gs_spin_kick(n, h, gam, s.omg, s.trq, s.invI)
         st = rebuild_if_needed(s, m2, resume)
         resume = 0
         if st != ST_OK:
@@ -899,15 +1020,9 @@ cdef int md_block(Sys* s, long nsteps, double dt, double gam, int mode, int conv
         am2 = mx[0]
         vm2 = mx[1]
         if fr:
-            for i in range(n):
-                s.omg[i] = (s.omg[i] + h * s.trq[i] * s.invI[i]) * c2
-                ri = s.rad[i]
-                a2 = ri * ri * s.trq[i] * s.trq[i] * s.invI[i] * s.invI[i]
-                if a2 > am2:
-                    am2 = a2
-                v2 = ri * ri * s.omg[i] * s.omg[i]
-                if v2 > vm2:
-                    vm2 = v2
+            gs_spin_kick2(n, h, c2, s.omg, s.trq, s.invI, s.rad, mx)
+            am2 = mx[0]
+            vm2 = mx[1]
         done[0] += 1
         if not (am2 < 1e300 and vm2 < 1e300):
             return ST_NONFINITE
@@ -1036,10 +1151,10 @@ cdef class Engine:
     """
 
     cdef Sys s
-    cdef public object pos, vel, frc, rad, invm, omg, trq, invI, ref, wpos, wrapk
+    cdef public object pos, vel, frc, rad, invm, omg, omr, trq, invI, ref, wpos, wrapk
     cdef public object start, nbr, sh, hist, start2, nbr2, sh2, hist2, chead, cnext
     cdef public object prow, offx, offy, pf, prs, pfs, pov, pyt
-    cdef public object fbuf, tbuf, ccell, cpk
+    cdef public object fbuf, f4, ccell, cpk
     cdef public int nthreads
     cdef public object perm, inv_perm
 
@@ -1080,16 +1195,14 @@ cdef class Engine:
             self.omg = (np.zeros(n) if omegas is None
                         else np.array(omegas, dtype=np.float64, order="C"))
             self.trq = np.zeros(n)
+            self.omr = np.empty(n)
             self.invI = np.ascontiguousarray(2.0 / (m * self.rad ** 2))
             self.start2 = np.zeros(n + 1, dtype=np.intc)
         else:
-            self.omg = self.trq = self.invI = self.start2 = np.zeros(1)
-        if self.nthreads > 1:
-            self.fbuf = np.zeros((self.nthreads, n, 2))
-            self.tbuf = np.zeros((self.nthreads, n))
-        else:
-            self.fbuf = self.frc
-            self.tbuf = self.trq
+            self.omg = self.omr = self.trq = self.invI = self.start2 = np.zeros(1)
+        self.fbuf = np.zeros((self.nthreads, n, 2)) if self.nthreads > 1 else self.frc
+        # frictional force + torque accumulators, (threads, N, 4)
+        self.f4 = (np.zeros((self.nthreads, n, 4)) if frictional else np.zeros(1))
         ncell_max = max(1, int(box / (2.0 * float(self.rad.max()) + skin)))
         self.chead = np.zeros(max(9, (ncell_max + 2) ** 2), dtype=np.intc)
         # pairs within R_i + R_j + skin: a generous first guess, corrected by OVERFLOW
@@ -1148,6 +1261,7 @@ cdef class Engine:
         cdef double[::1] rad = self.rad
         cdef double[::1] invm = self.invm
         cdef double[::1] omg = self.omg
+        cdef double[::1] omr = self.omr
         cdef double[::1] trq = self.trq
         cdef double[::1] invI = self.invI
         cdef double[:, ::1] ref = self.ref
@@ -1182,13 +1296,14 @@ cdef class Engine:
         self.s.pov = &pov[0]
         self.s.pyt = &pyt[0]
         cdef double[::1] fbuf = self.fbuf.reshape(-1)
-        cdef double[::1] tbuf = self.tbuf.reshape(-1)
+        cdef double[::1] f4 = self.f4.reshape(-1)
         self.s.pos = &pos[0, 0]
         self.s.vel = &vel[0, 0]
         self.s.frc = &frc[0, 0]
         self.s.rad = &rad[0]
         self.s.invm = &invm[0]
         self.s.omg = &omg[0]
+        self.s.omr = &omr[0]
         self.s.trq = &trq[0]
         self.s.invI = &invI[0]
         self.s.ref = &ref[0, 0]
@@ -1208,7 +1323,7 @@ cdef class Engine:
         self.s.ccell = &ccell[0]
         self.s.cpk = &cpk[0]
         self.s.fbuf = &fbuf[0]
-        self.s.tbuf = &tbuf[0]
+        self.s.f4 = &f4[0]
 
     def _grow(self):
         """Reallocate the list after OVERFLOW (history is rebuilt from the old rows)."""
@@ -1253,8 +1368,16 @@ cdef class Engine:
                     self.hist[k] = y
                     break
 
+    def _check_mode(self, int mode):
+        if mode not in (0, 1, 2):
+            raise ValueError(f"mode must be 0, 1 or 2, got {mode}")
+        if mode == 2 and not self.s.frictional:
+            raise ValueError("mode 2 (frictional law) needs an engine built with "
+                             "frictional=True")
+
     def forces(self, int mode, double dt=0.0):
         """Evaluate forces (and torques) at the current state.  mode 0/1/2 as in md."""
+        self._check_mode(mode)
         with nogil:
             compute_forces(&self.s, mode, dt)
 
@@ -1267,6 +1390,7 @@ cdef class Engine:
         """
         cdef long done = 0
         cdef int st, resume = 0
+        self._check_mode(mode)
         while True:
             with nogil:
                 st = md_block(&self.s, nsteps, dt, gam, mode, conv, tol, vtol, prep, xt,
