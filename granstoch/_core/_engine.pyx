@@ -46,6 +46,20 @@ tangential:  y += dt * v_t, first projected onto the current tangent line
              y = 0 as soon as the pair does not overlap (history removed).
 torques:     tau_i = -R_i f_s, tau_j = -R_j f_s with f_s = f_t . t.
 The frictionless path is a separate function with no history, spin or torque work.
+
+Performance layout (measured on the benchmark packing, N = 8192, 21930 listed pairs;
+see benchmarks/README.md)
+----------------------------------------------------------------------------------------
+* Pair loops are flat over the listed pairs (row index per pair in ``prow``), SIMD,
+  branch-free, and write one pair force per pair; a scalar scatter then adds it to both
+  partners in list order (one 128-bit add per side; frictional: force and f_t . t in one
+  (N, 4) accumulator row, T_i = -R_i * sum f_t . t).  The loops are bound by the
+  gathers of partner data, so nothing per pair is gathered that can be kept per pair
+  (``prs`` = R_i + R_j, refreshed at builds and radius rescaling) or per particle
+  (``omr`` = omega R).
+* Sums over particles (FIRE's F.v, |F|^2, |v|^2) use 8 fixed lanes: vectorised, and the
+  same bits on every ISA clone; maxima are exact in any order.  Every result is
+  deterministic for a given thread count.
 """
 
 cimport cython
