@@ -360,3 +360,54 @@ def test_max_norms_match_numpy():
         assert am == pytest.approx(a.max(), rel=1e-15) and vm == pytest.approx(v.max(), rel=1e-15)
         e.vel[3, 1] = np.nan
         assert all(math.isnan(x) for x in e.max_norms())
+
+
+def _frictional_state(p, seed=11):
+    """The relaxed packing as a BN scene, compressed a little, with random v, omega."""
+    scene = Scene.preset("BN", n=p.n)
+    rng = np.random.default_rng(seed)
+    q = p.replace(scene=scene, radii=p.radii * 1.002, omegas=rng.normal(0, 1e-2, p.n),
+                  velocities=rng.normal(0, 1e-2, (p.n, 2)))
+    r, _ = run_nve(q, 40)        # builds tangential springs, some of them sliding
+    return r
+
+
+def test_threads_give_same_frictional_forces_and_torques(relaxed):
+    p, _ = relaxed
+    r = _frictional_state(p)
+    assert r.history is not None and len(r.history[0]) > 0
+    f1, t1 = evaluate_forces(r, threads=1)
+    for th in (2, 3):
+        f, t = evaluate_forces(r, threads=th)
+        assert np.allclose(f, f1, rtol=1e-12, atol=1e-15)
+        assert np.allclose(t, t1, rtol=1e-12, atol=1e-15)
+    # the forces still sum to zero (Newton's third law) and the torques are not trivial
+    assert np.abs(f1.sum(axis=0)).max() < 1e-12
+    assert np.abs(t1).max() > 1e-6
+
+
+def test_frictionless_modes_on_frictional_engine_leave_no_torque(relaxed):
+    from granstoch.relax import make_engine
+    p, _ = relaxed
+    r = _frictional_state(p)
+    ref = make_engine(r.replace(scene=Scene.preset("BL", n=r.n), omegas=None, history=None))
+    ref.forces(1)
+    for th in (1, 2):
+        e = make_engine(r, threads=th)
+        e.forces(2, r.scene.dt_eff)
+        assert np.abs(e.trq).max() > 0
+        e.forces(1)                          # the damped frictionless law
+        assert np.all(e.trq == 0)
+        assert np.allclose(e.frc, ref.frc, rtol=1e-12, atol=1e-15)
+
+
+def test_frictional_mode_refused_on_frictionless_engine(relaxed):
+    from granstoch.relax import make_engine
+    p, _ = relaxed
+    e = make_engine(p)
+    with pytest.raises(ValueError, match="frictional=True"):
+        e.forces(2, 0.01)
+    with pytest.raises(ValueError, match="frictional=True"):
+        e.md(10, 0.01, 0.0, 2)
+    with pytest.raises(ValueError, match="mode must be"):
+        e.forces(5)
