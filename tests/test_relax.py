@@ -287,18 +287,6 @@ def test_fire_parameter_ranges(kw):
             DampedMD(**kw)
 
 
-def _sweep_backbone(i, j, n):
-    """Reference 3-core by repeated sweeps over the whole contact list (numpy)."""
-    alive = np.ones(n, dtype=bool)
-    while True:
-        k = alive[i] & alive[j]
-        z = np.bincount(i[k], minlength=n) + np.bincount(j[k], minlength=n)
-        drop = alive & (z < 3)
-        if not drop.any():
-            return alive
-        alive &= ~drop
-
-
 def _brute_contacts(p, min_overlap):
     pos, rad, box = p.positions, p.radii, p.box
     d = pos[None, :, :] - pos[:, None, :]
@@ -310,13 +298,13 @@ def _brute_contacts(p, min_overlap):
 
 @pytest.mark.parametrize("phi, seed", [(0.80, 1), (0.84, 2), (0.86, 3), (0.90, 4)])
 def test_compiled_backbone_matches_sweeps(phi, seed):
-    from granstoch.relax import make_engine
+    from granstoch.relax import _backbone, make_engine
     scene = Scene.preset("BL", n=300)
     p = random_packing(scene, phi, seed=seed)
     p, _ = FIRE().relax(p, tol=1e-7, require_jammed=False, raise_on_failure=False)
     for thr in (0.0, 1e-4, 1e-3, 5e-3):
         i, j = _brute_contacts(p, thr)
-        expect = bool(_sweep_backbone(i, j, p.n).any())
+        expect = _backbone(i, j, p.n)       # numpy sweeps over a brute-force list
         assert make_engine(p, sort=True).jammed(thr) is expect
         assert make_engine(p).jammed(thr) is expect
 
@@ -336,7 +324,7 @@ def test_compiled_backbone_small_graphs():
     p = Packing(pos, np.full(7, 0.5), 10.0, scene=Scene.preset("BL", n=7))
     i, j = _brute_contacts(p, 0.0)
     # centre 6 contacts, rim 3 each: the whole patch is the 3-core
-    assert _sweep_backbone(i, j, 7).all()
+    assert list(np.bincount(np.r_[i, j], minlength=7)) == [6, 3, 3, 3, 3, 3, 3]
     assert make_engine(p).jammed(0.0) is True
     assert make_engine(p).jammed(0.02) is False     # overlaps are 0.01
 

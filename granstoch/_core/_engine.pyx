@@ -1144,6 +1144,27 @@ cdef int fire_block(Sys* s, long nsteps, double tol, double* dst, long* ist,
     return ST_OK
 
 
+cdef long _listed_contacts(Sys* s, double min_overlap, int* ci, int* cj) noexcept nogil:
+    """Listed pairs with overlap > min_overlap into ci, cj (npairs slots); their count."""
+    cdef long i, k, j, c = 0
+    cdef double dx, dy, rs, d, L = s.L
+    cdef const double* pos = s.pos
+    cdef const double* rad = s.rad
+    for i in range(s.n):
+        for k in range(s.start[i], s.start[i + 1]):
+            j = s.nbr[k]
+            dx = pos[2 * j] + s.sh[2 * k] * L - pos[2 * i]
+            dy = pos[2 * j + 1] + s.sh[2 * k + 1] * L - pos[2 * i + 1]
+            rs = rad[i] + rad[j]
+            if dx * dx + dy * dy < rs * rs:
+                d = sqrt(dx * dx + dy * dy)
+                if rs - d > min_overlap:
+                    ci[c] = <int>i
+                    cj[c] = <int>j
+                    c += 1
+    return c
+
+
 # ------------------------------------------------------------------ Python wrapper
 cdef class Engine:
     """Buffers of one simulation plus entry points into the nogil kernels.
@@ -1429,29 +1450,14 @@ cdef class Engine:
 
     def contact_pairs(self, double min_overlap=0.0):
         """(i, j) int64 arrays of listed pairs with overlap > min_overlap (internal ids)."""
-        cdef long n = self.s.n, i, k, j, cnt = 0
-        cdef double dx, dy, rs, d
-        cdef const double* pos = self.s.pos
-        cdef const double* rad = self.s.rad
-        cdef double L = self.s.L
-        out_i = np.empty(self.s.npairs, dtype=np.int64)
-        out_j = np.empty(self.s.npairs, dtype=np.int64)
-        cdef long[::1] oi = out_i
-        cdef long[::1] oj = out_j
+        out_i = np.empty(max(1, self.s.npairs), dtype=np.intc)
+        out_j = np.empty(max(1, self.s.npairs), dtype=np.intc)
+        cdef int[::1] oi = out_i
+        cdef int[::1] oj = out_j
+        cdef long cnt
         with nogil:
-            for i in range(n):
-                for k in range(self.s.start[i], self.s.start[i + 1]):
-                    j = self.s.nbr[k]
-                    dx = pos[2 * j] + self.s.sh[2 * k] * L - pos[2 * i]
-                    dy = pos[2 * j + 1] + self.s.sh[2 * k + 1] * L - pos[2 * i + 1]
-                    rs = rad[i] + rad[j]
-                    if dx * dx + dy * dy < rs * rs:
-                        d = sqrt(dx * dx + dy * dy)
-                        if rs - d > min_overlap:
-                            oi[cnt] = i
-                            oj[cnt] = j
-                            cnt += 1
-        return out_i[:cnt], out_j[:cnt]
+            cnt = _listed_contacts(&self.s, min_overlap, &oi[0], &oj[0])
+        return out_i[:cnt].astype(np.int64), out_j[:cnt].astype(np.int64)
 
     def max_norms(self):
         """(max_i |F_i| / m_i, max_i |v_i|) of the current state, in one pass.
@@ -1494,11 +1500,7 @@ cdef class Engine:
         counts, until none is left to remove (O(N + contacts) peeling; the same set as
         repeated sweeps, since the 3-core is unique).
         """
-        cdef long n = self.s.n, i, k, j, c = 0, top = 0, a, b, p
-        cdef double dx, dy, rs, d
-        cdef const double* pos = self.s.pos
-        cdef const double* rad = self.s.rad
-        cdef double L = self.s.L
+        cdef long n = self.s.n, i, k, c = 0, top = 0, a, b, p
         m = max(1, int(self.s.npairs))
         ci_a = np.empty(m, dtype=np.intc)
         cj_a = np.empty(m, dtype=np.intc)
@@ -1513,20 +1515,10 @@ cdef class Engine:
         cdef i8[::1] alive = alive_a
         cdef bint any_alive = False
         with nogil:
-            for i in range(n):
-                for k in range(self.s.start[i], self.s.start[i + 1]):
-                    j = self.s.nbr[k]
-                    dx = pos[2 * j] + self.s.sh[2 * k] * L - pos[2 * i]
-                    dy = pos[2 * j + 1] + self.s.sh[2 * k + 1] * L - pos[2 * i + 1]
-                    rs = rad[i] + rad[j]
-                    if dx * dx + dy * dy < rs * rs:
-                        d = sqrt(dx * dx + dy * dy)
-                        if rs - d > min_overlap:
-                            ci[c] = <int>i
-                            cj[c] = <int>j
-                            z[i] += 1
-                            z[j] += 1
-                            c += 1
+            c = _listed_contacts(&self.s, min_overlap, &ci[0], &cj[0])
+            for k in range(c):
+                z[ci[k]] += 1
+                z[cj[k]] += 1
             # adjacency (CSR): partners of i in adj[off[i] .. off[i + 1])
             for i in range(n):
                 off[i + 1] = off[i] + z[i]
