@@ -649,9 +649,9 @@ cdef inline long _scan_range(long i, long k0, long k1, int sx, int sy, double sx
 cdef long _scan_cells(Sys* s, long nc, int* tstart, int* tnbr, i8* tsh) noexcept nogil:
     """Pairs j > i within R_i + R_j + skin over the 9 cells around each i (branch-free
     append: every candidate is written at slot cnt, which advances only on a hit)."""
-    cdef long n = s.n, i, j, k, k0, k1, cnt = 0, cap = s.cap, cx, cy, ccx, ccy, c
-    cdef int dxc, dyc, sx, sy, hit
-    cdef double L = s.L, skin = s.skin, xi, yi, ri, ddx, ddy, rc, sxl, syl
+    cdef long n = s.n, i, k0, k1, cnt = 0, cap = s.cap, cx, cy, ccx, ccy, c
+    cdef int dxc, dyc, sx, sy
+    cdef double L = s.L, skin = s.skin, xi, yi, ri, sxl, syl
     cdef const int* cid = s.cnext
     cdef const double* cpk = s.cpk
     cdef const int* cend = s.chead
@@ -701,8 +701,8 @@ cdef long _scan_cells(Sys* s, long nc, int* tstart, int* tnbr, i8* tsh) noexcept
 
 cdef int build(Sys* s) noexcept nogil:
     """Rebuild the neighbour list (and carry frictional history). Status 0 or OVERFLOW."""
-    cdef long n = s.n, i, j, k, cnt = 0, nc, cx, cy, ccx, ccy, c, a, b, kk
-    cdef int dxc, dyc, sx, sy, jsx, jsy
+    cdef long n = s.n, i, j, k, cnt = 0, nc, c, a, b
+    cdef int sx, sy, jsx, jsy
     cdef double L = s.L, rmax = 0.0, x, y, kx, ky, xi, yi, ri, ddx, ddy, rc, cs
     cdef int* tstart
     cdef int* tnbr
@@ -1015,8 +1015,8 @@ cdef int md_block(Sys* s, long nsteps, double dt, double gam, int mode, int conv
     cdef long n = s.n, i
     cdef int st
     cdef bint fr = (mode == 2)
-    cdef double h = 0.5 * dt, a2, v2, am2, vm2, xm, fac, c2, tol2 = tol * tol
-    cdef double vtol2 = vtol * vtol, ri, ax, ay, m2, d2
+    cdef double h = 0.5 * dt, am2, vm2, xm, fac, c2, tol2 = tol * tol
+    cdef double vtol2 = vtol * vtol, m2
     cdef double mx[2]
     while done[0] < nsteps:
         m2 = 0.0
@@ -1065,9 +1065,9 @@ cdef int fire_block(Sys* s, long nsteps, double tol, double* dst, long* ist,
     largest dt reached (out)]; ist: [done, iteration, n_pos, n_neg, N_delay,
     N_neg_max, n_resets (out)].  The mixing uses |v| |F| without any epsilon.
     """
-    cdef long n = s.n, i, nsteps_done
+    cdef long n = s.n, i
     cdef int st
-    cdef double P, vn2, fn2, c1, c2, dt, alpha, a2, am2, tol2 = tol * tol, fx, fy, m2, d2
+    cdef double P, vn2, fn2, c1, c2, dt, alpha, am2, tol2 = tol * tol, m2
     cdef double dtmax = dst[2], dtmin = dst[3], finc = dst[4], fdec = dst[5]
     cdef double alpha0 = dst[6], falpha = dst[7]
     cdef long ndelay = ist[4], nnegmax = ist[5]
