@@ -304,11 +304,6 @@ def _engine_jammed(eng, scene, tol):
     return eng.jammed(tol / scene.k_n)
 
 
-def _max_acc(eng, scene, fr):
-    # one compiled pass (includes R|T|/I and R|omega| when the engine is frictional)
-    return eng.max_norms()
-
-
 def _finish(packing, eng, result, fr, tol, raise_on_failure, require_jammed, metadata,
             zero_velocities=False, radii=None, t0=None):
     # a non-finite state cannot be stored in a Packing: report it before building one
@@ -442,7 +437,7 @@ class FIRE:
         dst = np.array([dt, self.alpha0, self.dt_max_factor * dt, self.dt_min_factor * dt,
                         self.f_inc, self.f_dec, self.alpha0, self.f_alpha, 0.0, dt])
         ist = np.array([0, 0, 0, 0, self.n_delay, self.n_neg_max, 0], dtype=np.int64)
-        amax, _ = _max_acc(eng, scene, False)
+        amax, _ = eng.max_norms()
         status = "converged" if amax < tol else "max_steps"
         steps = 0
         while amax >= tol and steps < max_steps:
@@ -457,7 +452,7 @@ class FIRE:
             if st == _engine.NONFINITE or not _finite_state(eng, False):
                 status = "nonfinite"
                 break
-        amax, _ = _max_acc(eng, scene, False)
+        amax, _ = eng.max_norms()
         converged = status == "converged" and amax < tol
         params = dict(self.params, dt=dt, dt_final=float(dst[0]), dt_largest=float(dst[9]),
                       n_resets=int(ist[6]), neighbour_builds=int(eng.n_builds),
@@ -524,7 +519,7 @@ class DampedMD:
         mode = _mode(scene)
         eng = make_engine(packing, self.threads, self.skin, sort=True, radii=_radii)
         eng.forces(mode, 0.0)
-        amax, vmax = _max_acc(eng, scene, fr)
+        amax, vmax = eng.max_norms()
         steps = 0
         status = "converged" if (amax < tol and vmax < vtol) else "max_steps"
         while status != "converged" and steps < max_steps:
@@ -536,7 +531,7 @@ class DampedMD:
             elif st == _engine.NONFINITE or not _finite_state(eng, fr):
                 status = "nonfinite"
                 break
-        amax, vmax = _max_acc(eng, scene, fr)
+        amax, vmax = eng.max_norms()
         converged = status == "converged"
         params = dict(background_damping=gam, velocity_tol=vtol, dt=dt,
                       integrator="velocity Verlet", neighbour_builds=int(eng.n_builds),
