@@ -8,6 +8,7 @@ import os
 import shutil
 import subprocess
 import sys
+import sysconfig
 import tempfile
 
 import numpy as np
@@ -15,10 +16,16 @@ from Cython.Build import cythonize
 from setuptools import Extension, setup
 
 
+def _compiler():
+    """The C compiler setuptools will call: $CC, else Python's configured CC."""
+    cc = os.environ.get("CC") or (sysconfig.get_config_var("CC") or "cc")
+    return cc.split()[0]
+
+
 def _openmp_flags():
     if os.environ.get("GRANSTOCH_NO_OPENMP") or sys.platform == "win32":
         return [], []
-    cc = os.environ.get("CC", "cc")
+    cc = _compiler()
     if shutil.which(cc) is None:
         return [], []
     src = "#include <omp.h>\nint main(void){return omp_get_max_threads() > 0 ? 0 : 1;}\n"
@@ -36,7 +43,7 @@ def _openmp_flags():
 
 def _accepted(flags):
     """The subset of ``flags`` the C compiler accepts (each tried on an empty file)."""
-    cc = os.environ.get("CC", "cc")
+    cc = _compiler()
     if shutil.which(cc) is None:
         return []
     ok = []

@@ -1183,6 +1183,12 @@ cdef class Engine:
     omegas : (N,) or None
     hist_pairs (K, 2) int, hist_springs (K, 2) float, or None: tangential springs to
         load into the list (matched by pair on the minimum image).
+
+    Notes
+    -----
+    The public arrays are the kernels' own state, not copies.  Radii in particular must
+    not be edited in place: the list keeps R_i + R_j per pair (refreshed at every build
+    and by the kernels' own rescaling); build a new engine for new radii.
     """
 
     cdef Sys s
