@@ -4,7 +4,8 @@
 #                           cores, depending on the load)
 #   make -C paper table2    the seed's scale: BL, BN (N = 8192), PL, PN (N = 1872),
 #                           8 samples, 6 x 3 (phi - phi_J, dphi).  Run time on 2 cores:
-#                           40 min measured (2026-12-13); estimated beforehand 0.8 h
+#                           21 min measured with the round-3 engine (40 min with the
+#                           first, 2026-12-13); estimated beforehand 0.8 h
 #                           (+-50 %) from one measured FULL-N sample path per scene (`make estimate`, README.md); BN at
 #                           N = 8192 is 2/3 of it
 #   make -C paper tolerance q_s, V_s, B_s and run time at tol 1e-6 vs 1e-10 (QUICK)
