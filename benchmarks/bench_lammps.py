@@ -111,6 +111,14 @@ def lammps_damped(pos, r, box, dphi, gamma, vtol):
     return res
 
 
+def _relax_entry(gs, lm):
+    """JSON entry of one re-relaxation workload: both codes' summaries and the ratios."""
+    keys = ["wall", "cpu", "iterations", "force_evals", "max_force"]
+    return dict(granstoch=C.summarize(gs, keys), lammps=C.summarize(lm, keys),
+                vs_lammps=_ratio_block(gs, lm, "wall"),
+                vs_lammps_cpu=_ratio_block(gs, lm, "cpu"))
+
+
 def _ratio_block(gs_runs, lmp_runs, key):
     """Median speedups LAMMPS/granstoch, from medians and from interleaved pairs."""
     g = statistics.median(x[key] for x in gs_runs)
@@ -169,11 +177,7 @@ def run_relax(pos, r, box, repeats, quick, out):
             out[f"fire_dphi{dphi:g}"] = dict(error=f"{type(exc).__name__}: {exc}")
             C.log(f"  FAILED: {exc}")
             continue
-        keys = ["wall", "cpu", "iterations", "force_evals", "max_force"]
-        out[f"fire_dphi{dphi:g}"] = dict(granstoch=C.summarize(gs, keys),
-                                         lammps=C.summarize(lm, keys),
-                                         vs_lammps=_ratio_block(gs, lm, "wall"),
-                                         vs_lammps_cpu=_ratio_block(gs, lm, "cpu"))
+        out[f"fire_dphi{dphi:g}"] = _relax_entry(gs, lm)
     dphi = 4e-5
     C.log(f"damped mu=0.5 dphi={dphi:g}")
     gs, lm = [], []
@@ -189,11 +193,7 @@ def run_relax(pos, r, box, repeats, quick, out):
         out[f"damped_dphi{dphi:g}"] = dict(error=f"{type(exc).__name__}: {exc}")
         C.log(f"  FAILED: {exc}")
         return
-    keys = ["wall", "cpu", "iterations", "force_evals", "max_force"]
-    out[f"damped_dphi{dphi:g}"] = dict(granstoch=C.summarize(gs, keys),
-                                       lammps=C.summarize(lm, keys),
-                                       vs_lammps=_ratio_block(gs, lm, "wall"),
-                                       vs_lammps_cpu=_ratio_block(gs, lm, "cpu"))
+    out[f"damped_dphi{dphi:g}"] = _relax_entry(gs, lm)
 
 
 def print_table(res, gs_threads):
