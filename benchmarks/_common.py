@@ -47,9 +47,9 @@ def base_arrays(n=N_DEFAULT, phi=PHI_DEFAULT, seed=0, verbose=True):
     if os.path.exists(path):
         with np.load(path) as z:
             return z["positions"].copy(), z["radii"].copy(), float(z["box"])
-    from granstoch.packing import Packing
-    from granstoch.relax import FIRE
-    from granstoch.scene import Scene
+    from granstoch.engine.packing import Packing
+    from granstoch.engine.relax import FIRE
+    from granstoch.engine.scene import Scene
 
     r = bl_radii(n, seed)
     box = math.sqrt(np.pi * np.sum(r ** 2) / phi)
@@ -82,7 +82,7 @@ def compressed_radii(radii, box, dphi):
 def gs_scene(kind, n):
     """'frictionless' (restitution 1: pure springs, as LAMMPS harmonic/cut),
     'damped' (mu = 0, restitution 0.3) or 'frictional' (BN: mu = 0.5)."""
-    from granstoch.scene import Scene
+    from granstoch.engine.scene import Scene
     if kind == "frictionless":
         return Scene.preset("BL", n=n, restitution=1.0)
     if kind == "damped":
@@ -93,9 +93,9 @@ def gs_scene(kind, n):
 
 
 def gs_md(pos, r, box, kind, n_steps, threads, velocities, warmup=100):
-    """ns per particle-step of granstoch.relax.run_nve (wall time of the call)."""
-    from granstoch.packing import Packing
-    from granstoch.relax import run_nve
+    """ns per particle-step of granstoch.engine.relax.run_nve (wall time of the call)."""
+    from granstoch.engine.packing import Packing
+    from granstoch.engine.relax import run_nve
     scene = gs_scene(kind, len(r))
     om = np.zeros(len(r)) if scene.frictional else None
     p = Packing(pos, r, box, scene=scene, velocities=velocities, omegas=om)
@@ -111,9 +111,9 @@ def gs_md(pos, r, box, kind, n_steps, threads, velocities, warmup=100):
 
 def gs_compress(pos, r, box, dphi, kind, threads=1, tol=TOL, max_steps=300_000):
     """Compressor(dphi, relaxer).compress on the reference packing; timed around the call."""
-    from granstoch.compress import Compressor
-    from granstoch.packing import Packing
-    from granstoch.relax import FIRE, DampedMD
+    from granstoch.engine.compress import Compressor
+    from granstoch.engine.packing import Packing
+    from granstoch.engine.relax import FIRE, DampedMD
     scene = gs_scene("damped" if kind == "fire" else "frictional", len(r))
     om = None if kind == "fire" else np.zeros(len(r))
     p = Packing(pos, r, box, scene=scene, omegas=om)

@@ -34,8 +34,8 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from granstoch.kernel import TransitionKernel  # noqa: E402
-from granstoch.propagators import (ChapmanKolmogorov, MasterEquation, Propagated, compare_pdfs,  # noqa: E402
+from granstoch.model.kernel import TransitionKernel  # noqa: E402
+from granstoch.model.propagators import (ChapmanKolmogorov, MasterEquation, Propagated, compare_pdfs,  # noqa: E402
                                    monte_carlo_path, propagate_path, uniform_grid)
 
 OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "out")
@@ -94,7 +94,7 @@ def run_ck(M, sub=1):
         o = ck.rescale(P, 1 / (1 + GAMMA))
         P, lo, hi = o.P, lo + o.lost_low, hi + o.lost_high
     e = grid(M)
-    from granstoch.propagators import mass_above
+    from granstoch.model.propagators import mass_above
     return P, lo, hi, 6 * (mass_above(P, e) + hi)
 
 

@@ -1,4 +1,4 @@
-"""Benchmark of granstoch.triangulation.Triangulation (one core).
+"""Benchmark of granstoch.geometry.triangulation.Triangulation (one core).
 
 Configurations: N random centres in a periodic square box, bidisperse radii 0.5 and 0.7
 (1:1.4, 50:50), box chosen for area fraction phi = 0.85 (a real packing is not needed for
@@ -21,7 +21,7 @@ from scipy.spatial import ConvexHull
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from granstoch.triangulation import QHULL_OPTIONS, Triangulation  # noqa: E402
+from granstoch.geometry.triangulation import QHULL_OPTIONS, Triangulation  # noqa: E402
 
 
 def config(n, phi=0.85, seed=0):

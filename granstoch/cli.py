@@ -57,7 +57,7 @@ def _toml(path):
 
 
 def _scene_from_mapping(d: dict):
-    from .scene import Scene
+    from .engine.scene import Scene
 
     d = dict(d)
     preset = d.pop("preset", None)
@@ -72,7 +72,7 @@ def load_scene(args):
         d = _toml(args.scene)
         scene = _scene_from_mapping(d.get("scene", d))
     elif getattr(args, "preset", None):
-        from .scene import Scene
+        from .engine.scene import Scene
 
         scene = Scene.preset(args.preset)
     else:
@@ -83,7 +83,7 @@ def load_scene(args):
 
 
 def load_design(args):
-    from .sweep import DELTAS, DPHIS, SeedDesign
+    from .study import DELTAS, DPHIS, SeedDesign
 
     kw = {}
     if getattr(args, "design", None):
@@ -225,7 +225,7 @@ def _exec_args(p):
 
 # ---------------------------------------------------------------------------- commands
 def _cmd_prepare(args):
-    from .prepare import prepare
+    from .engine.prepare import prepare
 
     scene = load_scene(args)
     x = args.x_target if args.x_target is not None else args.A * args.delta
@@ -237,8 +237,8 @@ def _cmd_prepare(args):
 
 
 def _cmd_compress(args):
-    from .compress import Compressor
-    from .packing import Packing
+    from .engine.compress import Compressor
+    from .engine.packing import Packing
 
     p = Packing.load(args.input)
     t0 = time.perf_counter()
@@ -253,9 +253,9 @@ def _cmd_compress(args):
 def _cmd_analyse(args):
     import numpy as np
 
-    from .packing import Packing
-    from .statistics import fit_mean_lines
-    from .transitions import Transitions
+    from .engine.packing import Packing
+    from .model.statistics import fit_mean_lines
+    from .geometry.transitions import Transitions
 
     a, b = Packing.load(args.before), Packing.load(args.after)
     dphi = args.dphi if args.dphi is not None else b.phi - a.phi
@@ -278,8 +278,8 @@ def _cmd_analyse(args):
 
 
 def _cmd_sweep(args):
-    from .store import Store
-    from .sweep import run_design
+    from .workflow.store import Store
+    from .study import run_design
 
     design = load_design(args)
     with Store(args.store, mode="w", config={"design": design.to_dict()}) as st:
@@ -299,7 +299,7 @@ def _cmd_sweep(args):
 
 
 def _cmd_table2(args):
-    from .sweep import analyse_store, write_table2
+    from .study import analyse_store, write_table2
 
     an = analyse_store(args.store)
     out = args.out or os.path.join(args.store, "out")
@@ -310,8 +310,8 @@ def _cmd_table2(args):
 
 
 def _cmd_status(args):
-    from .store import Store
-    from .sweep import SeedDesign
+    from .workflow.store import Store
+    from .study import SeedDesign
 
     st = Store(args.store)
     keys = set(st.keys())

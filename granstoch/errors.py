@@ -11,6 +11,8 @@ __all__ = [
     "TriangulationError",
     "FileFormatError",
     "NotJammedError",
+    "StoreLockedError",
+    "SweepError",
 ]
 
 
@@ -44,3 +46,11 @@ class TriangulationError(GranstochError, RuntimeError):
 
 class FileFormatError(GranstochError, OSError):
     """A file is truncated, corrupt, or not a granstoch file of the expected kind."""
+
+
+class StoreLockedError(GranstochError, RuntimeError):
+    """Another live process holds the store's write lock."""
+
+
+class SweepError(GranstochError, RuntimeError):
+    """Some tasks of a sweep failed (see :attr:`SweepReport.failed`)."""

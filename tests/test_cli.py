@@ -7,8 +7,8 @@ import sys
 import pytest
 
 from granstoch.cli import build_parser, load_scene, main
-from granstoch.packing import Packing
-from granstoch.scene import Scene
+from granstoch.engine.packing import Packing
+from granstoch.engine.scene import Scene
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from granstoch.compress import Compressor
-from granstoch.prepare import prepare
-from granstoch.relax import FIRE
-from granstoch.scene import Scene
+from granstoch.engine.compress import Compressor
+from granstoch.engine.prepare import prepare
+from granstoch.engine.relax import FIRE
+from granstoch.engine.scene import Scene
 
 
 @pytest.fixture(scope="module")

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from granstoch.packing import Packing
-from granstoch.relax import evaluate_forces, make_engine
-from granstoch.scene import Scene
+from granstoch.engine.packing import Packing
+from granstoch.engine.relax import evaluate_forces, make_engine
+from granstoch.engine.scene import Scene
 
 
 def brute_forces(pos, vel, rad, box, kn, etan):
@@ -223,7 +223,7 @@ def test_frictional_sticking_oscillation_conserves_energy():
     # two disks pressed through both periodic images (two contacts, balanced normal
     # forces), sticking tangential springs (mu huge, no dashpots): the spring-rotation
     # oscillation is Hamiltonian; velocity-Verlet error must shrink like dt^2
-    from granstoch.relax import run_nve
+    from granstoch.engine.relax import run_nve
 
     scene = Scene(n=2, diameters=(1.0,), fractions=(1.0,), mu=1e9, restitution=1.0,
                   eta_t=0.0)

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from granstoch.jamming import estimate_phi_j
+from granstoch.engine.jamming import estimate_phi_j
 
 
 def test_exact_line_recovered():

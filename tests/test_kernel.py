@@ -1,4 +1,4 @@
-"""Tests of granstoch.kernel: Eq. 11 <-> Student t, limits, sampling, validation, I/O."""
+"""Tests of granstoch.model.kernel: Eq. 11 <-> Student t, limits, sampling, validation, I/O."""
 import math
 
 import h5py
@@ -7,7 +7,7 @@ import pytest
 from scipy import integrate, special, stats
 
 from granstoch.errors import FileFormatError
-from granstoch.kernel import (TransitionKernel, _std_int_cdf0, _std_partial_mean,
+from granstoch.model.kernel import (TransitionKernel, _std_int_cdf0, _std_partial_mean,
                               _std_positive_part_mean, nu_from_q, q_from_nu, q_gaussian)
 
 BL = dict(q_c=1.13, q_v=1.39, V_c=0.3, V_v=1.22, A_c=0.39, B_c=0.81, B_v=1.32)
@@ -214,7 +214,7 @@ def test_non_finite_xi_raises_naming_index():
         k.sample([0.1, 1.0, np.inf], 0.1, rng)
     with pytest.raises(ValueError, match=r"xi_after must be finite, got nan at index 1"):
         k.cdf([0.1, np.nan], 0.5, 0.1)
-    from granstoch.statistics import synthetic_transitions
+    from granstoch.model.statistics import synthetic_transitions
     with pytest.raises(ValueError, match=r"xi must be finite, got nan at index 3"):
         synthetic_transitions(k, [0.1, 0.2, -0.1, np.nan], 0.05, rng)
 

@@ -30,9 +30,9 @@ _ls = pytest.importorskip("_lammps_setup")
 if not _ls.lammps_available():
     pytest.skip("lammps (optional extra [bench]) is not usable", allow_module_level=True)
 
-from granstoch.packing import Packing  # noqa: E402
-from granstoch.relax import evaluate_forces  # noqa: E402
-from granstoch.scene import Scene  # noqa: E402
+from granstoch.engine.packing import Packing  # noqa: E402
+from granstoch.engine.relax import evaluate_forces  # noqa: E402
+from granstoch.engine.scene import Scene  # noqa: E402
 
 N = 400
 PHI = 0.86

@@ -138,11 +138,11 @@ def test_hdf5_bad_files(tmp_path):
 
 
 def test_interrupted_group_write_leaves_no_valid_group(tmp_path):
-    from granstoch import _h5
+    from granstoch import fileio
 
     f = tmp_path / "s.h5"
     with pytest.raises(RuntimeError):
-        with _h5.atomic_group(f, "g") as g:
+        with fileio.atomic_group(f, "g") as g:
             g.attrs["schema"] = "granstoch.packing"
             raise RuntimeError("killed")
     with h5py.File(f, "r") as fh:

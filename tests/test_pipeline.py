@@ -48,7 +48,7 @@ def tiny_run(tmp_path_factory):
 
 
 def test_store_holds_every_task(tiny_run):
-    from granstoch.store import Store
+    from granstoch.workflow.store import Store
 
     out, store, an, design = tiny_run
     keys = set(Store(store).keys())
@@ -57,7 +57,7 @@ def test_store_holds_every_task(tiny_run):
 
 
 def test_table_and_analysis_agree_with_store(tiny_run):
-    from granstoch.store import Store
+    from granstoch.workflow.store import Store
 
     out, store, an, design = tiny_run
     md = open(out / "table2.md").read()

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from granstoch.prepare import prepare, random_placement
-from granstoch.scene import Scene
+from granstoch.engine.prepare import prepare, random_placement
+from granstoch.engine.scene import Scene
 
 
 @pytest.mark.parametrize("x_target", [5e-2, 1e-3, 3e-6])
@@ -115,7 +115,7 @@ def test_prepare_argument_messages():
 
 
 def test_estimate_phi_j_rejects_non_packings():
-    from granstoch.jamming import estimate_phi_j
+    from granstoch.engine.jamming import estimate_phi_j
 
     with pytest.raises(TypeError, match="packings.*index 0"):
         estimate_phi_j([1, 2])

@@ -1,4 +1,4 @@
-"""Tests of granstoch.propagators: exactness, conservation, limits, ME vs CK, path, comparison."""
+"""Tests of granstoch.model.propagators: exactness, conservation, limits, ME vs CK, path, comparison."""
 import math
 
 import numpy as np
@@ -7,11 +7,11 @@ from hypothesis import given, settings, strategies as st
 from scipy import integrate, stats
 
 from granstoch.errors import GranstochError
-from granstoch.kernel import TransitionKernel
-from granstoch.propagators import (ChapmanKolmogorov, MasterEquation, Propagated, compare_pdfs,
+from granstoch.model.kernel import TransitionKernel
+from granstoch.model.propagators import (ChapmanKolmogorov, MasterEquation, Propagated, compare_pdfs,
                                    histogram_masses, mass_above, monte_carlo_path, positive_moment,
                                    predict_step, propagate_path, rescale_matrix, uniform_grid)
-from granstoch.statistics import synthetic_transitions
+from granstoch.model.statistics import synthetic_transitions
 
 BL = dict(q_c=1.13, q_v=1.39, V_c=0.3, V_v=1.22, A_c=0.39, B_c=0.81, B_v=1.32)
 SETTINGS = settings(max_examples=25, deadline=None)

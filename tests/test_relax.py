@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from granstoch.errors import ConvergenceError, NotJammedError, UnstableTimeStepError
-from granstoch.packing import Packing
-from granstoch.relax import DampedMD, FIRE, default_relaxer, evaluate_forces, run_nve
-from granstoch.scene import Scene
+from granstoch.engine.packing import Packing
+from granstoch.engine.relax import DampedMD, FIRE, default_relaxer, evaluate_forces, run_nve
+from granstoch.engine.scene import Scene
 
 
 def random_packing(scene, phi, seed=0):
@@ -201,7 +201,7 @@ def test_neighbour_list_overflow_reallocates_and_resumes(mu):
     # more list slots are needed than reserved (growing radii in the rescaling kernel;
     # moving frictional disks): the kernel returns OVERFLOW mid-block, Python reallocates
     # and re-enters; the result must be bit-identical to a run that never overflowed
-    from granstoch.relax import make_engine
+    from granstoch.engine.relax import make_engine
 
     scene = Scene.preset("BN" if mu else "BL", n=200)
     p = random_packing(scene, 0.75 if mu else 0.6, seed=8)
@@ -298,7 +298,7 @@ def _brute_contacts(p, min_overlap):
 
 @pytest.mark.parametrize("phi, seed", [(0.80, 1), (0.84, 2), (0.86, 3), (0.90, 4)])
 def test_compiled_backbone_matches_sweeps(phi, seed):
-    from granstoch.relax import _backbone, make_engine
+    from granstoch.engine.relax import _backbone, make_engine
     scene = Scene.preset("BL", n=300)
     p = random_packing(scene, phi, seed=seed)
     p, _ = FIRE().relax(p, tol=1e-7, require_jammed=False, raise_on_failure=False)
@@ -310,7 +310,7 @@ def test_compiled_backbone_matches_sweeps(phi, seed):
 
 
 def test_compiled_backbone_small_graphs():
-    from granstoch.relax import make_engine
+    from granstoch.engine.relax import make_engine
     scene = Scene.preset("BL", n=4)
     # a square of 4 touching disks: every disk has 2 contacts -> no 3-core
     r = np.full(4, 0.5)
@@ -330,7 +330,7 @@ def test_compiled_backbone_small_graphs():
 
 
 def test_max_norms_match_numpy():
-    from granstoch.relax import make_engine
+    from granstoch.engine.relax import make_engine
     for name in ("BL", "BN"):
         scene = Scene.preset(name, n=200)
         p = random_packing(scene, 0.88, seed=5)
@@ -375,7 +375,7 @@ def test_threads_give_same_frictional_forces_and_torques(relaxed):
 
 
 def test_frictionless_modes_on_frictional_engine_leave_no_torque(relaxed):
-    from granstoch.relax import make_engine
+    from granstoch.engine.relax import make_engine
     p, _ = relaxed
     r = _frictional_state(p)
     ref = make_engine(r.replace(scene=Scene.preset("BL", n=r.n), omegas=None, history=None))
@@ -390,7 +390,7 @@ def test_frictionless_modes_on_frictional_engine_leave_no_torque(relaxed):
 
 
 def test_frictional_mode_refused_on_frictionless_engine(relaxed):
-    from granstoch.relax import make_engine
+    from granstoch.engine.relax import make_engine
     p, _ = relaxed
     e = make_engine(p)
     with pytest.raises(ValueError, match="frictional=True"):

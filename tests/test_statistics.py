@@ -1,10 +1,10 @@
-"""Tests of granstoch.statistics on synthetic transitions sampled from known kernels."""
+"""Tests of granstoch.model.statistics on synthetic transitions sampled from known kernels."""
 import numpy as np
 import pytest
 from scipy import stats
 
-from granstoch.kernel import TransitionKernel
-from granstoch.statistics import (CC, CV, VC, VV, MeanLineFit, as_arrays, collapse, fit_cpd, fit_mean_lines, fit_q_gaussian, fit_scaling, scaled_residuals,
+from granstoch.model.kernel import TransitionKernel
+from granstoch.model.statistics import (CC, CV, VC, VV, MeanLineFit, as_arrays, collapse, fit_cpd, fit_mean_lines, fit_q_gaussian, fit_scaling, scaled_residuals,
                                   synthetic_transitions)
 
 TRUE = dict(q_c=1.2, q_v=1.4, V_c=0.3, V_v=1.2, A_c=0.4, B_c=0.8, B_v=1.3)

@@ -10,10 +10,10 @@ import h5py
 import numpy as np
 import pytest
 
-from granstoch.packing import Packing
-from granstoch.scene import Scene
-from granstoch.store import Store, StoreLockedError
-from granstoch.sweep import Task, demo_task, demo_tasks, run_sweep, task_seed
+from granstoch.engine.packing import Packing
+from granstoch.engine.scene import Scene
+from granstoch.workflow.store import Store, StoreLockedError
+from granstoch.workflow import Task, demo_task, demo_tasks, run_sweep, task_seed
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -153,7 +153,7 @@ def test_failures_block_dependents(tmp_path):
 
 _KILL_SCRIPT = textwrap.dedent("""
     import sys
-    from granstoch.sweep import demo_task, demo_tasks, run_sweep
+    from granstoch.workflow import demo_task, demo_tasks, run_sweep
     run_sweep(demo_tasks(6, 4, size=2000, sleep=0.08), demo_task, sys.argv[1],
               executor="process", workers=2, quiet=True)
 """)

@@ -17,8 +17,8 @@ from scipy.spatial import Delaunay
 
 import _configs  # noqa: E402  (shared with test_triangulation)
 from granstoch.errors import FileFormatError
-from granstoch.transitions import CC, CV, VC, VV, Transitions
-from granstoch.triangulation import Triangulation
+from granstoch.geometry.transitions import CC, CV, VC, VV, Transitions
+from granstoch.geometry.triangulation import Triangulation
 
 
 def state(pos, r, box, **extra):
@@ -254,7 +254,7 @@ def test_load_rejects_foreign_and_truncated_groups(tmp_path):
 
 # ---- review fixes: validation on construction and load -------------------------------
 def _kw(tr):
-    from granstoch.transitions import _ARRAYS, _SCALARS
+    from granstoch.geometry.transitions import _ARRAYS, _SCALARS
     kw = {name: np.array(getattr(tr, name)) for name in _ARRAYS}
     kw.update({name: getattr(tr, name) for name in _SCALARS})
     return kw

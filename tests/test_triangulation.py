@@ -14,9 +14,9 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from scipy.spatial import Delaunay
 
-import granstoch.triangulation as gtri
+import granstoch.geometry.triangulation as gtri
 from granstoch.errors import TriangulationError
-from granstoch.triangulation import Triangulation
+from granstoch.geometry.triangulation import Triangulation
 
 SHIFTS = np.array([(a, b) for a in range(-2, 3) for b in range(-2, 3)])
 
@@ -242,7 +242,7 @@ def test_packing_duck_type_and_determinism():
 
 
 def test_granstoch_packing_is_accepted():
-    packing = pytest.importorskip("granstoch.packing")
+    packing = pytest.importorskip("granstoch.engine.packing")
     pos, r, box = packing_like(3, n=50, phi=0.4)
     p = packing.Packing(pos, r, box)
     tri = Triangulation(p)

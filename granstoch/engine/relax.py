@@ -58,10 +58,10 @@ from typing import Optional
 
 import numpy as np  # noqa: E402
 
-from .errors import ConvergenceError, NotJammedError, UnstableTimeStepError  # noqa: E402
+from ..errors import ConvergenceError, NotJammedError, UnstableTimeStepError  # noqa: E402
 from .packing import Packing  # noqa: E402
 from .scene import _positive  # noqa: E402
-from ._core import _engine  # noqa: E402
+from .._core import _engine  # noqa: E402
 
 __all__ = ["FIRE", "DampedMD", "RelaxResult", "evaluate_forces", "run_nve",
            "default_relaxer", "is_jammed", "make_engine", "engine_array", "engine_history",

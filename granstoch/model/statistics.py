@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import optimize, stats
 
-from granstoch.kernel import TransitionKernel, _std_cdf, _std_logpdf, q_from_nu
+from .kernel import TransitionKernel, _std_cdf, _std_logpdf, q_from_nu
 
 __all__ = [
     "CC", "VV", "CV", "VC",
@@ -374,7 +374,7 @@ class QFit:
 
     def dist(self):
         """Frozen scipy distribution of the fit."""
-        from granstoch.kernel import q_gaussian
+        from .kernel import q_gaussian
 
         return q_gaussian(self.q, self.V, self.loc)
 

@@ -15,7 +15,7 @@ from typing import Optional
 import numpy as np
 from scipy.spatial import cKDTree
 
-from . import _h5
+from .. import fileio
 from .scene import Scene
 
 __all__ = ["Packing", "Contacts"]
@@ -381,7 +381,7 @@ class Packing:
 
     # --------------------------------------------------------------- HDF5
     def save(self, path, group: str = "/", overwrite: bool = True) -> None:
-        """Write the whole state to HDF5, atomically (see :mod:`granstoch._h5`).
+        """Write the whole state to HDF5, atomically (see :mod:`granstoch.fileio`).
 
         Parameters
         ----------
@@ -390,11 +390,11 @@ class Packing:
             ``"/"`` writes a new file; another name writes (or replaces) that group of an
             existing or new file.
         """
-        with _h5.atomic_group(path, group, overwrite=overwrite) as g:
+        with fileio.atomic_group(path, group, overwrite=overwrite) as g:
             self._write(g)
 
     def _write(self, g) -> None:
-        _h5.write_schema(g, SCHEMA, SCHEMA_VERSION)
+        fileio.write_schema(g, SCHEMA, SCHEMA_VERSION)
         g.attrs["box"] = self._box
         g.attrs["scene"] = self._scene.to_json()
         g.attrs["metadata"] = json.dumps(self._metadata, sort_keys=True, default=str)
@@ -415,14 +415,14 @@ class Packing:
         granstoch.errors.FileFormatError
             The file is not HDF5, is truncated, or holds no complete granstoch packing.
         """
-        with _h5.open_group(path, group) as g:
+        with fileio.open_group(path, group) as g:
             return cls._read(g)
 
     @classmethod
     def _read(cls, g) -> "Packing":
-        from .errors import FileFormatError
+        from ..errors import FileFormatError
 
-        _h5.check_schema(g, SCHEMA, SCHEMA_VERSION)
+        fileio.check_schema(g, SCHEMA, SCHEMA_VERSION)
         try:
             history = None
             if "history_pairs" in g:

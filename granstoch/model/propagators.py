@@ -58,8 +58,8 @@ import numpy as np
 from scipy import integrate, sparse
 from scipy.sparse.linalg import expm_multiply
 
-from granstoch.errors import GranstochError
-from granstoch.kernel import TransitionKernel, _std_int_cdf0, _std_positive_part_mean
+from ..errors import GranstochError
+from .kernel import TransitionKernel, _std_int_cdf0, _std_positive_part_mean
 
 __all__ = [
     "Propagated", "PathPrediction", "PdfComparison",
@@ -683,7 +683,7 @@ def predict_step(transitions_list, index, grid, **fit_kw):
     -------
     (PdfComparison, Propagated, TransitionKernel)
     """
-    from granstoch.statistics import as_arrays, fit_kernel
+    from .statistics import as_arrays, fit_kernel
 
     trs = list(transitions_list)
     if not 0 <= index < len(trs):

@@ -59,8 +59,8 @@ from typing import Optional
 import numpy as np
 from scipy.spatial import ConvexHull
 
-from ._core import _power_tri
-from .errors import TriangulationError
+from .._core import _power_tri
+from ..errors import TriangulationError
 
 __all__ = ["Triangulation", "edge_codes"]
 

@@ -198,7 +198,7 @@ class Scene:
         if self.dt is not None:
             dt = _positive("dt", self.dt)
             if dt > self.dt_max:
-                from .errors import UnstableTimeStepError
+                from ..errors import UnstableTimeStepError
 
                 raise UnstableTimeStepError(
                     f"dt = {dt!r} exceeds the stability limit dt_max = {self.dt_max:.6g} "

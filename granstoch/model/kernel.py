@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import special, stats
 
-from granstoch.errors import FileFormatError
+from ..errors import FileFormatError
 
 __all__ = [
     "NU_GAUSS",
@@ -250,7 +250,7 @@ class TransitionKernel:
     @classmethod
     def fit(cls, transitions, gamma_range=None, region="seed", return_report=False, **kw):
         """Fit a kernel to a list of Transitions (or arrays), see :func:`granstoch.statistics.fit_kernel`."""
-        from granstoch.statistics import fit_kernel
+        from .statistics import fit_kernel
 
         kernel, report = fit_kernel(transitions, gamma_range=gamma_range, region=region, **kw)
         return (kernel, report) if return_report else kernel
@@ -391,7 +391,7 @@ class TransitionKernel:
 
         See :func:`granstoch.statistics.synthetic_transitions`.
         """
-        from granstoch.statistics import synthetic_transitions
+        from .statistics import synthetic_transitions
 
         return synthetic_transitions(self, xi, gamma, rng, B_a=B_a)
 

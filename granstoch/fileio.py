@@ -21,19 +21,55 @@ import h5py
 
 from .errors import FileFormatError
 
-__all__ = ["atomic_group", "open_group", "check_schema", "write_schema"]
+__all__ = ["atomic_group", "open_group", "check_schema", "write_schema", "atomic_write_text",
+           "granstoch_version"]
 
 
-def _version():
+def granstoch_version() -> str:
+    """The installed granstoch version (written into every file)."""
     from . import __version__
 
     return __version__
 
 
+def _umask_mode() -> int:
+    """0o666 minus the process umask: the mode ``open()`` would give a new file."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+def _temporary(path: str) -> str:
+    """A new temporary file beside ``path`` with the user's umask (mkstemp gives 0600)."""
+    directory = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(directory):
+        raise FileNotFoundError(f"cannot write {path!r}: no such directory {directory!r}")
+    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp",
+                               dir=directory)
+    os.close(fd)
+    os.chmod(tmp, _umask_mode())
+    return tmp
+
+
+def atomic_write_text(path, text: str) -> None:
+    """Write ``text`` to ``path`` atomically (temporary file in the same folder + rename)."""
+    path = os.fspath(path)
+    tmp = _temporary(path)
+    try:
+        with open(tmp, "w") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
 def write_schema(group: h5py.Group, schema: str, version: int) -> None:
     group.attrs["schema"] = schema
     group.attrs["schema_version"] = int(version)
-    group.attrs["granstoch_version"] = _version()
+    group.attrs["granstoch_version"] = granstoch_version()
 
 
 def check_schema(group: h5py.Group, schema: str, max_version: int) -> int:
@@ -80,10 +116,7 @@ def atomic_group(path, group: str = "/", overwrite: bool = True):
     """
     path = os.fspath(path)
     if group in ("/", ""):
-        directory = os.path.dirname(os.path.abspath(path))
-        fd, tmp = tempfile.mkstemp(prefix=os.path.basename(path) + ".", suffix=".tmp",
-                                   dir=directory)
-        os.close(fd)
+        tmp = _temporary(path)
         try:
             with h5py.File(tmp, "w") as fh:
                 yield fh

@@ -28,8 +28,8 @@ from typing import Optional
 import h5py
 import numpy as np
 
-from . import _h5
-from .errors import FileFormatError
+from .. import fileio
+from ..errors import FileFormatError
 from .triangulation import Triangulation, edge_codes
 
 __all__ = ["Transitions", "CC", "VV", "CV", "VC", "KIND_NAMES"]
@@ -321,11 +321,11 @@ class Transitions:
             self._write(target)
             target.attrs["complete"] = True
             return
-        with _h5.atomic_group(os.fspath(target), group, overwrite=overwrite) as g:
+        with fileio.atomic_group(os.fspath(target), group, overwrite=overwrite) as g:
             self._write(g)
 
     def _write(self, g) -> None:
-        _h5.write_schema(g, SCHEMA, SCHEMA_VERSION)
+        fileio.write_schema(g, SCHEMA, SCHEMA_VERSION)
         for name in _SCALARS:
             value = getattr(self, name)
             g.attrs[name] = np.nan if value is None else value
@@ -343,12 +343,12 @@ class Transitions:
         """
         if isinstance(source, h5py.Group):
             return cls._read(source)
-        with _h5.open_group(source, group) as g:
+        with fileio.open_group(source, group) as g:
             return cls._read(g)
 
     @classmethod
     def _read(cls, g) -> "Transitions":
-        _h5.check_schema(g, SCHEMA, SCHEMA_VERSION)
+        fileio.check_schema(g, SCHEMA, SCHEMA_VERSION)
         where = f"{g.name!r} in {g.file.filename!r}"
         try:
             kw = {name: g[name][()] for name in _ARRAYS}

@@ -40,9 +40,9 @@ from typing import Any, Dict, Iterator, Optional
 import h5py
 import numpy as np
 
-from .errors import FileFormatError, GranstochError
+from ..errors import FileFormatError, StoreLockedError
 
-__all__ = ["Store", "StoreLockedError", "SCHEMA", "write_tree", "read_tree"]
+__all__ = ["Store", "SCHEMA", "write_tree", "read_tree"]
 
 SCHEMA = "granstoch.sweep_task"
 SCHEMA_VERSION = 1
@@ -50,12 +50,8 @@ STORE_FORMAT = "granstoch.store"
 _KEY_RE = re.compile(r"^[A-Za-z0-9._+-]+$")
 
 
-class StoreLockedError(GranstochError, RuntimeError):
-    """Another process owns (writes to) this store."""
-
-
 def _version() -> str:
-    from . import __version__
+    from .. import __version__
 
     return __version__
 
@@ -70,7 +66,7 @@ def versions() -> dict:
 
 # ----------------------------------------------------------------- tree (de)serialising
 def _is_packing(obj) -> bool:
-    from .packing import Packing
+    from ..engine.packing import Packing
 
     return isinstance(obj, Packing)
 
@@ -139,7 +135,7 @@ def read_tree(group: h5py.Group, prefix: str = "") -> dict:
 
 
 def _resolve_packings(tree: dict, path: str) -> None:
-    from .packing import Packing
+    from ..engine.packing import Packing
 
     for name, value in tree.items():
         if isinstance(value, dict):

@@ -53,7 +53,7 @@ import time
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .errors import ConvergenceError, NotJammedError
+from ..errors import ConvergenceError, NotJammedError
 from .packing import Packing
 from .relax import (FIRE, _check_int, _check_positive, _check_threads, _engine, _time_step,
                     engine_array, is_jammed, make_engine)

@@ -1,0 +1,7 @@
+"""Geometry layer: the periodic weighted (radical) Delaunay triangulation of a packing and
+the edge transitions (CC, VV, CV, VC) of a compression step."""
+
+from .triangulation import Triangulation
+from .transitions import CC, CV, KIND_NAMES, VC, VV, Transitions
+
+__all__ = ["Triangulation", "CC", "CV", "KIND_NAMES", "VC", "VV", "Transitions"]

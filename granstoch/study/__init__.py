@@ -1,0 +1,12 @@
+"""Study layer: the design of Saitoh, Magnanimo and Luding's study (scenes, distances from
+jamming, compression steps, samples), its task functions, the analysis of a store and
+the Table 2 report writers."""
+
+from .design import (DELTAS, DPHIS, SEED_AMPLITUDES, SEED_JAMMING, SEED_Q, SeedDesign,
+                     compress_task, pipeline_task, prepare_task, run_design)
+from .analysis import SceneAnalysis, analyse_store
+from .report import table2_checks, write_table2
+
+__all__ = ["DELTAS", "DPHIS", "SEED_AMPLITUDES", "SEED_JAMMING", "SEED_Q", "SeedDesign",
+           "compress_task", "pipeline_task", "prepare_task", "run_design", "SceneAnalysis",
+           "analyse_store", "table2_checks", "write_table2"]
