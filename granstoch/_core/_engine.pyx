@@ -542,65 +542,80 @@ NONFINITE = ST_NONFINITE
 
 ctypedef signed char i8
 
-ctypedef struct Sys:
-    long n
-    double L
-    double skin
-    double* pos
-    double* vel
-    double* frc
-    double* rad
-    double* invm
-    double* omg
-    double* omr
-    double* trq
-    double* invI
-    double* ref
-    double* wpos
-    i8* wrapk
-    int* start
-    int* nbr
-    i8* sh
-    double* hist
-    int* start2
-    int* nbr2
-    i8* sh2
-    double* hist2
-    int* prow
-    double* offx
-    double* offy
-    double* pf
-    double* prs
-    double* pfs
-    double* pov
-    double* pyt
-    int* chead
-    int* cnext
-    int* ccell
-    double* cpk
-    long ccap
-    long cap
-    long need
-    long npairs
-    int nthr
-    double* fbuf
-    double* f4
-    double kn
-    double etan
-    double kt
-    double etat
-    double mu
-    int frictional
-    double rmax_ref
-    double rmax_cur
-    double dmean
-    double ovsum
-    double ov2sum
-    double ytsum
-    long ncont
-    long nbuilds
-    int sums_dirty
-    int last_mode
+# The struct of raw pointers shared with the multi-threaded blocks in C (gs_threads.h).
+cdef extern from "gs_threads.h":
+    ctypedef struct Sys:
+        long n
+        double L
+        double skin
+        double* pos
+        double* vel
+        double* frc
+        double* rad
+        double* invm
+        double* omg
+        double* omr
+        double* trq
+        double* invI
+        double* ref
+        double* wpos
+        i8* wrapk
+        int* start
+        int* nbr
+        i8* sh
+        double* hist
+        int* start2
+        int* nbr2
+        i8* sh2
+        double* hist2
+        int* prow
+        double* offx
+        double* offy
+        double* pf
+        double* prs
+        double* pfs
+        double* pov
+        double* pyt
+        int* chead
+        int* cnext
+        int* ccell
+        double* cpk
+        int* tstart
+        int* tk
+        int* tfill
+        long ccap
+        long cap
+        long need
+        long npairs
+        int nthr
+        double* fbuf
+        double* f4
+        double kn
+        double etan
+        double kt
+        double etat
+        double mu
+        int frictional
+        double rmax_ref
+        double rmax_cur
+        double dmean
+        double ovsum
+        double ov2sum
+        double ytsum
+        long ncont
+        long nbuilds
+        int sums_dirty
+        int last_mode
+
+    ctypedef int (*gs_build_fn)(Sys*) noexcept nogil
+    void gs_transpose(long n, long m, const int* nbr, int* tstart, int* tk,
+                      int* fill) noexcept nogil
+    void gs_forces_par(Sys* s, int mode, double dt) noexcept nogil
+    int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int conv,
+                        double tol, double vtol, int prep, double xt, double lam,
+                        double rtol, long* done, int resume, gs_build_fn build) noexcept nogil
+    int gs_fire_block_par(Sys* s, long nsteps, double tol, double* dst, long* ist,
+                          int resume, gs_build_fn build) noexcept nogil
 
 
 # --------------------------------------------------------------------------- list
@@ -814,6 +829,9 @@ cdef int build(Sys* s) noexcept nogil:
             s.offx[k] = s.sh[2 * k] * L
             s.offy[k] = s.sh[2 * k + 1] * L
     gs_pair_radii(cnt, s.prow, s.nbr, s.rad, s.prs)
+    if s.nthr > 1:
+        # the transposed list of the gathers of the multi-threaded blocks
+        gs_transpose(n, cnt, s.nbr, s.tstart, s.tk, s.tfill)
     s.rmax_ref = rmax
     s.rmax_cur = rmax
     s.npairs = cnt
@@ -840,32 +858,10 @@ cdef bint need_rebuild(Sys* s, double m2) noexcept nogil:
 cdef void _zero_buffers(Sys* s) noexcept nogil:
     """Frictionless modes: zero the force buffers (and the torques of a frictional
     engine, which the frictionless law leaves at zero)."""
-    cdef int t
     cdef long n = s.n
     if s.frictional:
         memset(s.trq, 0, n * sizeof(double))
-    if s.nthr == 1:
-        memset(s.frc, 0, 2 * n * sizeof(double))
-    else:
-        for t in prange(s.nthr, num_threads=s.nthr, schedule='static'):
-            memset(s.fbuf + 2 * n * t, 0, 2 * n * sizeof(double))
-
-
-cdef void _reduce_buffers(Sys* s) noexcept nogil:
-    """Frictionless modes, several threads: frc = the per-thread buffers summed in order."""
-    cdef long n = s.n, k
-    cdef int t
-    cdef double acc, acc2
-    if s.nthr == 1:
-        return
-    for k in prange(n, num_threads=s.nthr, schedule='static'):
-        acc = 0.0
-        acc2 = 0.0
-        for t in range(s.nthr):
-            acc = acc + s.fbuf[2 * n * t + 2 * k]
-            acc2 = acc2 + s.fbuf[2 * n * t + 2 * k + 1]
-        s.frc[2 * k] = acc
-        s.frc[2 * k + 1] = acc2
+    memset(s.frc, 0, 2 * n * sizeof(double))
 
 
 cdef void _rows_frictionless(Sys* s, long i0, long i1, double* fb, bint damped,
@@ -893,27 +889,6 @@ cdef void _rows_frictional(Sys* s, long i0, long i1, double* f4, double dt,
     gs_scatter_fr(start[i0], start[i1], s.prow, s.nbr, s.pf, s.pfs, f4)
 
 
-cdef void _unpack_frictional(Sys* s) noexcept nogil:
-    """frc and trq from the per-thread (N, 4) accumulators (threads summed in order)."""
-    cdef long n = s.n, k
-    cdef int t
-    cdef double ax, ay, at
-    if s.nthr == 1:
-        gs_unpack_fr(n, s.f4, s.rad, s.frc, s.trq)
-        return
-    for k in prange(n, num_threads=s.nthr, schedule='static'):
-        ax = 0.0
-        ay = 0.0
-        at = 0.0
-        for t in range(s.nthr):
-            ax = ax + s.f4[4 * n * t + 4 * k]
-            ay = ay + s.f4[4 * n * t + 4 * k + 1]
-            at = at + s.f4[4 * n * t + 4 * k + 2]
-        s.frc[2 * k] = ax
-        s.frc[2 * k + 1] = ay
-        s.trq[k] = -(s.rad[k] * at)
-
-
 cdef void _pair_sums(Sys* s, int mode) noexcept nogil:
     """s.ovsum, s.ov2sum, s.ytsum of the last force evaluation (list order, as before)."""
     cdef long k, m = s.npairs
@@ -937,45 +912,22 @@ cdef inline void _sums(Sys* s) noexcept nogil:
         _pair_sums(s, s.last_mode)
 
 
-cdef enum:
-    MAXTHR = 64
-
-
 cdef void _forces(Sys* s, int mode, double dt) noexcept nogil:
     cdef long n = s.n
-    cdef int t, nthr = s.nthr
-    cdef double acc[4 * MAXTHR]
-    cdef long i0, i1
+    cdef double acc[4]
+    if s.nthr > 1:
+        # pair loop shared out, then per-particle gathers: the one-thread bits
+        gs_forces_par(s, mode, dt)
+        return
     if mode == 2:
         # omega_i R_i once per particle (the pair loop then gathers no radii)
         gs_times(n, s.omg, s.rad, s.omr)
-        if nthr == 1:
-            memset(s.f4, 0, 4 * n * sizeof(double))
-            _rows_frictional(s, 0, n, s.f4, dt, acc)
-        else:
-            for t in prange(nthr, num_threads=nthr, schedule='static', chunksize=1):
-                i0 = (n * t) // nthr
-                i1 = (n * (t + 1)) // nthr
-                memset(s.f4 + 4 * n * t, 0, 4 * n * sizeof(double))
-                _rows_frictional(s, i0, i1, s.f4 + 4 * n * t, dt, acc + 4 * t)
-            for t in range(1, nthr):
-                acc[2] += acc[4 * t + 2]
-        _unpack_frictional(s)
-    elif nthr == 1:
+        memset(s.f4, 0, 4 * n * sizeof(double))
+        _rows_frictional(s, 0, n, s.f4, dt, acc)
+        gs_unpack_fr(n, s.f4, s.rad, s.frc, s.trq)
+    else:
         _zero_buffers(s)
         _rows_frictionless(s, 0, n, s.frc, mode == 1, acc)
-    else:
-        if s.frictional:
-            memset(s.trq, 0, n * sizeof(double))
-        for t in prange(nthr, num_threads=nthr, schedule='static', chunksize=1):
-            i0 = (n * t) // nthr
-            i1 = (n * (t + 1)) // nthr
-            # each thread writes only into its own buffer: zero it here (no barrier)
-            memset(s.fbuf + 2 * n * t, 0, 2 * n * sizeof(double))
-            _rows_frictionless(s, i0, i1, s.fbuf + 2 * n * t, mode == 1, acc + 4 * t)
-        _reduce_buffers(s)
-        for t in range(1, nthr):
-            acc[2] += acc[4 * t + 2]
     s.ncont = <long>acc[2]
     # the overlap sums are taken on demand from the per-pair buffers (_sums)
     s.last_mode = mode
@@ -1018,6 +970,9 @@ cdef int md_block(Sys* s, long nsteps, double dt, double gam, int mode, int conv
     cdef double h = 0.5 * dt, am2, vm2, xm, fac, c2, tol2 = tol * tol
     cdef double vtol2 = vtol * vtol, m2
     cdef double mx[2]
+    if s.nthr > 1:
+        return gs_md_block_par(s, nsteps, dt, gam, mode, conv, tol, vtol, prep, xt, lam,
+                               rtol, done, resume, build)
     while done[0] < nsteps:
         m2 = 0.0
         if not resume:
@@ -1072,6 +1027,8 @@ cdef int fire_block(Sys* s, long nsteps, double tol, double* dst, long* ist,
     cdef double alpha0 = dst[6], falpha = dst[7]
     cdef long ndelay = ist[4], nnegmax = ist[5]
     cdef double sums[2]
+    if s.nthr > 1:
+        return gs_fire_block_par(s, nsteps, tol, dst, ist, resume, build)
     dt = dst[0]
     alpha = dst[1]
     P = 0.0
@@ -1166,6 +1123,21 @@ cdef long _listed_contacts(Sys* s, double min_overlap, int* ci, int* cj) noexcep
 
 
 # ------------------------------------------------------------------ Python wrapper
+def _aligned_copy(a, shape):
+    """A C-contiguous float64 array of ``shape`` whose data starts on a 64-byte boundary
+    (a copy of ``a``, or zeros if ``a`` is None)."""
+    size = int(np.prod(shape))
+    raw = np.zeros(size + 8)
+    off = (-raw.ctypes.data % 64) // 8
+    out = raw[off:off + size].reshape(shape)
+    if a is not None:
+        a = np.asarray(a, dtype=np.float64)
+        if a.shape != tuple(shape):
+            raise ValueError(f"expected an array of shape {tuple(shape)}, got {a.shape}")
+        out[...] = a
+    return out
+
+
 cdef class Engine:
     """Buffers of one simulation plus entry points into the nogil kernels.
 
@@ -1195,7 +1167,7 @@ cdef class Engine:
     cdef public object pos, vel, frc, rad, invm, omg, omr, trq, invI, ref, wpos, wrapk
     cdef public object start, nbr, sh, hist, start2, nbr2, sh2, hist2, chead, cnext
     cdef public object prow, offx, offy, pf, prs, pfs, pov, pyt
-    cdef public object fbuf, f4, ccell, cpk
+    cdef public object fbuf, f4, ccell, cpk, tstart, tk, tfill
     cdef public int nthreads
     cdef public object perm, inv_perm
 
@@ -1204,12 +1176,14 @@ cdef class Engine:
                  double skin, int nthreads=1, omegas=None, hist_pairs=None,
                  hist_springs=None):
         n = radii.shape[0]
-        self.pos = np.array(positions, dtype=np.float64, order="C")
-        self.vel = np.array(velocities, dtype=np.float64, order="C")
+        # positions, velocities and forces on 64-byte boundaries: the threads of a FIRE
+        # block own groups of 4 particles = whole cache lines of these (N, 2) arrays
+        self.pos = _aligned_copy(positions, (n, 2))
+        self.vel = _aligned_copy(velocities, (n, 2))
         self.rad = np.array(radii, dtype=np.float64, order="C")
         m = np.asarray(masses, dtype=np.float64)
         self.invm = np.ascontiguousarray(1.0 / m)
-        self.frc = np.zeros((n, 2))
+        self.frc = _aligned_copy(None, (n, 2))
         self.ref = np.zeros((n, 2))
         self.wpos = np.zeros((n, 2))
         self.wrapk = np.zeros((n, 2), dtype=np.int8)
@@ -1241,9 +1215,12 @@ cdef class Engine:
             self.start2 = np.zeros(n + 1, dtype=np.intc)
         else:
             self.omg = self.omr = self.trq = self.invI = self.start2 = np.zeros(1)
-        self.fbuf = np.zeros((self.nthreads, n, 2)) if self.nthreads > 1 else self.frc
-        # frictional force + torque accumulators, (threads, N, 4)
-        self.f4 = (np.zeros((self.nthreads, n, 4)) if frictional else np.zeros(1))
+        self.fbuf = self.frc
+        # frictional force + torque accumulators (N, 4) of the one-thread scatter
+        self.f4 = (np.zeros((n, 4)) if frictional and self.nthreads == 1 else np.zeros(1))
+        # transposed list (partner -> pairs) of the multi-threaded gathers
+        self.tstart = np.zeros(n + 1 if self.nthreads > 1 else 1, dtype=np.intc)
+        self.tfill = np.zeros(n if self.nthreads > 1 else 1, dtype=np.intc)
         ncell_max = max(1, int(box / (2.0 * float(self.rad.max()) + skin)))
         self.chead = np.zeros(max(9, (ncell_max + 2) ** 2), dtype=np.intc)
         # pairs within R_i + R_j + skin: a generous first guess, corrected by OVERFLOW
@@ -1273,6 +1250,7 @@ cdef class Engine:
         self.pf = np.empty(2 * cap)
         self.prs = np.empty(cap)
         self.pov = np.empty(cap)
+        self.tk = np.empty(cap if self.nthreads > 1 else 1, dtype=np.intc)
         if k:
             # the flat per-pair form stays valid for the kept rows (reserve without rebuild)
             self.prow[:k] = old[3][:k]
@@ -1363,6 +1341,12 @@ cdef class Engine:
         self.s.cnext = &cnext[0]
         self.s.ccell = &ccell[0]
         self.s.cpk = &cpk[0]
+        cdef int[::1] tstart = self.tstart
+        cdef int[::1] tk = self.tk
+        cdef int[::1] tfill = self.tfill
+        self.s.tstart = &tstart[0]
+        self.s.tk = &tk[0]
+        self.s.tfill = &tfill[0]
         self.s.fbuf = &fbuf[0]
         self.s.f4 = &f4[0]
 

@@ -1,0 +1,762 @@
+/* Multi-threaded blocks of steps for granstoch's engine (C, OpenMP).
+
+   Included by _engine.pyx after the per-pair and per-particle kernels (gs_pairs_nf,
+   gs_kick_drift, ...), which it calls on sub-ranges.
+
+   Design
+   ------
+   * One OpenMP parallel region per block of steps (md, FIRE) or per force evaluation;
+     inside it the passes are work-shared by hand (static ranges) and separated by a
+     spinning barrier of our own (gs_bar_wait: atomics, pause, then sched_yield), so a
+     step costs three or four barriers of well under a microsecond on idle cores and
+     never a futex sleep: the libgomp wait policy only matters at region entry.
+   * The pair forces are not scattered: after the flat pair loop (split by pair index)
+     every particle gathers its own pair forces, first those of the pairs where it is
+     the partner j (ascending pair index, from the transposed list tstart / tk built
+     with the list), then its own row (as i, with the opposite sign).  That is exactly
+     the order in which the serial scatter adds them, so the forces are bit-for-bit
+     those of the one-thread kernel, for any thread count.
+   * FIRE's sums over particles use 8 fixed lanes (particle q in lane q % 8, one
+     serial chain per lane, lanes added in a fixed tree): the lanes are shared out
+     among the threads (thread t owns whole lanes), so the chains and the sums are the
+     one-thread ones.  Maxima are exact in any order; contact counts are integers.
+   * Hence every result of the engine is the same, bit for bit, for every thread count.
+     The only serial pieces left inside a block are the neighbour-list build (thread 0,
+     rare in MD and relaxations) and, in the radius-rescaling preparation, the overlap
+     sum in list order (thread 0).
+*/
+#ifndef GS_THREADS_H
+#define GS_THREADS_H
+
+#include <math.h>
+#include <string.h>
+#include <sched.h>
+#ifdef _OPENMP
+#include <omp.h>
+#endif
+
+typedef struct gs_sys {
+    long n;
+    double L;
+    double skin;
+    double* pos;
+    double* vel;
+    double* frc;
+    double* rad;
+    double* invm;
+    double* omg;
+    double* omr;
+    double* trq;
+    double* invI;
+    double* ref;
+    double* wpos;
+    signed char* wrapk;
+    int* start;
+    int* nbr;
+    signed char* sh;
+    double* hist;
+    int* start2;
+    int* nbr2;
+    signed char* sh2;
+    double* hist2;
+    int* prow;
+    double* offx;
+    double* offy;
+    double* pf;
+    double* prs;
+    double* pfs;
+    double* pov;
+    double* pyt;
+    int* chead;
+    int* cnext;
+    int* ccell;
+    double* cpk;
+    int* tstart;        /* transposed list: pairs where particle p is the partner j ... */
+    int* tk;            /* ... are tk[tstart[p] .. tstart[p + 1]), ascending pair index */
+    int* tfill;         /* scratch of the transposition (n ints) */
+    long ccap;
+    long cap;
+    long need;
+    long npairs;
+    int nthr;
+    double* fbuf;
+    double* f4;
+    double kn;
+    double etan;
+    double kt;
+    double etat;
+    double mu;
+    int frictional;
+    double rmax_ref;
+    double rmax_cur;
+    double dmean;
+    double ovsum;
+    double ov2sum;
+    double ytsum;
+    long ncont;
+    long nbuilds;
+    int sums_dirty;
+    int last_mode;
+} Sys;
+
+typedef int (*gs_build_fn)(Sys*);
+
+/* ------------------------------------------------------------------ barrier */
+#define GS_MAXTHR 64
+/* pause iterations before a waiting thread starts to yield its core */
+#define GS_SPIN 20000
+
+typedef struct {
+    int n;
+    int count;
+    int sense;
+    char pad[64 - 3 * sizeof(int)];
+} gs_bar;
+
+static inline void gs_relax_cpu(void)
+{
+#if defined(__x86_64__) || defined(__i386__)
+    __builtin_ia32_pause();
+#elif defined(__aarch64__)
+    __asm__ __volatile__("yield");
+#endif
+}
+
+static inline void gs_bar_wait(gs_bar* b, int* lsense)
+{
+    int s = !*lsense;
+    *lsense = s;
+    if (__atomic_add_fetch(&b->count, 1, __ATOMIC_ACQ_REL) == b->n) {
+        __atomic_store_n(&b->count, 0, __ATOMIC_RELAXED);
+        __atomic_store_n(&b->sense, s, __ATOMIC_RELEASE);
+    } else {
+        long spins = 0;
+        while (__atomic_load_n(&b->sense, __ATOMIC_ACQUIRE) != s) {
+            if (spins < GS_SPIN) {
+                spins++;
+                gs_relax_cpu();
+            } else {
+                sched_yield();
+            }
+        }
+    }
+}
+
+/* per-thread slots of partial results, one cache line each */
+typedef struct { double v[8]; } gs_slot;
+
+static inline int gs_tid(void)
+{
+#ifdef _OPENMP
+    return omp_get_thread_num();
+#else
+    return 0;
+#endif
+}
+
+static inline int gs_nteam(void)
+{
+#ifdef _OPENMP
+    return omp_get_num_threads();
+#else
+    return 1;
+#endif
+}
+
+/* ------------------------------------------------------- transposed list */
+/* tstart / tk: for every particle p the pairs k with nbr[k] == p, ascending k (a
+   stable counting sort of the pair indices by partner) */
+static void gs_transpose(long n, long m, const int* restrict nbr, int* restrict tstart,
+                         int* restrict tk, int* restrict fill)
+{
+    long p, k;
+    memset(tstart, 0, (n + 1) * sizeof(int));
+    for (k = 0; k < m; k++)
+        tstart[nbr[k] + 1]++;
+    for (p = 0; p < n; p++)
+        tstart[p + 1] += tstart[p];
+    memcpy(fill, tstart, n * sizeof(int));
+    for (k = 0; k < m; k++)
+        tk[fill[nbr[k]]++] = (int)k;
+}
+
+/* ------------------------------------------------------------- gathers */
+#if defined(__GNUC__)
+typedef double gs_g2 __attribute__((vector_size(16)));
+typedef double gs_g4 __attribute__((vector_size(32)));
+
+/* force on particle p: the adds of the serial scatter, in its order */
+static inline void gs_gather_nf(long p, const Sys* s, double* restrict out)
+{
+    const int* restrict tk = s->tk;
+    const double* restrict pf = s->pf;
+    gs_g2 acc = {0.0, 0.0}, f;
+    long a, a1 = s->tstart[p + 1], k, k1 = s->start[p + 1];
+    for (a = s->tstart[p]; a < a1; a++) {
+        __builtin_memcpy(&f, pf + 2 * (long)tk[a], sizeof f);
+        acc = acc + f;
+    }
+    for (k = s->start[p]; k < k1; k++) {
+        __builtin_memcpy(&f, pf + 2 * k, sizeof f);
+        acc = acc - f;
+    }
+    __builtin_memcpy(out, &acc, sizeof acc);
+}
+
+/* frictional: (F_x, F_y, sum f_t . t) as gs_scatter_fr adds them */
+static inline void gs_gather_fr(long p, const Sys* s, double* restrict out3)
+{
+    const int* restrict tk = s->tk;
+    const double* restrict pf = s->pf;
+    const double* restrict pfs = s->pfs;
+    gs_g4 acc = {0.0, 0.0, 0.0, 0.0};
+    long a, a1 = s->tstart[p + 1], k, k1 = s->start[p + 1], q;
+    for (a = s->tstart[p]; a < a1; a++) {
+        q = tk[a];
+        gs_g4 f = {pf[2 * q], pf[2 * q + 1], pfs[q], 0.0};
+        acc = acc + f;
+    }
+    for (k = s->start[p]; k < k1; k++) {
+        gs_g4 f = {-pf[2 * k], -pf[2 * k + 1], pfs[k], 0.0};
+        acc = acc + f;
+    }
+    out3[0] = acc[0];
+    out3[1] = acc[1];
+    out3[2] = acc[2];
+}
+#else
+static inline void gs_gather_nf(long p, const Sys* s, double* out)
+{
+    double ax = 0.0, ay = 0.0;
+    long a, k, q;
+    for (a = s->tstart[p]; a < s->tstart[p + 1]; a++) {
+        q = s->tk[a];
+        ax += s->pf[2 * q];
+        ay += s->pf[2 * q + 1];
+    }
+    for (k = s->start[p]; k < s->start[p + 1]; k++) {
+        ax -= s->pf[2 * k];
+        ay -= s->pf[2 * k + 1];
+    }
+    out[0] = ax;
+    out[1] = ay;
+}
+
+static inline void gs_gather_fr(long p, const Sys* s, double* out3)
+{
+    double ax = 0.0, ay = 0.0, at = 0.0;
+    long a, k, q;
+    for (a = s->tstart[p]; a < s->tstart[p + 1]; a++) {
+        q = s->tk[a];
+        ax += s->pf[2 * q];
+        ay += s->pf[2 * q + 1];
+        at += s->pfs[q];
+    }
+    for (k = s->start[p]; k < s->start[p + 1]; k++) {
+        ax += -s->pf[2 * k];
+        ay += -s->pf[2 * k + 1];
+        at += s->pfs[k];
+    }
+    out3[0] = ax;
+    out3[1] = ay;
+    out3[2] = at;
+}
+#endif
+
+/* forces (and torques) of particles p0..p1-1 from the per-pair buffers */
+static void gs_gather_range(const Sys* s, long p0, long p1, int fr)
+{
+    long p;
+    if (fr) {
+        double a3[3];
+        for (p = p0; p < p1; p++) {
+            gs_gather_fr(p, s, a3);
+            s->frc[2 * p] = a3[0];
+            s->frc[2 * p + 1] = a3[1];
+            s->trq[p] = -(s->rad[p] * a3[2]);
+        }
+    } else {
+        for (p = p0; p < p1; p++)
+            gs_gather_nf(p, s, s->frc + 2 * p);
+    }
+}
+
+/* the pair loop of mode 0/1/2 over pairs k0..k1-1; returns the contacts */
+static double gs_pairs_mode(Sys* s, int mode, double dt, long k0, long k1)
+{
+    if (mode == 2)
+        return gs_pairs_fr(k0, k1, s->pos, s->vel, s->omr, s->prs, s->prow, s->nbr,
+                           s->offx, s->offy, s->kn, s->etan, s->kt, s->etat, s->mu, dt,
+                           s->hist, s->pf, s->pfs, s->pov, s->pyt);
+    return gs_pairs_nf(k0, k1, s->pos, s->vel, s->prs, s->prow, s->nbr, s->offx, s->offy,
+                       s->kn, s->etan, mode == 1, s->pf, s->pov);
+}
+
+static inline double gs_need_lim(const Sys* s)
+{
+    double g = s->rmax_cur - s->rmax_ref;
+    return 0.5 * s->skin - (g > 0.0 ? g : 0.0);
+}
+
+static inline int gs_need_rebuild(const Sys* s, double m2)
+{
+    double lim = gs_need_lim(s);
+    if (lim <= 0.0)
+        return 1;
+    return m2 > lim * lim;
+}
+
+#define GS_ST_OK 0
+#define GS_ST_CONVERGED 1
+#define GS_ST_NONFINITE 4
+
+/* state shared by the team of one call */
+typedef struct {
+    gs_bar bar;
+    gs_slot slot[GS_MAXTHR];
+    double lanes[3][8];
+    int st;         /* status of a build, broadcast to the team */
+    int out_st;     /* status of the call (thread 0) */
+    long done;
+} gs_team;
+
+static inline double gs_max_slots(const gs_team* tm, int nt, int j)
+{
+    double m = tm->slot[0].v[j];
+    int u;
+    for (u = 1; u < nt; u++)
+        m = tm->slot[u].v[j] > m ? tm->slot[u].v[j] : m;
+    return m;
+}
+
+static inline double gs_sum_slots(const gs_team* tm, int nt, int j)
+{
+    double a = tm->slot[0].v[j];
+    int u;
+    for (u = 1; u < nt; u++)
+        a += tm->slot[u].v[j];
+    return a;
+}
+
+/* ---------------------------------------------------------- forces alone */
+void gs_forces_par(Sys* s, int mode, double dt)
+{
+    gs_team tm;
+    memset(&tm, 0, sizeof tm);
+    #pragma omp parallel num_threads(s->nthr)
+    {
+        int t = gs_tid(), nt = gs_nteam(), ls = 0;
+        long n = s->n, p0 = n * t / nt, p1 = n * (t + 1) / nt;
+        long m = s->npairs, k0 = m * t / nt, k1 = m * (t + 1) / nt;
+        __atomic_store_n(&tm.bar.n, nt, __ATOMIC_RELAXED);
+        if (mode == 2)
+            gs_times(p1 - p0, s->omg + p0, s->rad + p0, s->omr + p0);
+        else if (s->frictional)
+            memset(s->trq + p0, 0, (p1 - p0) * sizeof(double));
+        gs_bar_wait(&tm.bar, &ls);
+        tm.slot[t].v[0] = gs_pairs_mode(s, mode, dt, k0, k1);
+        gs_bar_wait(&tm.bar, &ls);
+        gs_gather_range(s, p0, p1, mode == 2);
+        if (t == 0)
+            s->ncont = (long)gs_sum_slots(&tm, nt, 0);
+    }
+    s->last_mode = mode;
+    s->sums_dirty = 1;
+}
+
+/* overlap sums of the last force evaluation, in list order (as _pair_sums) */
+static void gs_pair_sums(Sys* s, int mode)
+{
+    long k, m = s->npairs;
+    double ovs = 0.0, ov2 = 0.0, yts = 0.0, ov;
+    for (k = 0; k < m; k++) {
+        ov = s->pov[k];
+        ovs += ov;
+        ov2 += ov * ov;
+    }
+    if (mode == 2)
+        for (k = 0; k < m; k++)
+            yts += s->pyt[k];
+    s->ovsum = ovs;
+    s->ov2sum = ov2;
+    s->ytsum = yts;
+    s->sums_dirty = 0;
+}
+
+/* ------------------------------------------------------------------- MD */
+/* md_block of _engine.pyx with the team: same arguments, same results */
+int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int conv,
+                    double tol, double vtol, int prep, double xt, double lam, double rtol,
+                    long* done, int resume, gs_build_fn build)
+{
+    gs_team tm;
+    memset(&tm, 0, sizeof tm);
+    tm.done = *done;
+    #pragma omp parallel num_threads(s->nthr)
+    {
+        int t = gs_tid(), nt = gs_nteam(), ls = 0, st = GS_ST_OK, res = resume;
+        int fr = (mode == 2);
+        long n = s->n, p0 = n * t / nt, p1 = n * (t + 1) / nt, np = p1 - p0, dn = *done;
+        long m = 0, k0 = 0, k1 = 0, i;
+        double h = 0.5 * dt, c2 = 1.0 / (1.0 + h * gam), tol2 = tol * tol;
+        double vtol2 = vtol * vtol, dmean = s->dmean, m2, am2, vm2, mx[2];
+        __atomic_store_n(&tm.bar.n, nt, __ATOMIC_RELAXED);
+        while (dn < nsteps) {
+            m2 = 0.0;
+            if (!res) {
+                m2 = gs_kick_drift(np, h, dt, gam, s->vel + 2 * p0, s->frc + 2 * p0,
+                                   s->invm + p0, s->pos + 2 * p0, s->ref + 2 * p0);
+                if (fr)
+                    gs_spin_kick(np, h, gam, s->omg + p0, s->trq + p0, s->invI + p0);
+            }
+            if (fr)
+                gs_times(np, s->omg + p0, s->rad + p0, s->omr + p0);
+            else if (s->frictional && dn == *done)
+                memset(s->trq + p0, 0, np * sizeof(double));
+            tm.slot[t].v[0] = m2;
+            gs_bar_wait(&tm.bar, &ls);
+            m2 = gs_max_slots(&tm, nt, 0);
+            if (res || gs_need_rebuild(s, m2)) {
+                if (t == 0)
+                    tm.st = build(s);
+                gs_bar_wait(&tm.bar, &ls);
+                st = tm.st;
+                if (st != GS_ST_OK)
+                    break;
+            }
+            res = 0;
+            if (m != s->npairs || k1 == 0) {
+                m = s->npairs;
+                k0 = m * t / nt;
+                k1 = m * (t + 1) / nt;
+            }
+            tm.slot[t].v[1] = gs_pairs_mode(s, mode, dt, k0, k1);
+            gs_bar_wait(&tm.bar, &ls);
+            if (prep && t == 0)
+                gs_pair_sums(s, mode);
+            gs_gather_range(s, p0, p1, fr);
+            gs_kick2(np, h, c2, s->vel + 2 * p0, s->frc + 2 * p0, s->invm + p0, mx);
+            if (fr)
+                gs_spin_kick2(np, h, c2, s->omg + p0, s->trq + p0, s->invI + p0,
+                              s->rad + p0, mx);
+            tm.slot[t].v[2] = mx[0];
+            tm.slot[t].v[3] = mx[1];
+            gs_bar_wait(&tm.bar, &ls);
+            am2 = gs_max_slots(&tm, nt, 2);
+            vm2 = gs_max_slots(&tm, nt, 3);
+            dn++;
+            if (t == 0) {
+                s->ncont = (long)gs_sum_slots(&tm, nt, 1);
+                s->last_mode = mode;
+                if (!prep)
+                    s->sums_dirty = 1;
+            }
+            if (!(am2 < 1e300 && vm2 < 1e300)) {
+                st = GS_ST_NONFINITE;
+                break;
+            }
+            if (prep) {
+                /* ovsum (thread 0, before the last barrier); ncont from the slots */
+                double nco = gs_sum_slots(&tm, nt, 1), fac;
+                double xm = (nco > 0.0 ? s->ovsum / (double)(long)nco : 0.0) / dmean;
+                if (conv && am2 < tol2 * dmean * dmean && fabs(xm - xt) < rtol * xt) {
+                    st = GS_ST_CONVERGED;
+                    break;
+                }
+                fac = 1.0 + (xt - xm) / lam;
+                dmean *= fac;
+                for (i = p0; i < p1; i++)
+                    s->rad[i] *= fac;
+                /* every radius is rescaled before any R_i + R_j is formed */
+                gs_bar_wait(&tm.bar, &ls);
+                if (t == 0)
+                    s->rmax_cur *= fac;
+                gs_pair_radii(k1 - k0, s->prow + k0, s->nbr + k0, s->rad, s->prs + k0);
+                /* the next pair loop reads only this thread's prs: no barrier; the
+                   next barrier orders rmax_cur before need_rebuild */
+            } else if (conv && am2 < tol2 && vm2 < vtol2) {
+                st = GS_ST_CONVERGED;
+                break;
+            }
+        }
+        if (t == 0) {
+            tm.done = dn;
+            tm.out_st = st;
+            s->dmean = dmean;
+        }
+    }
+    *done = tm.done;
+    return tm.out_st;
+}
+
+/* ----------------------------------------------------------------- FIRE */
+/* lanes [la, lb) of particles 0..n-1 (particle q in lane q % 8) */
+static inline void gs_lane_range(int t, int nt, int* la, int* lb)
+{
+    int u = nt < 8 ? nt : 8;
+    if (t >= u) {
+        *la = *lb = 0;
+        return;
+    }
+    *la = 8 * t / u;
+    *lb = 8 * (t + 1) / u;
+}
+
+/* v += dt F/m on the lanes; sv[l] as gs_fire_kick */
+static void gs_fire_kick_lanes(const Sys* s, int la, int lb, double dt, double* sv)
+{
+    long n = s->n, g, q;
+    int l;
+    double* restrict vel = s->vel;
+    const double* restrict frc = s->frc;
+    const double* restrict invm = s->invm;
+    double acc[8] = {0.0};
+    for (g = 0; g < n; g += 8) {
+        for (l = la; l < lb; l++) {
+            q = g + l;
+            if (q >= n)
+                break;
+            double vx = vel[2 * q] + dt * frc[2 * q] * invm[q];
+            double vy = vel[2 * q + 1] + dt * frc[2 * q + 1] * invm[q];
+            vel[2 * q] = vx;
+            vel[2 * q + 1] = vy;
+            acc[l] += vx * vx + vy * vy;
+        }
+    }
+    for (l = la; l < lb; l++)
+        sv[l] = acc[l];
+}
+
+/* gather the forces of the lanes' particles, then FIRE's terms (as gs_fire_terms) */
+static double gs_fire_gather_terms(const Sys* s, int la, int lb, double* sp, double* sf)
+{
+    long n = s->n, g, q;
+    int l;
+    double am2 = 0.0;
+    const double* restrict vel = s->vel;
+    const double* restrict invm = s->invm;
+    double ap[8] = {0.0}, af[8] = {0.0};
+    for (g = 0; g < n; g += 8) {
+        for (l = la; l < lb; l++) {
+            q = g + l;
+            if (q >= n)
+                break;
+            gs_gather_nf(q, s, s->frc + 2 * q);
+        }
+        for (l = la; l < lb; l++) {
+            q = g + l;
+            if (q >= n)
+                break;
+            double fx = s->frc[2 * q], fy = s->frc[2 * q + 1];
+            double f2 = fx * fx + fy * fy;
+            double a2 = f2 * invm[q] * invm[q];
+            am2 = a2 > am2 ? a2 : am2;
+            ap[l] += fx * vel[2 * q] + fy * vel[2 * q + 1];
+            af[l] += f2;
+        }
+    }
+    for (l = la; l < lb; l++) {
+        sp[l] = ap[l];
+        sf[l] = af[l];
+    }
+    return am2;
+}
+
+/* FIRE mixing and drift on the lanes; largest squared displacement (as gs_fire_move) */
+static double gs_fire_move_lanes(const Sys* s, int la, int lb, double c1, double c2,
+                                 double dt)
+{
+    long n = s->n, g, q;
+    int l;
+    double m2 = 0.0;
+    double* restrict vel = s->vel;
+    double* restrict pos = s->pos;
+    const double* restrict frc = s->frc;
+    const double* restrict ref = s->ref;
+    for (g = 0; g < n; g += 8) {
+        for (l = la; l < lb; l++) {
+            q = g + l;
+            if (q >= n)
+                break;
+            double vx = c1 * vel[2 * q] + c2 * frc[2 * q];
+            double vy = c1 * vel[2 * q + 1] + c2 * frc[2 * q + 1];
+            vel[2 * q] = vx;
+            vel[2 * q + 1] = vy;
+            double x = pos[2 * q] + dt * vx;
+            double y = pos[2 * q + 1] + dt * vy;
+            pos[2 * q] = x;
+            pos[2 * q + 1] = y;
+            double dx = x - ref[2 * q];
+            double dy = y - ref[2 * q + 1];
+            double d2 = dx * dx + dy * dy;
+            m2 = d2 > m2 ? d2 : m2;
+        }
+    }
+    return m2;
+}
+
+/* the half step back of FIRE on the lanes: x -= dt/2 v, v = 0 */
+static void gs_fire_back_lanes(const Sys* s, int la, int lb, double dt)
+{
+    long n = s->n, g, q;
+    int l;
+    for (g = 0; g < n; g += 8) {
+        for (l = la; l < lb; l++) {
+            q = g + l;
+            if (q >= n)
+                break;
+            s->pos[2 * q] -= 0.5 * dt * s->vel[2 * q];
+            s->vel[2 * q] = 0.0;
+            s->pos[2 * q + 1] -= 0.5 * dt * s->vel[2 * q + 1];
+            s->vel[2 * q + 1] = 0.0;
+        }
+    }
+}
+
+static double gs_lanes_sum(const double* a)
+{
+    return ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7]));
+}
+
+#define GS_ST_FIRE_STUCK 3
+
+/* fire_block of _engine.pyx with the team: same arguments, same results */
+int gs_fire_block_par(Sys* s, long nsteps, double tol, double* dst, long* ist, int resume,
+                      gs_build_fn build)
+{
+    gs_team tm;
+    long ist0[7];
+    double dst_out[10];
+    memset(&tm, 0, sizeof tm);
+    memcpy(ist0, ist, sizeof ist0);
+    memcpy(dst_out, dst, sizeof dst_out);
+    #pragma omp parallel num_threads(s->nthr)
+    {
+        int t = gs_tid(), nt = gs_nteam(), ls = 0, st = GS_ST_OK, res = resume, la, lb;
+        long m = 0, k0 = 0, k1 = 0, it[7];
+        double dt = dst[0], alpha = dst[1], dtmax = dst[2], dtmin = dst[3];
+        double finc = dst[4], fdec = dst[5], alpha0 = dst[6], falpha = dst[7];
+        double dlarge = dst[9], amax = dst[8];
+        double P = 0.0, fn2 = 0.0, vn2, c1, c2, m2, am2, tol2 = tol * tol;
+        long ndelay = ist0[4], nnegmax = ist0[5];
+        memcpy(it, ist0, sizeof it);
+        gs_lane_range(t, nt, &la, &lb);
+        __atomic_store_n(&tm.bar.n, nt, __ATOMIC_RELAXED);
+        if (!res) {
+            double ap[8] = {0.0}, af[8] = {0.0};
+            long g, q;
+            int l;
+            for (g = 0; g < s->n; g += 8)
+                for (l = la; l < lb; l++) {
+                    q = g + l;
+                    if (q >= s->n)
+                        break;
+                    double fx = s->frc[2 * q], fy = s->frc[2 * q + 1];
+                    ap[l] += fx * s->vel[2 * q] + fy * s->vel[2 * q + 1];
+                    af[l] += fx * fx + fy * fy;
+                }
+            for (l = la; l < lb; l++) {
+                tm.lanes[1][l] = ap[l];
+                tm.lanes[2][l] = af[l];
+            }
+            gs_bar_wait(&tm.bar, &ls);
+            P = gs_lanes_sum(tm.lanes[1]);
+            fn2 = gs_lanes_sum(tm.lanes[2]);
+        }
+        while (it[0] < nsteps) {
+            m2 = 0.0;
+            if (!res) {
+                if (P > 0.0) {
+                    it[2] += 1;
+                    it[3] = 0;
+                    if (it[2] > ndelay) {
+                        dt = dt * finc;
+                        if (dt > dtmax)
+                            dt = dtmax;
+                        alpha = alpha * falpha;
+                    }
+                } else {
+                    it[2] = 0;
+                    it[3] += 1;
+                    if (it[3] > nnegmax) {
+                        st = GS_ST_FIRE_STUCK;
+                        break;
+                    }
+                    if (it[1] >= ndelay) {
+                        if (dt * fdec >= dtmin)
+                            dt = dt * fdec;
+                        alpha = alpha0;
+                    }
+                    it[6] += 1;
+                    gs_fire_back_lanes(s, la, lb, dt);
+                }
+                /* the lanes of lanes[0] may still be read by a slower thread (the
+                   previous P, fn2 came from lanes[1], lanes[2]): lanes[0] is free */
+                gs_fire_kick_lanes(s, la, lb, dt, tm.lanes[0]);
+                gs_bar_wait(&tm.bar, &ls);
+                vn2 = gs_lanes_sum(tm.lanes[0]);
+                if (fn2 > 0.0) {
+                    c1 = 1.0 - alpha;
+                    c2 = alpha * sqrt(vn2) / sqrt(fn2);
+                } else {
+                    c1 = 1.0;
+                    c2 = 0.0;
+                }
+                tm.slot[t].v[0] = gs_fire_move_lanes(s, la, lb, c1, c2, dt);
+                if (dt > dlarge)
+                    dlarge = dt;
+                gs_bar_wait(&tm.bar, &ls);
+                m2 = gs_max_slots(&tm, nt, 0);
+            }
+            if (res || gs_need_rebuild(s, m2)) {
+                if (t == 0)
+                    tm.st = build(s);
+                gs_bar_wait(&tm.bar, &ls);
+                st = tm.st;
+                if (st != GS_ST_OK)
+                    break;
+            }
+            res = 0;
+            if (m != s->npairs || k1 == 0) {
+                m = s->npairs;
+                k0 = m * t / nt;
+                k1 = m * (t + 1) / nt;
+            }
+            tm.slot[t].v[1] = gs_pairs_mode(s, 0, 0.0, k0, k1);
+            gs_bar_wait(&tm.bar, &ls);
+            tm.slot[t].v[2] = gs_fire_gather_terms(s, la, lb, tm.lanes[1], tm.lanes[2]);
+            gs_bar_wait(&tm.bar, &ls);
+            it[1] += 1;
+            it[0] += 1;
+            P = gs_lanes_sum(tm.lanes[1]);
+            fn2 = gs_lanes_sum(tm.lanes[2]);
+            am2 = gs_max_slots(&tm, nt, 2);
+            amax = sqrt(am2);
+            if (t == 0)
+                s->ncont = (long)gs_sum_slots(&tm, nt, 1);
+            if (!(am2 < 1e300)) {
+                st = GS_ST_NONFINITE;
+                break;
+            }
+            if (am2 < tol2) {
+                st = GS_ST_CONVERGED;
+                break;
+            }
+        }
+        if (t == 0) {
+            tm.out_st = st;
+            memcpy(ist0, it, sizeof it);
+            dst_out[0] = dt;
+            dst_out[1] = alpha;
+            dst_out[8] = amax;
+            dst_out[9] = dlarge;
+        }
+    }
+    memcpy(ist, ist0, sizeof ist0);
+    memcpy(dst, dst_out, sizeof dst_out);
+    s->last_mode = 0;
+    s->sums_dirty = 1;
+    return tm.out_st;
+}
+
+#endif
