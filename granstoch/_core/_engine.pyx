@@ -606,6 +606,9 @@ cdef extern from "gs_threads.h":
         long nbuilds
         int sums_dirty
         int last_mode
+        double est1[2]
+        double estT[2]
+        long since[2]
 
     ctypedef int (*gs_build_fn)(Sys*) noexcept nogil
     void gs_transpose(long n, long m, const int* nbr, int* tstart, int* tk,
@@ -616,6 +619,15 @@ cdef extern from "gs_threads.h":
                         double rtol, long* done, int resume, gs_build_fn build) noexcept nogil
     int gs_fire_block_par(Sys* s, long nsteps, double tol, double* dst, long* ist,
                           int resume, gs_build_fn build) noexcept nogil
+    ctypedef int (*gs_md_fn)(Sys*, long, double, double, int, int, double, double, int,
+                             double, double, double, long*, int) noexcept nogil
+    ctypedef int (*gs_fire_fn)(Sys*, long, double, double*, long*, int) noexcept nogil
+    int gs_md_adaptive(Sys* s, long nsteps, double dt, double gam, int mode, int conv,
+                       double tol, double vtol, int prep, double xt, double lam,
+                       double rtol, long* done, int resume, gs_md_fn serial,
+                       gs_build_fn build) noexcept nogil
+    int gs_fire_adaptive(Sys* s, long nsteps, double tol, double* dst, long* ist,
+                         int resume, gs_fire_fn serial, gs_build_fn build) noexcept nogil
 
 
 # --------------------------------------------------------------------------- list
@@ -915,7 +927,7 @@ cdef inline void _sums(Sys* s) noexcept nogil:
 cdef void _forces(Sys* s, int mode, double dt) noexcept nogil:
     cdef long n = s.n
     cdef double acc[4]
-    if s.nthr > 1:
+    if s.nthr > 1 and 0.0 < s.estT[0] < s.est1[0]:
         # pair loop shared out, then per-particle gathers: the one-thread bits
         gs_forces_par(s, mode, dt)
         return
@@ -970,9 +982,6 @@ cdef int md_block(Sys* s, long nsteps, double dt, double gam, int mode, int conv
     cdef double h = 0.5 * dt, am2, vm2, xm, fac, c2, tol2 = tol * tol
     cdef double vtol2 = vtol * vtol, m2
     cdef double mx[2]
-    if s.nthr > 1:
-        return gs_md_block_par(s, nsteps, dt, gam, mode, conv, tol, vtol, prep, xt, lam,
-                               rtol, done, resume, build)
     while done[0] < nsteps:
         m2 = 0.0
         if not resume:
@@ -1027,8 +1036,6 @@ cdef int fire_block(Sys* s, long nsteps, double tol, double* dst, long* ist,
     cdef double alpha0 = dst[6], falpha = dst[7]
     cdef long ndelay = ist[4], nnegmax = ist[5]
     cdef double sums[2]
-    if s.nthr > 1:
-        return gs_fire_block_par(s, nsteps, tol, dst, ist, resume, build)
     dt = dst[0]
     alpha = dst[1]
     P = 0.0
@@ -1099,6 +1106,62 @@ cdef int fire_block(Sys* s, long nsteps, double tol, double* dst, long* ist,
     dst[0] = dt
     dst[1] = alpha
     return ST_OK
+
+
+# thread-count policy of the multi-threaded engines: 0 = "auto" (timed chunks, one
+# thread or the team, whichever is faster), 1 = "fixed" (always the team)
+cdef int _fixed_policy = 0
+# measured seconds per particle-step, kept across engines of the same size and team:
+# {(threads, N.bit_length()): (est1 md, est1 fire, estT md, estT fire, since md, fire)}
+_RATES = {}
+
+
+def set_thread_policy(policy):
+    """Choose how engines with ``nthreads > 1`` use their threads.
+
+    Parameters
+    ----------
+    policy : {"auto", "fixed"}
+        "auto" (default): blocks of steps run in timed chunks with one thread or with
+        all ``nthreads``, whichever is measured faster (a busy machine or a small system
+        falls back to one thread); "fixed": always all ``nthreads``.  Results are the
+        same, bit for bit, either way.
+
+    Returns
+    -------
+    str
+        The previous policy.
+    """
+    global _fixed_policy
+    if policy not in ("auto", "fixed"):
+        raise ValueError(f"policy must be 'auto' or 'fixed', got {policy!r}")
+    old = "fixed" if _fixed_policy else "auto"
+    _fixed_policy = 1 if policy == "fixed" else 0
+    return old
+
+
+cdef int run_md(Sys* s, long nsteps, double dt, double gam, int mode, int conv,
+                double tol, double vtol, int prep, double xt, double lam, double rtol,
+                long* done, int resume) noexcept nogil:
+    """md_block with one thread, or in timed chunks with one thread or the team."""
+    if s.nthr > 1 and _fixed_policy:
+        return gs_md_block_par(s, nsteps, dt, gam, mode, conv, tol, vtol, prep, xt, lam,
+                               rtol, done, resume, build)
+    if s.nthr > 1:
+        return gs_md_adaptive(s, nsteps, dt, gam, mode, conv, tol, vtol, prep, xt, lam,
+                              rtol, done, resume, md_block, build)
+    return md_block(s, nsteps, dt, gam, mode, conv, tol, vtol, prep, xt, lam, rtol, done,
+                    resume)
+
+
+cdef int run_fire(Sys* s, long nsteps, double tol, double* dst, long* ist,
+                  int resume) noexcept nogil:
+    """fire_block with one thread, or in timed chunks with one thread or the team."""
+    if s.nthr > 1 and _fixed_policy:
+        return gs_fire_block_par(s, nsteps, tol, dst, ist, resume, build)
+    if s.nthr > 1:
+        return gs_fire_adaptive(s, nsteps, tol, dst, ist, resume, fire_block, build)
+    return fire_block(s, nsteps, tol, dst, ist, resume)
 
 
 cdef long _listed_contacts(Sys* s, double min_overlap, int* ci, int* cj) noexcept nogil:
@@ -1206,6 +1269,8 @@ cdef class Engine:
         self.s.npairs = 0
         self.s.sums_dirty = 0
         self.s.last_mode = 0
+        self.s.est1[0] = self.s.est1[1] = self.s.estT[0] = self.s.estT[1] = 0.0
+        self.s.since[0] = self.s.since[1] = 0
         if frictional:
             self.omg = (np.zeros(n) if omegas is None
                         else np.array(omegas, dtype=np.float64, order="C"))
@@ -1217,7 +1282,7 @@ cdef class Engine:
             self.omg = self.omr = self.trq = self.invI = self.start2 = np.zeros(1)
         self.fbuf = self.frc
         # frictional force + torque accumulators (N, 4) of the one-thread scatter
-        self.f4 = (np.zeros((n, 4)) if frictional and self.nthreads == 1 else np.zeros(1))
+        self.f4 = np.zeros((n, 4)) if frictional else np.zeros(1)
         # transposed list (partner -> pairs) of the multi-threaded gathers
         self.tstart = np.zeros(n + 1 if self.nthreads > 1 else 1, dtype=np.intc)
         self.tfill = np.zeros(n if self.nthreads > 1 else 1, dtype=np.intc)
@@ -1416,27 +1481,59 @@ cdef class Engine:
         cdef long done = 0
         cdef int st, resume = 0
         self._check_mode(mode)
+        self._load_rates()
         while True:
             with nogil:
-                st = md_block(&self.s, nsteps, dt, gam, mode, conv, tol, vtol, prep, xt,
-                              lam, rtol, &done, resume)
+                st = run_md(&self.s, nsteps, dt, gam, mode, conv, tol, vtol, prep, xt,
+                            lam, rtol, &done, resume)
             if st == ST_OVERFLOW:
                 self._grow()
                 resume = 1
                 continue
+            self._save_rates()
             return st, done
 
     def fire(self, long nsteps, double tol, double[::1] dst, long[::1] ist):
         """Run up to ``nsteps`` FIRE iterations (``ist[0]`` counts them); returns status."""
         cdef int st, resume = 0
+        self._load_rates()
         while True:
             with nogil:
-                st = fire_block(&self.s, nsteps, tol, &dst[0], &ist[0], resume)
+                st = run_fire(&self.s, nsteps, tol, &dst[0], &ist[0], resume)
             if st == ST_OVERFLOW:
                 self._grow()
                 resume = 1
                 continue
+            self._save_rates()
             return st
+
+    def _rate_key(self):
+        return (int(self.nthreads), int(self.s.n).bit_length())
+
+    def _load_rates(self):
+        r = _RATES.get(self._rate_key())
+        if r is not None and self.s.est1[0] == 0.0 and self.s.estT[0] == 0.0 \
+                and self.s.est1[1] == 0.0 and self.s.estT[1] == 0.0:
+            self.s.est1[0], self.s.est1[1], self.s.estT[0], self.s.estT[1] = r[:4]
+            self.s.since[0], self.s.since[1] = r[4:]
+
+    def _save_rates(self):
+        if self.nthreads > 1:
+            _RATES[self._rate_key()] = (self.s.est1[0], self.s.est1[1], self.s.estT[0],
+                                        self.s.estT[1], self.s.since[0], self.s.since[1])
+
+    @property
+    def thread_rates(self):
+        """Measured ns per particle-step with one thread and with the team.
+
+        Returns
+        -------
+        dict
+            ``{"md": (one thread, team), "fire": (one thread, team)}``; 0 where not
+            measured (always 0 with ``nthreads == 1``).
+        """
+        return {"md": (self.s.est1[0] * 1e9, self.s.estT[0] * 1e9),
+                "fire": (self.s.est1[1] * 1e9, self.s.estT[1] * 1e9)}
 
     def contact_pairs(self, double min_overlap=0.0):
         """(i, j) int64 arrays of listed pairs with overlap > min_overlap (internal ids)."""

@@ -31,6 +31,7 @@
 #include <math.h>
 #include <string.h>
 #include <sched.h>
+#include <time.h>
 #ifdef _OPENMP
 #include <omp.h>
 #endif
@@ -97,6 +98,12 @@ typedef struct gs_sys {
     long nbuilds;
     int sums_dirty;
     int last_mode;
+    /* thread-count choice (gs_pick): seconds per particle-step measured with one
+       thread (est1) and with the team (estT), per kind of block (0: md, 1: FIRE), and
+       blocks run since the slower of the two was last measured */
+    double est1[2];
+    double estT[2];
+    long since[2];
 } Sys;
 
 typedef int (*gs_build_fn)(Sys*);
@@ -757,6 +764,151 @@ int gs_fire_block_par(Sys* s, long nsteps, double tol, double* dst, long* ist, i
     s->last_mode = 0;
     s->sums_dirty = 1;
     return tm.out_st;
+}
+
+
+/* ------------------------------------------------------- thread-count choice
+   Every thread count gives the same bits, so the number of threads can be chosen per
+   chunk of steps by speed alone: the blocks run in chunks of about GS_CHUNK_S seconds,
+   each with one thread or with the whole team, timed; the faster one is used, and the
+   other is timed again now and then (often when the two are close, rarely when it is
+   far slower: at most about GS_PROBE_COST of the time goes to such probes).  A team
+   whose threads do not get a core (a busy machine) thus falls back to one thread, and
+   small systems, where the barriers cost more than the split saves, run on one. */
+#define GS_CHUNK_S 2e-3
+#define GS_PROBE_COST 0.03
+
+static inline double gs_now(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+/* 1: run the next chunk with the team, 0: with one thread */
+static int gs_pick(const Sys* s, int w)
+{
+    double e1 = s->est1[w], eT = s->estT[w], r;
+    long every;
+    int best;
+    if (eT <= 0.0)
+        return 1;
+    if (e1 <= 0.0)
+        return 0;
+    best = eT <= e1;
+    r = best ? e1 / eT : eT / e1;
+    every = (long)((r - 1.0) / GS_PROBE_COST);
+    if (every < 8)
+        every = 8;
+    if (every > 4000)
+        every = 4000;
+    return s->since[w] >= every ? !best : best;
+}
+
+/* steps of the next chunk */
+static long gs_chunk(const Sys* s, int w, int team)
+{
+    double e = team ? s->estT[w] : s->est1[w];
+    double c;
+    if (e <= 0.0)
+        return 4;
+    c = GS_CHUNK_S / (e * (double)s->n);
+    if (c < 2.0)
+        return 2;
+    if (c > 1e6)
+        return 1000000;
+    return (long)c;
+}
+
+static void gs_record(Sys* s, int w, int team, double sec, long steps)
+{
+    double x, *e;
+    int best;
+    if (steps <= 0)
+        return;
+    best = (s->estT[w] > 0.0 && s->est1[w] > 0.0) ? (s->estT[w] <= s->est1[w]) : team;
+    x = sec / ((double)steps * (double)s->n);
+    e = team ? &s->estT[w] : &s->est1[w];
+    *e = *e > 0.0 ? 0.6 * *e + 0.4 * x : x;
+    if (team == best)
+        s->since[w] += 1;
+    else
+        s->since[w] = 0;
+}
+
+typedef int (*gs_md_fn)(Sys*, long, double, double, int, int, double, double, int, double,
+                        double, double, long*, int);
+typedef int (*gs_fire_fn)(Sys*, long, double, double*, long*, int);
+
+/* md_block in timed chunks, each with one thread (serial) or the team */
+int gs_md_adaptive(Sys* s, long nsteps, double dt, double gam, int mode, int conv,
+                   double tol, double vtol, int prep, double xt, double lam, double rtol,
+                   long* done, int resume, gs_md_fn serial, gs_build_fn build)
+{
+    int st = GS_ST_OK, team;
+    long end, d0;
+    double t0;
+    if (s->estT[0] <= 0.0 && *done < nsteps) {
+        /* a first team chunk (thread start-up): not timed */
+        end = *done + 2 < nsteps ? *done + 2 : nsteps;
+        st = gs_md_block_par(s, end, dt, gam, mode, conv, tol, vtol, prep, xt, lam, rtol,
+                             done, resume, build);
+        resume = 0;
+        if (st != GS_ST_OK)
+            return st;
+    }
+    while (*done < nsteps) {
+        team = gs_pick(s, 0);
+        end = *done + gs_chunk(s, 0, team);
+        if (end > nsteps)
+            end = nsteps;
+        d0 = *done;
+        t0 = gs_now();
+        if (team)
+            st = gs_md_block_par(s, end, dt, gam, mode, conv, tol, vtol, prep, xt, lam,
+                                 rtol, done, resume, build);
+        else
+            st = serial(s, end, dt, gam, mode, conv, tol, vtol, prep, xt, lam, rtol, done,
+                        resume);
+        gs_record(s, 0, team, gs_now() - t0, *done - d0);
+        resume = 0;
+        if (st != GS_ST_OK)
+            return st;
+    }
+    return st;
+}
+
+/* fire_block in timed chunks (as gs_md_adaptive) */
+int gs_fire_adaptive(Sys* s, long nsteps, double tol, double* dst, long* ist, int resume,
+                     gs_fire_fn serial, gs_build_fn build)
+{
+    int st = GS_ST_OK, team;
+    long end, d0;
+    double t0;
+    if (s->estT[1] <= 0.0 && ist[0] < nsteps) {
+        end = ist[0] + 2 < nsteps ? ist[0] + 2 : nsteps;
+        st = gs_fire_block_par(s, end, tol, dst, ist, resume, build);
+        resume = 0;
+        if (st != GS_ST_OK)
+            return st;
+    }
+    while (ist[0] < nsteps) {
+        team = gs_pick(s, 1);
+        end = ist[0] + gs_chunk(s, 1, team);
+        if (end > nsteps)
+            end = nsteps;
+        d0 = ist[0];
+        t0 = gs_now();
+        if (team)
+            st = gs_fire_block_par(s, end, tol, dst, ist, resume, build);
+        else
+            st = serial(s, end, tol, dst, ist, resume);
+        gs_record(s, 1, team, gs_now() - t0, ist[0] - d0);
+        resume = 0;
+        if (st != GS_ST_OK)
+            return st;
+    }
+    return st;
 }
 
 #endif
