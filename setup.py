@@ -79,7 +79,9 @@ extensions = [
     Extension(
         "granstoch._core." + os.path.splitext(os.path.basename(p))[0],
         [p],
-        include_dirs=[np.get_include()],
+        # the plain-C kernels (engine_kernels.h) sit beside the .pyx
+        include_dirs=[np.get_include(), os.path.join("granstoch", "_core")],
+        depends=sorted(glob.glob(os.path.join("granstoch", "_core", "*.h"))),
         extra_compile_args=compile_args,
         extra_link_args=omp_l,
         define_macros=[("NPY_NO_DEPRECATED_API", "NPY_1_7_API_VERSION")],

@@ -48,7 +48,7 @@ def base_arrays(n=N_DEFAULT, phi=PHI_DEFAULT, seed=0, verbose=True):
         with np.load(path) as z:
             return z["positions"].copy(), z["radii"].copy(), float(z["box"])
     from granstoch.engine.packing import Packing
-    from granstoch.engine.relax import FIRE
+    from granstoch.engine.minimize import FIRE
     from granstoch.engine.scene import Scene
 
     r = bl_radii(n, seed)
@@ -93,9 +93,9 @@ def gs_scene(kind, n):
 
 
 def gs_md(pos, r, box, kind, n_steps, threads, velocities, warmup=100):
-    """ns per particle-step of granstoch.engine.relax.run_nve (wall time of the call)."""
+    """ns per particle-step of granstoch.engine.md.run_nve (wall time of the call)."""
     from granstoch.engine.packing import Packing
-    from granstoch.engine.relax import run_nve
+    from granstoch.engine.md import run_nve
     scene = gs_scene(kind, len(r))
     om = np.zeros(len(r)) if scene.frictional else None
     p = Packing(pos, r, box, scene=scene, velocities=velocities, omegas=om)
@@ -113,7 +113,7 @@ def gs_compress(pos, r, box, dphi, kind, threads=1, tol=TOL, max_steps=300_000):
     """Compressor(dphi, relaxer).compress on the reference packing; timed around the call."""
     from granstoch.engine.compress import Compressor
     from granstoch.engine.packing import Packing
-    from granstoch.engine.relax import FIRE, DampedMD
+    from granstoch.engine.minimize import FIRE, DampedMD
     scene = gs_scene("damped" if kind == "fire" else "frictional", len(r))
     om = None if kind == "fire" else np.zeros(len(r))
     p = Packing(pos, r, box, scene=scene, omegas=om)
@@ -124,7 +124,7 @@ def gs_compress(pos, r, box, dphi, kind, threads=1, tol=TOL, max_steps=300_000):
                           raise_on_failure=False).compress(p)
     wall = time.perf_counter() - t0
     cpu = time.thread_time() - c0
-    rr = res.relax_result
+    rr = res.relax
     return dict(wall=wall, cpu=cpu, iterations=res.steps, force_evals=res.force_evals,
                 max_force=res.max_acceleration, max_velocity=res.max_velocity,
                 converged=res.converged, relax_wall=rr.wall_time,

@@ -2,7 +2,7 @@
 
 Workloads, on the relaxed reference BL packing (N = 8192, phi = 0.852, see _common.py):
 
-1. throughput of ``granstoch.engine.relax.run_nve`` in ns per particle-step, for
+1. throughput of ``granstoch.engine.md.run_nve`` in ns per particle-step, for
    frictionless (restitution 1: pure springs), damped (mu = 0, restitution 0.3) and
    frictional (mu = 0.5) contact laws, at 1 and 2 threads; velocities: Gaussian,
    std 1e-3 per component (frictionless only; the damped runs start at rest);

@@ -5,7 +5,7 @@ import pytest
 
 from granstoch.engine.compress import Compressor
 from granstoch.engine.prepare import prepare
-from granstoch.engine.relax import FIRE
+from granstoch.engine.minimize import FIRE
 from granstoch.engine.scene import Scene
 
 

@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
+from granstoch.engine.core import Engine, Mode
+from granstoch.engine.forces import evaluate_forces
+from granstoch.engine.md import run_nve
 from granstoch.engine.packing import Packing
-from granstoch.engine.relax import evaluate_forces, make_engine
 from granstoch.engine.scene import Scene
 
 
@@ -48,18 +50,19 @@ def test_head_on_collision_restitution_and_contact_time():
     assert e_exp == pytest.approx(0.3, rel=1e-12)   # hand formula vs the scene's eta_n
     dt = t_c / 2000
     p = two_disks(gap=1e-3, v=0.01, scene=scene)
-    eng = make_engine(p)
-    eng.forces(1)
+    eng = Engine(p)
+    eng.compute_forces(Mode.DAMPED)
     t_in = t_out = None
     for step in range(1, 6000):
-        eng.md(1, dt, 0.0, 1)
+        eng.run_md(1, dt, Mode.DAMPED)
         if eng.n_contacts and t_in is None:
             t_in = step
         if t_in is not None and not eng.n_contacts:
             t_out = step
             break
     assert t_out is not None
-    v_after = eng.vel[1, 0] - eng.vel[0, 0]
+    v = eng.velocities
+    v_after = v[1, 0] - v[0, 0]
     assert v_after / 0.02 == pytest.approx(e_exp, rel=2e-3)
     assert (t_out - t_in) * dt == pytest.approx(t_c, abs=2 * dt)
     assert scene.t_contact == pytest.approx(t_c, rel=1e-12)
@@ -69,20 +72,32 @@ def _frictional_pair(overlap=0.01, mu=0.5):
     scene = Scene(n=2, diameters=(1.0,), fractions=(1.0,), mu=mu)
     p = Packing(np.array([[4.0, 5.0], [5.0 - overlap, 5.0]]), [0.5, 0.5], 10.0,
                 scene=scene, omegas=np.zeros(2))
-    eng = make_engine(p)
+    eng = Engine(p)
     return scene, eng
+
+
+def _set_velocity(eng, k, value):
+    v = np.array(eng.velocities)
+    v[k] = value
+    eng.set_state(velocities=v)
+
+
+def _move(eng, k, dx):
+    pos = np.array(eng.positions)
+    pos[k, 0] += dx
+    eng.set_state(positions=pos)
 
 
 def test_sticking_stores_kt_y_and_sliding_obeys_coulomb_cap():
     scene, eng = _frictional_pair(overlap=0.01, mu=0.5)
     kt, etat, fn = scene.k_t_eff, scene.eta_t_eff, scene.k_n * 0.01
     v, dt = 1e-3, 0.05
-    eng.vel[1] = (0.0, v)          # j slides along +t = (0, 1); positions kept fixed
+    _set_velocity(eng, 1, (0.0, v))   # j slides along +t = (0, 1); positions kept fixed
     for step in range(1, 400):
-        eng.forces(2, dt)
+        eng.compute_forces(Mode.FRICTIONAL, dt)
         y = step * v * dt
         f_stick = -(kt * y + etat * v)
-        ft = eng.frc[1, 1]
+        ft = eng.force[1, 1]
         if abs(f_stick) < 0.5 * fn * (1 - 1e-9):
             assert ft == pytest.approx(f_stick, rel=1e-12)
             pairs, springs = eng.history()
@@ -90,26 +105,30 @@ def test_sticking_stores_kt_y_and_sliding_obeys_coulomb_cap():
         else:
             assert abs(ft) == pytest.approx(0.5 * fn, rel=1e-12)   # Coulomb cap
             # the spring is reset so that spring + dashpot give the capped force
-            assert -(kt * eng.hist[0, 1] + etat * v) == pytest.approx(ft, rel=1e-12)
-    assert abs(eng.frc[1, 1]) == pytest.approx(0.5 * fn, rel=1e-12)
+            springs = eng.history()[1]
+            assert -(kt * springs[0, 1] + etat * v) == pytest.approx(ft, rel=1e-12)
+    f, trq = eng.force, eng.torque
+    assert abs(f[1, 1]) == pytest.approx(0.5 * fn, rel=1e-12)
     # Newton's third law and torques tau_i = tau_j = -R f_s (f_s the force on j along t)
-    assert np.allclose(eng.frc[0], -eng.frc[1], rtol=0, atol=1e-15)
-    fs = eng.frc[1, 1]
-    assert eng.trq[0] == pytest.approx(-0.5 * fs) and eng.trq[1] == pytest.approx(-0.5 * fs)
+    assert np.allclose(f[0], -f[1], rtol=0, atol=1e-15)
+    fs = f[1, 1]
+    assert trq[0] == pytest.approx(-0.5 * fs) and trq[1] == pytest.approx(-0.5 * fs)
 
 
 def test_spring_removed_when_contact_opens():
     scene, eng = _frictional_pair(overlap=0.01)
-    eng.vel[1] = (0.0, 1e-4)
+    _set_velocity(eng, 1, (0.0, 1e-4))
     for _ in range(10):
-        eng.forces(2, 0.01)
+        eng.compute_forces(Mode.FRICTIONAL, 0.01)
     assert len(eng.history()[0]) == 1
-    eng.pos[1, 0] += 0.02           # open the contact (within the skin: same list)
-    eng.forces(2, 0.01)
+    builds = eng.n_builds
+    _move(eng, 1, 0.02)             # open the contact (within the skin: same list)
+    assert eng.n_builds == builds
+    eng.compute_forces(Mode.FRICTIONAL, 0.01)
     assert len(eng.history()[0]) == 0
-    assert np.all(eng.frc == 0)
-    eng.pos[1, 0] -= 0.02           # close again: a fresh spring starts from zero
-    eng.forces(2, 0.01)
+    assert np.all(eng.force == 0)
+    _move(eng, 1, -0.02)            # close again: a fresh spring starts from zero
+    eng.compute_forces(Mode.FRICTIONAL, 0.01)
     assert eng.history()[1][0, 1] == pytest.approx(1e-4 * 0.01, rel=1e-12)
 
 
@@ -223,8 +242,6 @@ def test_frictional_sticking_oscillation_conserves_energy():
     # two disks pressed through both periodic images (two contacts, balanced normal
     # forces), sticking tangential springs (mu huge, no dashpots): the spring-rotation
     # oscillation is Hamiltonian; velocity-Verlet error must shrink like dt^2
-    from granstoch.engine.relax import run_nve
-
     scene = Scene(n=2, diameters=(1.0,), fractions=(1.0,), mu=1e9, restitution=1.0,
                   eta_t=0.0)
     errs = []

@@ -31,7 +31,7 @@ if not _ls.lammps_available():
     pytest.skip("lammps (optional extra [bench]) is not usable", allow_module_level=True)
 
 from granstoch.engine.packing import Packing  # noqa: E402
-from granstoch.engine.relax import evaluate_forces  # noqa: E402
+from granstoch.engine.forces import evaluate_forces  # noqa: E402
 from granstoch.engine.scene import Scene  # noqa: E402
 
 N = 400

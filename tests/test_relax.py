@@ -7,7 +7,11 @@ import pytest
 
 from granstoch.errors import ConvergenceError, NotJammedError, UnstableTimeStepError
 from granstoch.engine.packing import Packing
-from granstoch.engine.relax import DampedMD, FIRE, default_relaxer, evaluate_forces, run_nve
+from granstoch.engine.core import Engine, Mode, Status
+from granstoch.engine.forces import evaluate_forces
+from granstoch.engine.md import run_nve
+from granstoch.engine.minimize import DampedMD, FIRE, RelaxResult, default_relaxer
+from granstoch.engine.packing import rattler_mask
 from granstoch.engine.scene import Scene
 
 
@@ -201,8 +205,6 @@ def test_neighbour_list_overflow_reallocates_and_resumes(mu):
     # more list slots are needed than reserved (growing radii in the rescaling kernel;
     # moving frictional disks): the kernel returns OVERFLOW mid-block, Python reallocates
     # and re-enters; the result must be bit-identical to a run that never overflowed
-    from granstoch.engine.relax import make_engine
-
     scene = Scene.preset("BN" if mu else "BL", n=200)
     p = random_packing(scene, 0.75 if mu else 0.6, seed=8)
     if mu:
@@ -211,20 +213,19 @@ def test_neighbour_list_overflow_reallocates_and_resumes(mu):
                       omegas=rng.normal(0, 0.05, 200))
     out = []
     for tight in (False, True):
-        eng = make_engine(p)
+        eng = Engine(p)
         if tight:
             eng.reserve(eng.n_pairs)
         cap0 = eng.capacity
         if mu:
-            eng.forces(2, 0.0)
-            st, done = eng.md(3000, scene.dt_eff, 0.0, 2)
+            eng.compute_forces(Mode.FRICTIONAL)
+            st, done = eng.run_md(3000, scene.dt_eff, Mode.FRICTIONAL)
         else:
-            eng.forces(1)
-            eng.dmean = 1.0
-            st, done = eng.md(3000, scene.dt_eff, 0.0, 1, False, 0.0, 0.0, True, 0.05, 1.0,
-                              0.0)
-        assert done == 3000 and eng.n_builds > 1
-        out.append((eng.pos.copy(), eng.rad.copy(), eng.history(), cap0, eng.capacity))
+            eng.compute_forces(Mode.DAMPED)
+            # tol = 0: the rescaling never stops by itself
+            st, done = eng.run_rescale(3000, scene.dt_eff, Mode.DAMPED, 0.0, 0.05, 1.0, 0.0)
+        assert st == Status.OK and done == 3000 and eng.n_builds > 1
+        out.append((eng.positions, eng.radii, eng.history(), cap0, eng.capacity))
     assert out[1][4] > out[1][3]                   # the tight run really reallocated
     assert np.array_equal(out[0][0], out[1][0]) and np.array_equal(out[0][1], out[1][1])
     if mu:
@@ -298,25 +299,23 @@ def _brute_contacts(p, min_overlap):
 
 @pytest.mark.parametrize("phi, seed", [(0.80, 1), (0.84, 2), (0.86, 3), (0.90, 4)])
 def test_compiled_backbone_matches_sweeps(phi, seed):
-    from granstoch.engine.relax import _backbone, make_engine
     scene = Scene.preset("BL", n=300)
     p = random_packing(scene, phi, seed=seed)
     p, _ = FIRE().relax(p, tol=1e-7, require_jammed=False, raise_on_failure=False)
     for thr in (0.0, 1e-4, 1e-3, 5e-3):
         i, j = _brute_contacts(p, thr)
-        expect = _backbone(i, j, p.n)       # numpy sweeps over a brute-force list
-        assert make_engine(p, sort=True).jammed(thr) is expect
-        assert make_engine(p).jammed(thr) is expect
+        expect = bool((~rattler_mask(i, j, p.n)).any())   # numpy sweeps, brute-force list
+        assert Engine(p, sort=True).jammed(thr) is expect
+        assert Engine(p, sort=False).jammed(thr) is expect
 
 
 def test_compiled_backbone_small_graphs():
-    from granstoch.engine.relax import make_engine
     scene = Scene.preset("BL", n=4)
     # a square of 4 touching disks: every disk has 2 contacts -> no 3-core
     r = np.full(4, 0.5)
     pos = np.array([[2.0, 2.0], [2.99, 2.0], [2.0, 2.99], [2.99, 2.99]])
     p = Packing(pos, r, 10.0, scene=scene)
-    assert make_engine(p).jammed(0.0) is False
+    assert Engine(p).jammed(0.0) is False
     # a triangle lattice patch: the 7 disks of a hexagon with centre all overlap
     a = 0.99
     ang = np.arange(6) * np.pi / 3
@@ -325,28 +324,32 @@ def test_compiled_backbone_small_graphs():
     i, j = _brute_contacts(p, 0.0)
     # centre 6 contacts, rim 3 each: the whole patch is the 3-core
     assert list(np.bincount(np.r_[i, j], minlength=7)) == [6, 3, 3, 3, 3, 3, 3]
-    assert make_engine(p).jammed(0.0) is True
-    assert make_engine(p).jammed(0.02) is False     # overlaps are 0.01
+    assert Engine(p).jammed(0.0) is True
+    assert Engine(p).jammed(0.02) is False     # overlaps are 0.01
 
 
 def test_max_norms_match_numpy():
-    from granstoch.engine.relax import make_engine
     for name in ("BL", "BN"):
         scene = Scene.preset(name, n=200)
         p = random_packing(scene, 0.88, seed=5)
         rng = np.random.default_rng(0)
         kw = dict(omegas=rng.normal(size=p.n)) if scene.frictional else {}
-        p = p.replace(velocities=rng.normal(size=(p.n, 2)), **kw)
-        e = make_engine(p)
-        e.forces(2 if scene.frictional else 1, scene.dt_eff)
+        p = p.replace(velocities=rng.normal(size=(p.n, 2)), masses=rng.uniform(0.5, 2, p.n),
+                      **kw)
+        e = Engine(p)
+        e.compute_forces(Mode.of(scene), scene.dt_eff)
         am, vm = e.max_norms()
-        a = np.hypot(e.frc[:, 0], e.frc[:, 1]) * e.invm
-        v = np.hypot(e.vel[:, 0], e.vel[:, 1])
+        f, v = e.force, e.velocities
+        a = np.hypot(f[:, 0], f[:, 1]) / p.masses
+        v = np.hypot(v[:, 0], v[:, 1])
         if scene.frictional:
-            a = np.r_[a, e.rad * np.abs(e.trq) * e.invI]
-            v = np.r_[v, e.rad * np.abs(e.omg)]
-        assert am == pytest.approx(a.max(), rel=1e-15) and vm == pytest.approx(v.max(), rel=1e-15)
-        e.vel[3, 1] = np.nan
+            inertia = 0.5 * p.masses * p.radii ** 2
+            a = np.r_[a, p.radii * np.abs(e.torque) / inertia]
+            v = np.r_[v, p.radii * np.abs(e.omegas)]
+        assert am == pytest.approx(a.max(), rel=1e-14) and vm == pytest.approx(v.max(), rel=1e-15)
+        vel = np.array(p.velocities)
+        vel[3, 1] = np.nan
+        e.set_state(velocities=vel)
         assert all(math.isnan(x) for x in e.max_norms())
 
 
@@ -375,27 +378,74 @@ def test_threads_give_same_frictional_forces_and_torques(relaxed):
 
 
 def test_frictionless_modes_on_frictional_engine_leave_no_torque(relaxed):
-    from granstoch.engine.relax import make_engine
     p, _ = relaxed
     r = _frictional_state(p)
-    ref = make_engine(r.replace(scene=Scene.preset("BL", n=r.n), omegas=None, history=None))
-    ref.forces(1)
+    ref = Engine(r.replace(scene=Scene.preset("BL", n=r.n), omegas=None, history=None))
+    ref.compute_forces(Mode.DAMPED)
     for th in (1, 2):
-        e = make_engine(r, threads=th)
-        e.forces(2, r.scene.dt_eff)
-        assert np.abs(e.trq).max() > 0
-        e.forces(1)                          # the damped frictionless law
-        assert np.all(e.trq == 0)
-        assert np.allclose(e.frc, ref.frc, rtol=1e-12, atol=1e-15)
+        e = Engine(r, threads=th)
+        e.compute_forces(Mode.FRICTIONAL, r.scene.dt_eff)
+        assert np.abs(e.torque).max() > 0
+        e.compute_forces(Mode.DAMPED)        # the damped frictionless law
+        assert np.all(e.torque == 0)
+        assert np.allclose(e.force, ref.force, rtol=1e-12, atol=1e-15)
 
 
 def test_frictional_mode_refused_on_frictionless_engine(relaxed):
-    from granstoch.engine.relax import make_engine
     p, _ = relaxed
-    e = make_engine(p)
+    e = Engine(p)
     with pytest.raises(ValueError, match="frictional=True"):
-        e.forces(2, 0.01)
+        e.compute_forces(Mode.FRICTIONAL, 0.01)
     with pytest.raises(ValueError, match="frictional=True"):
-        e.md(10, 0.01, 0.0, 2)
+        e.run_md(10, 0.01, Mode.FRICTIONAL)
     with pytest.raises(ValueError, match="mode must be"):
-        e.forces(5)
+        e.compute_forces(5)
+
+
+def test_engine_buffers_are_read_only_and_in_packing_order(relaxed):
+    p, _ = relaxed
+    q = p.replace(velocities=np.random.default_rng(4).normal(0, 1e-3, (p.n, 2)))
+    for sort in (True, False):
+        e = Engine(q, sort=sort)
+        e.compute_forces(Mode.DAMPED)
+        for a in (e.positions, e.velocities, e.radii, e.force):
+            assert not a.flags.writeable
+            with pytest.raises(ValueError):
+                a[0] = 0.0
+        # the spatial sort stays inside the engine: arrays come back in packing order
+        assert np.array_equal(e.positions, q.positions)
+        assert np.array_equal(e.velocities, q.velocities)
+        assert np.array_equal(e.radii, q.radii)
+    # set_state takes packing order too; a far move rebuilds the list
+    e = Engine(q)
+    builds = e.n_builds
+    pos = np.array(q.positions)
+    pos[0] += 3.0 * e.skin
+    e.set_state(positions=pos)
+    assert e.n_builds == builds + 1
+    assert np.allclose(e.positions[0], np.mod(pos[0], q.box), rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="velocities must have shape"):
+        e.set_state(velocities=np.zeros((3, 2)))
+    with pytest.raises(ValueError, match="omegas"):
+        e.set_state(omegas=np.zeros(q.n))
+
+
+def test_modes_chosen_in_one_place():
+    assert Mode.of(Scene.preset("BN", n=8)) is Mode.FRICTIONAL
+    assert Mode.of(Scene.preset("BL", n=8)) is Mode.DAMPED
+    assert Mode.of(Scene.preset("BL", n=8, restitution=1.0)) is Mode.CONSERVATIVE
+    assert Mode.of(Scene.preset("BL", n=8), damped=False) is Mode.CONSERVATIVE
+
+
+def test_results_are_frozen_and_unpack(relaxed):
+    import dataclasses
+
+    p, res = relaxed
+    assert isinstance(res, RelaxResult) and res.packing is p
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        res.converged = False
+    out = run_nve(p, 10)
+    q, e = out
+    assert q is out.packing and e is out.energies and e.shape[1] == 4
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        out.steps = 3

@@ -72,425 +72,8 @@ cimport numpy as cnp
 
 cnp.import_array()
 
-# Pair kernels in plain C (verbatim below): one flat, branch-free, SIMD loop over every
-# listed pair writes the pair force into per-pair buffers; a second scalar pass scatters
-# them onto the particles in the same order as a row-by-row loop would, so the forces are
-# bit-for-bit those of the scalar kernel (no FMA contraction: -ffp-contract=off; vector
-# sqrt and division are correctly rounded like the scalar ones).  On x86-64 with GCC the
-# loops are compiled for AVX-512, AVX2 and baseline, picked at load time (target_clones).
-cdef extern from *:
-    """
-    #include <math.h>
-    #if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
-    #define GS_CLONES __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
-    #else
-    #define GS_CLONES
-    #endif
-
-    /* frictionless pairs k0..k1-1: force on j (pf[2k], pf[2k + 1]; 0 if not touching),
-       overlap (0 if not touching); prs[k] = R_i + R_j of the pair (kept by the list, so
-       the loop gathers no radii); returns the number of contacts */
-    GS_CLONES static double gs_pairs_nf(long k0, long k1, const double* restrict pos,
-            const double* restrict vel, const double* restrict prs,
-            const int* restrict row, const int* restrict nbr,
-            const double* restrict ox, const double* restrict oy, double kn, double etan,
-            int damped, double* restrict pf, double* restrict pov)
-    {
-        double nco = 0.0;
-        long k;
-        if (damped) {
-            #pragma omp simd reduction(+:nco)
-            for (k = k0; k < k1; k++) {
-                int i = row[k], j = nbr[k];
-                double dx = pos[2 * j] + ox[k] - pos[2 * i];
-                double dy = pos[2 * j + 1] + oy[k] - pos[2 * i + 1];
-                double d2 = dx * dx + dy * dy;
-                double rs = prs[k];
-                double d = sqrt(d2);
-                double invd = 1.0 / d;
-                double ov = rs - d;
-                double fn = kn * ov;
-                fn = fn - etan * ((vel[2 * j] - vel[2 * i]) * dx
-                                  + (vel[2 * j + 1] - vel[2 * i + 1]) * dy) * invd;
-                fn = fn * invd;
-                int c = d2 < rs * rs;
-                pf[2 * k] = c ? fn * dx : 0.0;
-                pf[2 * k + 1] = c ? fn * dy : 0.0;
-                pov[k] = c ? ov : 0.0;
-                nco += c ? 1.0 : 0.0;
-            }
-        } else {
-            #pragma omp simd reduction(+:nco)
-            for (k = k0; k < k1; k++) {
-                int i = row[k], j = nbr[k];
-                double dx = pos[2 * j] + ox[k] - pos[2 * i];
-                double dy = pos[2 * j + 1] + oy[k] - pos[2 * i + 1];
-                double d2 = dx * dx + dy * dy;
-                double rs = prs[k];
-                double d = sqrt(d2);
-                double invd = 1.0 / d;
-                double ov = rs - d;
-                double fn = kn * ov;
-                fn = fn * invd;
-                int c = d2 < rs * rs;
-                pf[2 * k] = c ? fn * dx : 0.0;
-                pf[2 * k + 1] = c ? fn * dy : 0.0;
-                pov[k] = c ? ov : 0.0;
-                nco += c ? 1.0 : 0.0;
-            }
-        }
-        return nco;
-    }
-
-    /* frictional pairs k0..k1-1 (see the module doc for the law); advances the springs
-       in hist; omr = omega R per particle and prs = R_i + R_j per pair (no radius is
-       gathered); pf[2k], pf[2k + 1]: force on j; pfs: f_t . t; pov: overlap;
-       pyt: |y|^2 */
-    GS_CLONES static double gs_pairs_fr(long k0, long k1, const double* restrict pos,
-            const double* restrict vel, const double* restrict omr,
-            const double* restrict prs, const int* restrict row, const int* restrict nbr,
-            const double* restrict ox, const double* restrict oy, double kn, double etan,
-            double kt, double etat, double mu, double dt, double* restrict hist,
-            double* restrict pf, double* restrict pfs,
-            double* restrict pov, double* restrict pyt)
-    {
-        double nco = 0.0, ikt = 1.0 / kt;
-        long k;
-        #pragma omp simd reduction(+:nco)
-        for (k = k0; k < k1; k++) {
-            int i = row[k], j = nbr[k];
-            double dx = pos[2 * j] + ox[k] - pos[2 * i];
-            double dy = pos[2 * j + 1] + oy[k] - pos[2 * i + 1];
-            double d2 = dx * dx + dy * dy;
-            double rs = prs[k];
-            int c = d2 < rs * rs;
-            double d = sqrt(d2);
-            double invd = 1.0 / d;
-            double ov = rs - d;
-            double nx = dx * invd;
-            double ny = dy * invd;
-            double dvx = vel[2 * j] - vel[2 * i];
-            double dvy = vel[2 * j + 1] - vel[2 * i + 1];
-            double vn = dvx * nx + dvy * ny;
-            double fn = kn * ov - etan * vn;
-            double w = omr[i] + omr[j];
-            double vtx = dvx - vn * nx + w * ny;
-            double vty = dvy - vn * ny - w * nx;
-            double hx = hist[2 * k];
-            double hy = hist[2 * k + 1];
-            double hn = hx * nx + hy * ny;
-            hx = hx - hn * nx + vtx * dt;
-            hy = hy - hn * ny + vty * dt;
-            double ftx = -(kt * hx + etat * vtx);
-            double fty = -(kt * hy + etat * vty);
-            double fm2 = ftx * ftx + fty * fty;
-            double fcap = mu * fabs(fn);
-            int slide = fm2 > fcap * fcap;
-            double sc = fcap / sqrt(fm2);
-            double ftx2 = ftx * sc;
-            double fty2 = fty * sc;
-            /* the spring at the Coulomb limit; 1/k_t hoisted (a product, not two
-               divisions per pair: the loop is bound by its divider) */
-            double hx2 = -(ftx2 + etat * vtx) * ikt;
-            double hy2 = -(fty2 + etat * vty) * ikt;
-            ftx = slide ? ftx2 : ftx;
-            fty = slide ? fty2 : fty;
-            hx = slide ? hx2 : hx;
-            hy = slide ? hy2 : hy;
-            hist[2 * k] = c ? hx : 0.0;
-            hist[2 * k + 1] = c ? hy : 0.0;
-            pf[2 * k] = c ? fn * nx + ftx : 0.0;
-            pf[2 * k + 1] = c ? fn * ny + fty : 0.0;
-            pfs[k] = c ? fty * nx - ftx * ny : 0.0;
-            pov[k] = c ? ov : 0.0;
-            pyt[k] = c ? hx * hx + hy * hy : 0.0;
-            nco += c ? 1.0 : 0.0;
-        }
-        return nco;
-    }
-
-    /* scatter of pair forces onto the particles, pair after pair in list order: fb[j] +=
-       f, fb[i] -= f (the order, hence the bits, of a plain row-by-row loop); the (x, y)
-       pair moves as one 128-bit vector, which halves the loads and stores */
-    #if defined(__GNUC__)
-    typedef double gs_v2 __attribute__((vector_size(16)));
-    static void gs_scatter(long k0, long k1, const int* restrict row,
-            const int* restrict nbr, const double* restrict pf, double* restrict fb)
-    {
-        long k;
-        for (k = k0; k < k1; k++) {
-            gs_v2 f, a, b;
-            int i = row[k], j = nbr[k];
-            __builtin_memcpy(&f, pf + 2 * k, sizeof f);
-            __builtin_memcpy(&a, fb + 2 * j, sizeof a);
-            a = a + f;
-            __builtin_memcpy(fb + 2 * j, &a, sizeof a);
-            __builtin_memcpy(&b, fb + 2 * i, sizeof b);
-            b = b - f;
-            __builtin_memcpy(fb + 2 * i, &b, sizeof b);
-        }
-    }
-    #else
-    static void gs_scatter(long k0, long k1, const int* row, const int* nbr,
-                           const double* pf, double* fb)
-    {
-        long k;
-        for (k = k0; k < k1; k++) {
-            int i = row[k], j = nbr[k];
-            fb[2 * j] += pf[2 * k];
-            fb[2 * j + 1] += pf[2 * k + 1];
-            fb[2 * i] -= pf[2 * k];
-            fb[2 * i + 1] -= pf[2 * k + 1];
-        }
-    }
-    #endif
-
-    /* frictional scatter: force and the pair's f_t . t in one 4-wide accumulator per
-       particle, f4[4i .. 4i + 3] = (F_x, F_y, sum of f_t . t, unused); the torque is
-       T_i = -R_i * f4[4i + 2] (both partners of a pair get -R f_t . t).  The force
-       components get the adds of gs_scatter in the same order (a + (-f) == a - f). */
-    #if defined(__GNUC__)
-    typedef double gs_v4 __attribute__((vector_size(32)));
-    GS_CLONES static void gs_scatter_fr(long k0, long k1, const int* restrict row,
-            const int* restrict nbr, const double* restrict pf,
-            const double* restrict pfs, double* restrict f4)
-    {
-        long k;
-        for (k = k0; k < k1; k++) {
-            int i = row[k], j = nbr[k];
-            double fx = pf[2 * k], fy = pf[2 * k + 1], fs = pfs[k];
-            gs_v4 fj = {fx, fy, fs, 0.0}, fi = {-fx, -fy, fs, 0.0}, a, b;
-            __builtin_memcpy(&a, f4 + 4 * j, sizeof a);
-            a = a + fj;
-            __builtin_memcpy(f4 + 4 * j, &a, sizeof a);
-            __builtin_memcpy(&b, f4 + 4 * i, sizeof b);
-            b = b + fi;
-            __builtin_memcpy(f4 + 4 * i, &b, sizeof b);
-        }
-    }
-    #else
-    static void gs_scatter_fr(long k0, long k1, const int* row, const int* nbr,
-                              const double* pf, const double* pfs, double* f4)
-    {
-        long k;
-        for (k = k0; k < k1; k++) {
-            int i = row[k], j = nbr[k];
-            f4[4 * j] += pf[2 * k];
-            f4[4 * j + 1] += pf[2 * k + 1];
-            f4[4 * j + 2] += pfs[k];
-            f4[4 * i] -= pf[2 * k];
-            f4[4 * i + 1] -= pf[2 * k + 1];
-            f4[4 * i + 2] += pfs[k];
-        }
-    }
-    #endif
-
-    /* one thread's accumulators -> frc (N, 2) and trq (N,) */
-    GS_CLONES static void gs_unpack_fr(long n, const double* restrict f4,
-            const double* restrict rad, double* restrict frc, double* restrict trq)
-    {
-        long i;
-        #pragma omp simd
-        for (i = 0; i < n; i++) {
-            frc[2 * i] = f4[4 * i];
-            frc[2 * i + 1] = f4[4 * i + 1];
-            trq[i] = -(rad[i] * f4[4 * i + 2]);
-        }
-    }
-
-    /* prs[k] = R_i + R_j for the listed pairs (after a build or a change of radii) */
-    static void gs_pair_radii(long m, const int* restrict row, const int* restrict nbr,
-            const double* restrict rad, double* restrict prs)
-    {
-        long k;
-        for (k = 0; k < m; k++)
-            prs[k] = rad[row[k]] + rad[nbr[k]];
-    }
-
-    /* out = a * b elementwise */
-    GS_CLONES static void gs_times(long n, const double* restrict a,
-            const double* restrict b, double* restrict out)
-    {
-        long i;
-        #pragma omp simd
-        for (i = 0; i < n; i++)
-            out[i] = a[i] * b[i];
-    }
-
-    /* spins, velocity-Verlet first half kick with background damping */
-    GS_CLONES static void gs_spin_kick(long n, double h, double gam, double* restrict omg,
-            const double* restrict trq, const double* restrict invI)
-    {
-        long i;
-        #pragma omp simd
-        for (i = 0; i < n; i++)
-            omg[i] += h * (trq[i] * invI[i] - gam * omg[i]);
-    }
-
-    /* spins, second half kick; out[0] = max(out[0], max (R alpha)^2), out[1] likewise
-       for (R omega)^2 */
-    GS_CLONES static void gs_spin_kick2(long n, double h, double c2, double* restrict omg,
-            const double* restrict trq, const double* restrict invI,
-            const double* restrict rad, double* out)
-    {
-        double am2 = out[0], vm2 = out[1];
-        long i;
-        #pragma omp simd reduction(max:am2, vm2)
-        for (i = 0; i < n; i++) {
-            double w = (omg[i] + h * trq[i] * invI[i]) * c2;
-            double ri = rad[i];
-            omg[i] = w;
-            double a2 = ri * ri * trq[i] * trq[i] * invI[i] * invI[i];
-            am2 = a2 > am2 ? a2 : am2;
-            double v2 = ri * ri * w * w;
-            vm2 = v2 > vm2 ? v2 : vm2;
-        }
-        out[0] = am2;
-        out[1] = vm2;
-    }
-
-    /* velocity-Verlet first half: kick (with background damping), drift; returns the
-       largest squared displacement since the list build */
-    GS_CLONES static double gs_kick_drift(long n, double h, double dt, double gam,
-            double* restrict vel, const double* restrict frc, const double* restrict invm,
-            double* restrict pos, const double* restrict ref)
-    {
-        double m2 = 0.0;
-        long i;
-        #pragma omp simd reduction(max:m2)
-        for (i = 0; i < n; i++) {
-            double vx = vel[2 * i] + h * (frc[2 * i] * invm[i] - gam * vel[2 * i]);
-            double vy = vel[2 * i + 1] + h * (frc[2 * i + 1] * invm[i] - gam * vel[2 * i + 1]);
-            double x = pos[2 * i] + dt * vx;
-            double y = pos[2 * i + 1] + dt * vy;
-            vel[2 * i] = vx;
-            vel[2 * i + 1] = vy;
-            pos[2 * i] = x;
-            pos[2 * i + 1] = y;
-            double dx = x - ref[2 * i];
-            double dy = y - ref[2 * i + 1];
-            double d2 = dx * dx + dy * dy;
-            m2 = d2 > m2 ? d2 : m2;
-        }
-        return m2;
-    }
-
-    /* velocity-Verlet second half kick; out[0] = max |a|^2, out[1] = max |v|^2 */
-    GS_CLONES static void gs_kick2(long n, double h, double c2, double* restrict vel,
-            const double* restrict frc, const double* restrict invm, double* out)
-    {
-        double am2 = 0.0, vm2 = 0.0;
-        long i;
-        #pragma omp simd reduction(max:am2, vm2)
-        for (i = 0; i < n; i++) {
-            double ax = frc[2 * i] * invm[i];
-            double ay = frc[2 * i + 1] * invm[i];
-            double vx = (vel[2 * i] + h * ax) * c2;
-            double vy = (vel[2 * i + 1] + h * ay) * c2;
-            vel[2 * i] = vx;
-            vel[2 * i + 1] = vy;
-            double a2 = ax * ax + ay * ay;
-            am2 = a2 > am2 ? a2 : am2;
-            double v2 = vx * vx + vy * vy;
-            vm2 = v2 > vm2 ? v2 : vm2;
-        }
-        out[0] = am2;
-        out[1] = vm2;
-    }
-
-    /* FIRE helpers.  Sums over particles use GS_LANES fixed accumulators (particle i
-       goes to lane i % GS_LANES, the lanes are added in a fixed tree at the end): the
-       loops vectorise without any reassociation by the compiler, so every ISA clone
-       gives the same bits, and the sums are not one long chain of dependent adds. */
-    #define GS_LANES 8
-    static double gs_lanes_total(const double* a)
-    {
-        return ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7]));
-    }
-
-    /* out[0] = sum F.v, out[1] = sum |F|^2; returns max |F/m|^2 */
-    GS_CLONES static double gs_fire_terms(long n, const double* restrict frc,
-            const double* restrict vel, const double* restrict invm, double* out)
-    {
-        double am2 = 0.0, sp[GS_LANES] = {0.0}, sf[GS_LANES] = {0.0};
-        long i, l, nb = n - n % GS_LANES;
-        for (i = 0; i < nb; i += GS_LANES) {
-            #pragma omp simd reduction(max:am2)
-            for (l = 0; l < GS_LANES; l++) {
-                long q = i + l;
-                double fx = frc[2 * q], fy = frc[2 * q + 1];
-                double f2 = fx * fx + fy * fy;
-                double a2 = f2 * invm[q] * invm[q];
-                am2 = a2 > am2 ? a2 : am2;
-                sp[l] += fx * vel[2 * q] + fy * vel[2 * q + 1];
-                sf[l] += f2;
-            }
-        }
-        for (i = nb; i < n; i++) {
-            double fx = frc[2 * i], fy = frc[2 * i + 1];
-            double f2 = fx * fx + fy * fy;
-            double a2 = f2 * invm[i] * invm[i];
-            am2 = a2 > am2 ? a2 : am2;
-            sp[i - nb] += fx * vel[2 * i] + fy * vel[2 * i + 1];
-            sf[i - nb] += f2;
-        }
-        out[0] = gs_lanes_total(sp);
-        out[1] = gs_lanes_total(sf);
-        return am2;
-    }
-
-    /* v += dt F/m; returns |v|^2 (lane sums as above) */
-    GS_CLONES static double gs_fire_kick(long n, double dt, double* restrict vel,
-            const double* restrict frc, const double* restrict invm)
-    {
-        double sv[GS_LANES] = {0.0};
-        long i, l, nb = n - n % GS_LANES;
-        for (i = 0; i < nb; i += GS_LANES) {
-            #pragma omp simd
-            for (l = 0; l < GS_LANES; l++) {
-                long q = i + l;
-                double vx = vel[2 * q] + dt * frc[2 * q] * invm[q];
-                double vy = vel[2 * q + 1] + dt * frc[2 * q + 1] * invm[q];
-                vel[2 * q] = vx;
-                vel[2 * q + 1] = vy;
-                sv[l] += vx * vx + vy * vy;
-            }
-        }
-        for (i = nb; i < n; i++) {
-            double vx = vel[2 * i] + dt * frc[2 * i] * invm[i];
-            double vy = vel[2 * i + 1] + dt * frc[2 * i + 1] * invm[i];
-            vel[2 * i] = vx;
-            vel[2 * i + 1] = vy;
-            sv[i - nb] += vx * vx + vy * vy;
-        }
-        return gs_lanes_total(sv);
-    }
-
-    /* FIRE mixing and drift; returns the largest squared displacement since the build */
-    GS_CLONES static double gs_fire_move(long n, double c1, double c2, double dt,
-            double* restrict vel, const double* restrict frc, double* restrict pos,
-            const double* restrict ref)
-    {
-        double m2 = 0.0;
-        long i;
-        #pragma omp simd reduction(max:m2)
-        for (i = 0; i < n; i++) {
-            double vx = c1 * vel[2 * i] + c2 * frc[2 * i];
-            double vy = c1 * vel[2 * i + 1] + c2 * frc[2 * i + 1];
-            vel[2 * i] = vx;
-            vel[2 * i + 1] = vy;
-            double x = pos[2 * i] + dt * vx;
-            double y = pos[2 * i + 1] + dt * vy;
-            pos[2 * i] = x;
-            pos[2 * i + 1] = y;
-            double dx = x - ref[2 * i];
-            double dy = y - ref[2 * i + 1];
-            double d2 = dx * dx + dy * dy;
-            m2 = d2 > m2 ? d2 : m2;
-        }
-        return m2;
-    }
-    """
+# Pair and particle kernels in plain C: granstoch/_core/engine_kernels.h (read it as C).
+cdef extern from "engine_kernels.h":
     double gs_pairs_nf(long k0, long k1, const double* pos, const double* vel,
                        const double* prs, const int* row, const int* nbr,
                        const double* ox, const double* oy, double kn, double etan,
@@ -999,111 +582,158 @@ cdef inline int rebuild_if_needed(Sys* s, double m2, bint resume) noexcept nogil
 
 
 # -------------------------------------------------------------------- integrators
-cdef int md_block(Sys* s, long nsteps, double dt, double gam, int mode, int conv,
-                  double tol, double vtol, int prep, double xt, double lam, double rtol,
-                  long* done, int resume) noexcept nogil:
-    """Velocity Verlet with contact forces (mode) and background damping ``gam``.
+cdef inline int vv_step(Sys* s, double dt, double gam, int mode, int resume, double* am2,
+                        double* vm2) noexcept nogil:
+    """One velocity-Verlet step with contact forces (mode) and background damping ``gam``.
 
     Background damping is integrated semi-implicitly in the second half kick
-    (v <- (v + dt/2 a) / (1 + gam dt/2)), so any gam >= 0 is stable.  With ``prep`` the
-    radii are rescaled after every force evaluation by 1 + (xt - x_m/d)/lam (the paper's
-    rule with xt, lam and tol in units of the current mean diameter d = s.dmean, which
-    is multiplied by the same factor).  ``conv``: stop with CONVERGED once every |F/m| < tol, every |v| < vtol and
-    (frictional) R |alpha| < tol, R |omega| < vtol; with ``prep`` additionally
-    |x_m - xt| < rtol xt and v is not tested.
+    (v <- (v + dt/2 a) / (1 + gam dt/2)), so any gam >= 0 is stable.  On return
+    ``am2`` / ``vm2`` hold max |F/m|^2 and max |v|^2 (frictional: also (R alpha)^2 and
+    (R omega)^2).  Status ST_OK, or ST_OVERFLOW with the step interrupted after the drift:
+    re-enter with ``resume`` = 1 to rebuild and finish it.
     """
-    cdef long n = s.n, i
+    cdef long n = s.n
     cdef int st
     cdef bint fr = (mode == 2)
-    cdef double h = 0.5 * dt, am2, vm2, xm, fac, c2, tol2 = tol * tol
-    cdef double vtol2 = vtol * vtol, m2
+    cdef double h = 0.5 * dt, c2, m2 = 0.0
     cdef double mx[2]
+    if not resume:
+        m2 = gs_kick_drift(n, h, dt, gam, s.vel, s.frc, s.invm, s.pos, s.ref)
+        if fr:
+            gs_spin_kick(n, h, gam, s.omg, s.trq, s.invI)
+    st = rebuild_if_needed(s, m2, resume)
+    if st != ST_OK:
+        return st
+    compute_forces(s, mode, dt)
+    c2 = 1.0 / (1.0 + h * gam)
+    gs_kick2(n, h, c2, s.vel, s.frc, s.invm, mx)
+    if fr:
+        gs_spin_kick2(n, h, c2, s.omg, s.trq, s.invI, s.rad, mx)
+    am2[0] = mx[0]
+    vm2[0] = mx[1]
+    return ST_OK
+
+
+cdef int md_block(Sys* s, long nsteps, double dt, double gam, int mode, int conv,
+                  double tol, double vtol, long* done, int resume) noexcept nogil:
+    """Up to ``nsteps`` velocity-Verlet steps (``done`` counts them).
+
+    ``conv``: stop with CONVERGED once every |F/m| < tol and every |v| < vtol (frictional:
+    also R |alpha| < tol and R |omega| < vtol).
+    """
+    cdef int st
+    cdef double am2 = 0.0, vm2 = 0.0, tol2 = tol * tol, vtol2 = vtol * vtol
     while done[0] < nsteps:
-        m2 = 0.0
-        if not resume:
-            m2 = gs_kick_drift(n, h, dt, gam, s.vel, s.frc, s.invm, s.pos, s.ref)
-            if fr:
-                gs_spin_kick(n, h, gam, s.omg, s.trq, s.invI)
-        st = rebuild_if_needed(s, m2, resume)
+        st = vv_step(s, dt, gam, mode, resume, &am2, &vm2)
         resume = 0
         if st != ST_OK:
             return st
-        compute_forces(s, mode, dt)
-        c2 = 1.0 / (1.0 + h * gam)
-        gs_kick2(n, h, c2, s.vel, s.frc, s.invm, mx)
-        am2 = mx[0]
-        vm2 = mx[1]
-        if fr:
-            gs_spin_kick2(n, h, c2, s.omg, s.trq, s.invI, s.rad, mx)
-            am2 = mx[0]
-            vm2 = mx[1]
         done[0] += 1
         if not (am2 < 1e300 and vm2 < 1e300):
             return ST_NONFINITE
-        if prep:
-            _sums(s)
-            # xt, lam and tol in units of the current mean diameter s.dmean
-            xm = (s.ovsum / s.ncont if s.ncont > 0 else 0.0) / s.dmean
-            if conv and am2 < tol2 * s.dmean * s.dmean and fabs(xm - xt) < rtol * xt:
-                return ST_CONVERGED
-            fac = 1.0 + (xt - xm) / lam
-            s.dmean *= fac
-            for i in range(n):
-                s.rad[i] *= fac
-            gs_pair_radii(s.npairs, s.prow, s.nbr, s.rad, s.prs)
-            s.rmax_cur *= fac
-        elif conv and am2 < tol2 and vm2 < vtol2:
+        if conv and am2 < tol2 and vm2 < vtol2:
             return ST_CONVERGED
     return ST_OK
 
 
-cdef int fire_block(Sys* s, long nsteps, double tol, double* dst, long* ist,
-                    int resume) noexcept nogil:
-    """FIRE 2.0 (Guenole et al. 2020, Alg. 2) with semi-implicit Euler, frictionless.
+cdef int rescale_block(Sys* s, long nsteps, double dt, double gam, int mode, double tol,
+                       double xt, double lam, double rtol, long* done,
+                       int resume) noexcept nogil:
+    """The paper's radius-rescaling protocol: velocity-Verlet steps, each followed by
+    R_i <- R_i (1 + (xt - x_m/d) / lam) for every particle.
 
-    dst: [dt, alpha, dt_max, dt_min, f_inc, f_dec, alpha0, f_alpha, max|a| (out),
-    largest dt reached (out)]; ist: [done, iteration, n_pos, n_neg, N_delay,
-    N_neg_max, n_resets (out)].  The mixing uses |v| |F| without any epsilon.
+    ``xt``, ``lam`` and ``tol`` are in units of the current mean diameter d = s.dmean (a
+    length scale that the same factor multiplies).  Stops with CONVERGED once every
+    |F/m| < tol d and |x_m/d - xt| < rtol xt (velocities are not tested).
+    """
+    cdef long n = s.n, i
+    cdef int st
+    cdef double am2 = 0.0, vm2 = 0.0, xm, fac, tol2 = tol * tol
+    while done[0] < nsteps:
+        st = vv_step(s, dt, gam, mode, resume, &am2, &vm2)
+        resume = 0
+        if st != ST_OK:
+            return st
+        done[0] += 1
+        if not (am2 < 1e300 and vm2 < 1e300):
+            return ST_NONFINITE
+        _sums(s)
+        xm = (s.ovsum / s.ncont if s.ncont > 0 else 0.0) / s.dmean
+        if am2 < tol2 * s.dmean * s.dmean and fabs(xm - xt) < rtol * xt:
+            return ST_CONVERGED
+        fac = 1.0 + (xt - xm) / lam
+        s.dmean *= fac
+        for i in range(n):
+            s.rad[i] *= fac
+        gs_pair_radii(s.npairs, s.prow, s.nbr, s.rad, s.prs)
+        s.rmax_cur *= fac
+    return ST_OK
+
+
+ctypedef struct FireCtl:
+    # state, carried from block to block
+    double dt               # current FIRE time step
+    double alpha            # current mixing parameter
+    long iteration          # iterations done (one force evaluation each)
+    long n_pos              # consecutive iterations with P > 0
+    long n_neg              # consecutive iterations with P <= 0
+    long n_resets           # P <= 0 events so far
+    double dt_largest       # largest dt reached
+    double max_acc          # max |F/m| after the last iteration
+    # parameters (FIRE 2.0 names)
+    double dt_max
+    double dt_min
+    double f_inc
+    double f_dec
+    double alpha0
+    double f_alpha
+    long n_delay
+    long n_neg_max
+
+
+cdef int fire_block(Sys* s, long until, double tol, FireCtl* f, int resume) noexcept nogil:
+    """FIRE 2.0 (Guenole et al. 2020, Alg. 2) with semi-implicit Euler, frictionless,
+    until ``f.iteration`` reaches ``until``.  The mixing uses |v| |F| without any epsilon.
     """
     cdef long n = s.n, i
     cdef int st
     cdef double P, vn2, fn2, c1, c2, dt, alpha, am2, tol2 = tol * tol, m2
-    cdef double dtmax = dst[2], dtmin = dst[3], finc = dst[4], fdec = dst[5]
-    cdef double alpha0 = dst[6], falpha = dst[7]
-    cdef long ndelay = ist[4], nnegmax = ist[5]
+    cdef double dtmax = f.dt_max, dtmin = f.dt_min, finc = f.f_inc, fdec = f.f_dec
+    cdef double alpha0 = f.alpha0, falpha = f.f_alpha
+    cdef long ndelay = f.n_delay, nnegmax = f.n_neg_max
     cdef double sums[2]
-    dt = dst[0]
-    alpha = dst[1]
+    dt = f.dt
+    alpha = f.alpha
     P = 0.0
     fn2 = 0.0
     if not resume:
         gs_fire_terms(n, s.frc, s.vel, s.invm, sums)
         P = sums[0]
         fn2 = sums[1]
-    while ist[0] < nsteps:
+    while f.iteration < until:
         m2 = 0.0
         if not resume:
             # P = F(t).v(t) and |F(t)|^2 come from the pass after the last force call
             if P > 0.0:
-                ist[2] += 1
-                ist[3] = 0
-                if ist[2] > ndelay:
+                f.n_pos += 1
+                f.n_neg = 0
+                if f.n_pos > ndelay:
                     dt = dt * finc
                     if dt > dtmax:
                         dt = dtmax
                     alpha = alpha * falpha
             else:
-                ist[2] = 0
-                ist[3] += 1
-                if ist[3] > nnegmax:
-                    dst[0] = dt
-                    dst[1] = alpha
+                f.n_pos = 0
+                f.n_neg += 1
+                if f.n_neg > nnegmax:
+                    f.dt = dt
+                    f.alpha = alpha
                     return ST_FIRE_STUCK
-                if ist[1] >= ndelay:
+                if f.iteration >= ndelay:
                     if dt * fdec >= dtmin:
                         dt = dt * fdec
                     alpha = alpha0
-                ist[6] += 1
+                f.n_resets += 1
                 for i in range(2 * n):
                     s.pos[i] -= 0.5 * dt * s.vel[i]
                     s.vel[i] = 0.0
@@ -1116,31 +746,30 @@ cdef int fire_block(Sys* s, long nsteps, double tol, double* dst, long* ist,
                 c1 = 1.0
                 c2 = 0.0
             m2 = gs_fire_move(n, c1, c2, dt, s.vel, s.frc, s.pos, s.ref)
-            if dt > dst[9]:
-                dst[9] = dt
+            if dt > f.dt_largest:
+                f.dt_largest = dt
         st = rebuild_if_needed(s, m2, resume)
         resume = 0
         if st != ST_OK:
-            dst[0] = dt
-            dst[1] = alpha
+            f.dt = dt
+            f.alpha = alpha
             return st
         forces_frictionless(s, False)
-        ist[1] += 1
-        ist[0] += 1
+        f.iteration += 1
         am2 = gs_fire_terms(n, s.frc, s.vel, s.invm, sums)
         P = sums[0]
         fn2 = sums[1]
-        dst[8] = sqrt(am2)
+        f.max_acc = sqrt(am2)
         if not (am2 < 1e300):
-            dst[0] = dt
-            dst[1] = alpha
+            f.dt = dt
+            f.alpha = alpha
             return ST_NONFINITE
         if am2 < tol2:
-            dst[0] = dt
-            dst[1] = alpha
+            f.dt = dt
+            f.alpha = alpha
             return ST_CONVERGED
-    dst[0] = dt
-    dst[1] = alpha
+    f.dt = dt
+    f.alpha = alpha
     return ST_OK
 
 
@@ -1166,8 +795,20 @@ cdef long _listed_contacts(Sys* s, double min_overlap, int* ci, int* cj) noexcep
 
 
 # ------------------------------------------------------------------ Python wrapper
+cdef _readonly_view(a):
+    """A read-only view of an engine buffer (it follows the engine's state)."""
+    v = a.view()
+    v.setflags(write=False)
+    return v
+
+
 cdef class Engine:
     """Buffers of one simulation plus entry points into the nogil kernels.
+
+    This is the compiled half of the boundary: particles are in the engine's internal
+    order, modes are plain ints (0 conservative frictionless, 1 damped frictionless,
+    2 frictional).  Python code uses :class:`granstoch.engine.core.Engine`, which keeps the
+    spatial ordering and the named modes and FIRE state.
 
     Parameters
     ----------
@@ -1186,18 +827,21 @@ cdef class Engine:
 
     Notes
     -----
-    The public arrays are the kernels' own state, not copies.  Radii in particular must
-    not be edited in place: the list keeps R_i + R_j per pair (refreshed at every build
-    and by the kernels' own rescaling); build a new engine for new radii.
+    The buffers are private; :attr:`positions`, :attr:`velocities`, :attr:`force`,
+    :attr:`torque`, :attr:`omegas`, :attr:`radii`, :attr:`inv_mass` and
+    :attr:`inv_inertia` are read-only views of them (they follow the state as the
+    kernels run).  :meth:`set_state` is the one way to change positions, velocities or
+    spins from outside; radii change only through the rescaling kernel (the list keeps
+    R_i + R_j per pair).  The mean diameter the rescaling kernel tracks starts at
+    2 mean(R) of the radii given.
     """
 
     cdef Sys s
-    cdef public object pos, vel, frc, rad, invm, omg, omr, trq, invI, ref, wpos, wrapk
-    cdef public object start, nbr, sh, hist, start2, nbr2, sh2, hist2, chead, cnext
-    cdef public object prow, offx, offy, pf, prs, pfs, pov, pyt
-    cdef public object fbuf, f4, ccell, cpk
-    cdef public int nthreads
-    cdef public object perm, inv_perm
+    cdef object pos, vel, frc, rad, invm, omg, omr, trq, invI, ref, wpos, wrapk
+    cdef object start, nbr, sh, hist, start2, nbr2, sh2, hist2, chead, cnext
+    cdef object prow, offx, offy, pf, prs, pfs, pov, pyt
+    cdef object fbuf, f4, ccell, cpk
+    cdef readonly int nthreads
 
     def __init__(self, positions, velocities, radii, masses, double box, double kn,
                  double etan, double kt, double etat, double mu, bint frictional,
@@ -1232,6 +876,8 @@ cdef class Engine:
         self.s.npairs = 0
         self.s.sums_dirty = 0
         self.s.last_mode = 0
+        # the length unit of the rescaling kernel: the mean diameter (see rescale_md)
+        self.s.dmean = 2.0 * float(np.mean(self.rad))
         if frictional:
             self.omg = (np.zeros(n) if omegas is None
                         else np.array(omegas, dtype=np.float64, order="C"))
@@ -1247,14 +893,14 @@ cdef class Engine:
         ncell_max = max(1, int(box / (2.0 * float(self.rad.max()) + skin)))
         self.chead = np.zeros(max(9, (ncell_max + 2) ** 2), dtype=np.intc)
         # pairs within R_i + R_j + skin: a generous first guess, corrected by OVERFLOW
-        self._alloc_list(max(64, int(6 * n)), keep=False)
+        self._alloc_list(max(64, int(6 * n)), False)
         self._sync()
         self.build_now()
         if frictional and hist_pairs is not None and len(hist_pairs):
             self._load_history(np.asarray(hist_pairs, dtype=np.int64),
                                np.asarray(hist_springs, dtype=np.float64))
 
-    def _alloc_list(self, long cap, bint keep):
+    cdef _alloc_list(self, long cap, bint keep):
         _sums(&self.s)      # the overlap sums read the per-pair buffers replaced here
         old = ((self.nbr, self.sh, self.hist, self.prow, self.offx, self.offy, self.prs)
                if keep else None)
@@ -1366,10 +1012,10 @@ cdef class Engine:
         self.s.fbuf = &fbuf[0]
         self.s.f4 = &f4[0]
 
-    def _grow(self):
+    cdef _grow(self):
         """Reallocate the list after OVERFLOW (history is rebuilt from the old rows)."""
         need = int(self.s.need)
-        self._alloc_list(int(need * 1.3) + 64, keep=True)
+        self._alloc_list(int(need * 1.3) + 64, True)
         self._sync()
 
     def reserve(self, long cap):
@@ -1377,7 +1023,7 @@ cdef class Engine:
         if cap < self.s.npairs:
             raise ValueError(f"cap must be >= the current pair count {self.s.npairs}, "
                              f"got {cap}")
-        self._alloc_list(cap, keep=True)
+        self._alloc_list(cap, True)
         self._sync()
 
     @property
@@ -1395,7 +1041,7 @@ cdef class Engine:
                 continue
             return
 
-    def _load_history(self, pairs, springs):
+    cdef _load_history(self, pairs, springs):
         # map (i, j) on the minimum image to the list slot with the same image
         L = self.s.L
         start = self.start
@@ -1409,50 +1055,128 @@ cdef class Engine:
                     self.hist[k] = y
                     break
 
-    def _check_mode(self, int mode):
+    cdef _check_mode(self, int mode):
         if mode not in (0, 1, 2):
             raise ValueError(f"mode must be 0, 1 or 2, got {mode}")
         if mode == 2 and not self.s.frictional:
             raise ValueError("mode 2 (frictional law) needs an engine built with "
                              "frictional=True")
 
-    def forces(self, int mode, double dt=0.0):
-        """Evaluate forces (and torques) at the current state.  mode 0/1/2 as in md."""
+    def compute_forces(self, int mode, double dt=0.0):
+        """Evaluate forces (and torques) at the current state with law ``mode``.
+
+        ``dt`` advances the tangential springs (mode 2 only; 0 leaves them as they are).
+        """
         self._check_mode(mode)
         with nogil:
             compute_forces(&self.s, mode, dt)
 
     def md(self, long nsteps, double dt, double gam, int mode, bint conv=False,
-           double tol=0.0, double vtol=0.0, bint prep=False, double xt=0.0,
-           double lam=1.0, double rtol=0.0):
-        """Run up to ``nsteps`` velocity-Verlet steps; returns (status, steps done).
+           double tol=0.0, double vtol=0.0):
+        """Up to ``nsteps`` velocity-Verlet steps; returns (status, steps done).
 
-        Forces must be valid for the current state on entry (call :meth:`forces`).
+        ``gam`` is the background damping rate; with ``conv`` the run stops (status
+        CONVERGED) once every |F/m| < tol and |v| < vtol.  Forces must be valid for the
+        current state on entry (call :meth:`compute_forces`).
         """
         cdef long done = 0
         cdef int st, resume = 0
         self._check_mode(mode)
         while True:
             with nogil:
-                st = md_block(&self.s, nsteps, dt, gam, mode, conv, tol, vtol, prep, xt,
-                              lam, rtol, &done, resume)
+                st = md_block(&self.s, nsteps, dt, gam, mode, conv, tol, vtol, &done,
+                              resume)
             if st == ST_OVERFLOW:
                 self._grow()
                 resume = 1
                 continue
             return st, done
 
-    def fire(self, long nsteps, double tol, double[::1] dst, long[::1] ist):
-        """Run up to ``nsteps`` FIRE iterations (``ist[0]`` counts them); returns status."""
+    def rescale_md(self, long nsteps, double dt, double gam, int mode, double tol,
+                   double x_target, double lam, double rtol):
+        """Up to ``nsteps`` steps of the radius-rescaling protocol; (status, steps done).
+
+        After every velocity-Verlet step each radius is multiplied by
+        1 + (x_target - x_m/d) / lam; ``x_target``, ``lam`` and ``tol`` are in units of
+        the mean diameter d (:attr:`mean_diameter`, multiplied by the same factors).
+        CONVERGED once every |F/m| < tol d and |x_m/d - x_target| < rtol x_target.
+        """
+        cdef long done = 0
         cdef int st, resume = 0
+        self._check_mode(mode)
         while True:
             with nogil:
-                st = fire_block(&self.s, nsteps, tol, &dst[0], &ist[0], resume)
+                st = rescale_block(&self.s, nsteps, dt, gam, mode, tol, x_target, lam,
+                                   rtol, &done, resume)
             if st == ST_OVERFLOW:
                 self._grow()
                 resume = 1
                 continue
-            return st
+            return st, done
+
+    def fire(self, long until, double tol, params, state):
+        """FIRE iterations until ``state.iteration`` reaches ``until``; (status, fields).
+
+        ``params`` has the attributes dt_max, dt_min, f_inc, f_dec, alpha0, f_alpha,
+        n_delay, n_neg_max; ``state`` dt, alpha, iteration, n_pos, n_neg, n_resets,
+        dt_largest (e.g. :class:`granstoch.engine.core.FireState`).  ``fields`` is a dict
+        of the new state (those names plus max_acceleration).
+        """
+        cdef int st, resume = 0
+        cdef FireCtl f
+        f.dt = state.dt
+        f.alpha = state.alpha
+        f.iteration = state.iteration
+        f.n_pos = state.n_pos
+        f.n_neg = state.n_neg
+        f.n_resets = state.n_resets
+        f.dt_largest = state.dt_largest
+        f.max_acc = float("nan")
+        f.dt_max = params.dt_max
+        f.dt_min = params.dt_min
+        f.f_inc = params.f_inc
+        f.f_dec = params.f_dec
+        f.alpha0 = params.alpha0
+        f.f_alpha = params.f_alpha
+        f.n_delay = params.n_delay
+        f.n_neg_max = params.n_neg_max
+        while True:
+            with nogil:
+                st = fire_block(&self.s, until, tol, &f, resume)
+            if st == ST_OVERFLOW:
+                self._grow()
+                resume = 1
+                continue
+            break
+        return st, dict(dt=f.dt, alpha=f.alpha, iteration=f.iteration, n_pos=f.n_pos,
+                        n_neg=f.n_neg, n_resets=f.n_resets, dt_largest=f.dt_largest,
+                        max_acceleration=f.max_acc)
+
+    def set_state(self, positions=None, velocities=None, omegas=None):
+        """Copy new positions (N, 2), velocities (N, 2) or spins (N,) into the engine.
+
+        Arrays are in the engine's order.  New positions rebuild the neighbour list when
+        a particle moved more than the skin allows since the last build.  Forces are not
+        re-evaluated: call :meth:`compute_forces` before running a kernel.
+        """
+        cdef double m2
+        n = self.s.n
+        for name, a, buf, shape in (("positions", positions, self.pos, (n, 2)),
+                                    ("velocities", velocities, self.vel, (n, 2)),
+                                    ("omegas", omegas, self.omg, (n,))):
+            if a is None:
+                continue
+            if name == "omegas" and not self.s.frictional:
+                raise ValueError("omegas need an engine built with frictional=True")
+            a = np.asarray(a, dtype=np.float64)
+            if a.shape != shape:
+                raise ValueError(f"{name} must have shape {shape}, got {a.shape}")
+            buf[...] = a
+        if positions is not None:
+            d = self.pos - self.ref
+            m2 = float(np.max(np.einsum("ij,ij->i", d, d))) if n else 0.0
+            if not (m2 < 1e300) or need_rebuild(&self.s, m2):
+                self.build_now()
 
     def contact_pairs(self, double min_overlap=0.0):
         """(i, j) int64 arrays of listed pairs with overlap > min_overlap (internal ids)."""
@@ -1600,17 +1324,58 @@ cdef class Engine:
     def n_contacts(self):
         return self.s.ncont
 
-    property dmean:
-        """Mean diameter tracked by the rescaling kernel (set before prep runs)."""
-        def __get__(self):
-            return self.s.dmean
-
-        def __set__(self, double value):
-            self.s.dmean = value
+    @property
+    def mean_diameter(self):
+        """Mean diameter tracked by the rescaling kernel (2 mean(R) at construction)."""
+        return self.s.dmean
 
     @property
     def skin(self):
         return self.s.skin
+
+    @property
+    def frictional(self):
+        return bool(self.s.frictional)
+
+    @property
+    def positions(self):
+        """(N, 2) positions, read-only view (wrapped into [0, L) at every list build)."""
+        return _readonly_view(self.pos)
+
+    @property
+    def velocities(self):
+        """(N, 2) velocities, read-only view."""
+        return _readonly_view(self.vel)
+
+    @property
+    def force(self):
+        """(N, 2) contact forces of the last evaluation, read-only view."""
+        return _readonly_view(self.frc)
+
+    @property
+    def torque(self):
+        """(N,) torques of the last evaluation (None for frictionless engines)."""
+        return _readonly_view(self.trq) if self.s.frictional else None
+
+    @property
+    def omegas(self):
+        """(N,) angular velocities (None for frictionless engines)."""
+        return _readonly_view(self.omg) if self.s.frictional else None
+
+    @property
+    def radii(self):
+        """(N,) radii, read-only view (the rescaling kernel changes them)."""
+        return _readonly_view(self.rad)
+
+    @property
+    def inv_mass(self):
+        """(N,) 1 / m_i, read-only view."""
+        return _readonly_view(self.invm)
+
+    @property
+    def inv_inertia(self):
+        """(N,) 1 / I_i = 2 / (m_i R_i^2) (None for frictionless engines)."""
+        return _readonly_view(self.invI) if self.s.frictional else None
 
 
 def openmp_enabled():
@@ -1623,7 +1388,7 @@ def openmp_enabled():
 
 
 def cell_order(const double[:, ::1] pos, double box, long nc):
-    """The permutation of :func:`granstoch.relax.spatial_order` in O(N) (a stable
+    """The permutation of :func:`granstoch.engine.core.spatial_order` in O(N) (a stable
     counting sort on the serpentine cell key; identical to a stable argsort)."""
     cdef long n = pos.shape[0], i, c, cx, cy, a
     cdef double dnc = <double>nc

@@ -1,13 +1,34 @@
-"""Engine layer: the system (Scene), its state (Packing), and everything that moves it --
-contact forces, relaxers, MD, the preparation protocol, compression and phi_J."""
+"""Engine layer: the system (Scene), its state (Packing), and everything that moves it.
+
+====================  ==================================================================
+module                what it holds
+====================  ==================================================================
+``scene``             :class:`Scene`: size distribution, contact law, mass, tolerances
+``packing``           :class:`Packing`: positions, radii, velocities, springs, observables
+``core``              the typed boundary over the compiled core: :class:`Engine`,
+                      :class:`Mode`, :class:`FireState`, spatial ordering, time step
+``forces``            the contact law: :func:`evaluate_forces`, :func:`is_jammed`
+``minimize``          relaxers: :class:`FIRE`, :class:`DampedMD`, :class:`RelaxResult`,
+                      the :class:`Relaxer` protocol
+``md``                :func:`run_nve`
+``prepare``           :func:`prepare` (FIRE search or the paper's radius rescaling)
+``compress``          :class:`Compressor`, :class:`CompressionResult`
+``jamming``           phi_J from x_m = A (phi - phi_J)
+====================  ==================================================================
+"""
 
 from .scene import PRESETS, Scene
 from .packing import Contacts, Packing
-from .relax import DampedMD, FIRE, RelaxResult, default_relaxer, evaluate_forces, run_nve
+from .core import Engine, FireParams, FireState, Mode, Status
+from .forces import evaluate_forces, is_jammed
+from .minimize import DampedMD, FIRE, RelaxResult, Relaxer, default_relaxer
+from .md import NVEResult, run_nve
 from .prepare import prepare, random_placement
 from .compress import CompressionResult, Compressor
 from .jamming import JammingFit, estimate_phi_j, jamming_point
 
-__all__ = ["PRESETS", "Scene", "Contacts", "Packing", "DampedMD", "FIRE", "RelaxResult",
-           "default_relaxer", "evaluate_forces", "run_nve", "prepare", "random_placement",
-           "CompressionResult", "Compressor", "JammingFit", "estimate_phi_j", "jamming_point"]
+__all__ = ["PRESETS", "Scene", "Contacts", "Packing", "Engine", "FireParams", "FireState",
+           "Mode", "Status", "evaluate_forces", "is_jammed", "DampedMD", "FIRE",
+           "RelaxResult", "Relaxer", "default_relaxer", "NVEResult", "run_nve", "prepare",
+           "random_placement", "CompressionResult", "Compressor", "JammingFit",
+           "estimate_phi_j", "jamming_point"]

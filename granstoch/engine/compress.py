@@ -12,31 +12,44 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from typing import Iterator
+from typing import Iterator, Optional
 
+import numpy as np
+
+from ..validation import check_int, check_positive
+from .forces import check_packing
+from .minimize import RelaxResult, Relaxer, default_relaxer
 from .packing import Packing
-from .relax import DampedMD, FIRE, _check_int, _check_packing, _check_positive, default_relaxer
 
 __all__ = ["Compressor", "CompressionResult"]
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class CompressionResult:
-    """Diagnostics of one compression step.
+    """One compression step: the relaxed packing and the diagnostics.
+
+    ``packing, result = Compressor(dphi).compress(p)`` unpacks to ``(self.packing, self)``.
 
     Attributes
     ----------
+    packing : Packing
+        The compressed and relaxed packing.
+    relax : RelaxResult
+        The relaxation after the affine step.
     phi_before, phi_after, dphi : float
+        Area fractions before and after, and the increment.
     steps, force_evals : int
+        Of the relaxation.
     wall_time : float
         Seconds (scaling + relaxation).
     max_acceleration, max_velocity : float
-        Final residuals.
+        Final residuals [k_n sigma_bar / m], [sigma_bar / time].
     converged : bool
     relaxer : str
-    relax_result : RelaxResult
     """
 
+    packing: Packing
+    relax: RelaxResult
     phi_before: float
     phi_after: float
     dphi: float
@@ -47,7 +60,14 @@ class CompressionResult:
     max_velocity: float
     converged: bool
     relaxer: str
-    relax_result: object
+
+    @property
+    def relax_result(self) -> RelaxResult:
+        """Alias of :attr:`relax` (the former name)."""
+        return self.relax
+
+    def __iter__(self) -> Iterator:
+        return iter((self.packing, self))
 
 
 class Compressor:
@@ -57,10 +77,11 @@ class Compressor:
     ----------
     dphi : float
         Area-fraction increment (negative values decompress), |dphi| > 0.
-    relaxer : FIRE or DampedMD, optional
-        Default: :func:`granstoch.relax.default_relaxer` of the packing's scene.
+    relaxer : Relaxer, optional
+        Any object with the :class:`granstoch.engine.minimize.Relaxer` protocol (FIRE,
+        DampedMD, ...).  Default: :func:`default_relaxer` of the packing's scene.
     tol : float, optional
-        Relaxation tolerance (default the scene's).
+        Relaxation tolerance [k_n sigma_bar / m] (default the scene's).
     max_steps : int
         Step budget of each relaxation, >= 1.
     raise_on_failure : bool
@@ -68,8 +89,9 @@ class Compressor:
         ``converged`` False).
     """
 
-    def __init__(self, dphi, relaxer=None, tol=None, max_steps=5_000_000,
-                 raise_on_failure=True):
+    def __init__(self, dphi: float, relaxer: Optional[Relaxer] = None,
+                 tol: Optional[float] = None, max_steps: int = 5_000_000,
+                 raise_on_failure: bool = True):
         try:
             dphi = float(dphi)
         except (TypeError, ValueError):
@@ -77,20 +99,20 @@ class Compressor:
         if not math.isfinite(dphi) or dphi == 0:
             raise ValueError(f"dphi must be finite and non-zero, got {dphi!r}")
         self.dphi = dphi
-        if relaxer is not None and not hasattr(relaxer, "relax"):
-            raise TypeError(f"relaxer must have a relax() method, got {relaxer!r}")
+        if relaxer is not None and not isinstance(relaxer, Relaxer):
+            raise TypeError(f"relaxer must have a name and a relax() method (the Relaxer "
+                            f"protocol), got {relaxer!r}")
         self.relaxer = relaxer
-        self.tol = None if tol is None else _check_positive("tol", tol)
-        self.max_steps = _check_int("max_steps", max_steps)
+        self.tol = None if tol is None else check_positive("tol", tol)
+        self.max_steps = check_int("max_steps", max_steps, 1)
         self.raise_on_failure = bool(raise_on_failure)
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         return f"Compressor(dphi={self.dphi!r}, relaxer={self.relaxer!r}, tol={self.tol!r})"
 
-    def _scaled_radii(self, packing):
-        if not isinstance(packing, Packing):
-            raise TypeError(f"packing must be a granstoch.Packing, got "
-                            f"{type(packing).__name__}")
+    def scaled_radii(self, packing: Packing) -> np.ndarray:
+        """(N,) radii after the affine step, R' = R sqrt(1 + dphi / phi) [sigma_bar]."""
+        check_packing(packing)
         phi = packing.phi
         if phi + self.dphi >= 1 or phi + self.dphi <= 0:
             raise ValueError(f"dphi = {self.dphi!r} takes phi = {phi!r} out of (0, 1)")
@@ -98,40 +120,34 @@ class Compressor:
 
     def scaled(self, packing: Packing) -> Packing:
         """The affinely compressed (unrelaxed) packing: R' = R sqrt(1 + dphi / phi)."""
-        return packing.replace(radii=self._scaled_radii(packing))
+        return packing.replace(radii=self.scaled_radii(packing))
 
-    def compress(self, packing: Packing):
-        """Compress once; returns (new Packing, CompressionResult)."""
+    def compress(self, packing: Packing) -> CompressionResult:
+        """Compress once and relax.
+
+        Returns
+        -------
+        CompressionResult
+            ``after, info = Compressor(dphi).compress(p)`` still works.
+        """
         t0 = time.perf_counter()
-        _check_packing(packing)
+        check_packing(packing)
         relaxer = self.relaxer if self.relaxer is not None else default_relaxer(packing.scene)
         extra = dict(compression_dphi=self.dphi, phi_before=packing.phi)
-        if isinstance(relaxer, (FIRE, DampedMD)):
-            # granstoch's own relaxers take the scaled radii and the metadata directly:
-            # no intermediate Packing is built and validated (same result)
-            radii = self._scaled_radii(packing)
-            if 2 * float(radii.max()) >= packing.box:
-                self.scaled(packing)            # raises the Packing's own error
-            new, res = relaxer.relax(packing, tol=self.tol, max_steps=self.max_steps,
-                                     raise_on_failure=self.raise_on_failure, _radii=radii,
-                                     _metadata=extra)
-        else:
-            scaled = self.scaled(packing)
-            new, res = relaxer.relax(scaled, tol=self.tol, max_steps=self.max_steps,
-                                     raise_on_failure=self.raise_on_failure)
-            md = new.metadata
-            md.update(extra)
-            new = new.replace(metadata=md)
-        out = CompressionResult(packing.phi, new.phi, self.dphi, res.steps, res.force_evals,
-                                time.perf_counter() - t0, res.max_acceleration,
-                                res.max_velocity, res.converged, res.relaxer, res)
-        return new, out
+        res = relaxer.relax(self.scaled(packing), tol=self.tol, max_steps=self.max_steps,
+                            raise_on_failure=self.raise_on_failure, metadata=extra)
+        new = res.packing
+        return CompressionResult(new, res, packing.phi, new.phi, self.dphi, res.steps,
+                                 res.force_evals, time.perf_counter() - t0,
+                                 res.max_acceleration, res.max_velocity, res.converged,
+                                 res.relaxer)
 
-    def path(self, packing: Packing, n_steps: int) -> Iterator:
-        """Yield (Packing, CompressionResult) for ``n_steps`` successive compressions."""
-        if isinstance(n_steps, bool) or not isinstance(n_steps, int) or n_steps < 0:
-            raise ValueError(f"n_steps must be an int >= 0, got {n_steps!r}")
+    def path(self, packing: Packing, n_steps: int) -> Iterator[CompressionResult]:
+        """Yield a :class:`CompressionResult` for each of ``n_steps`` successive
+        compressions (each unpacks to ``(packing, result)``)."""
+        n_steps = check_int("n_steps", n_steps, 0)
         current = packing
         for _ in range(n_steps):
-            current, res = self.compress(current)
-            yield current, res
+            out = self.compress(current)
+            current = out.packing
+            yield out

@@ -1,7 +1,7 @@
 """The jamming point phi_J from the critical scaling of the mean overlap.
 
 Near jamming the mean overlap of a static packing of soft disks vanishes linearly,
-``x_m = A (phi - phi_J)`` (the seed's Fig. 2(a); O'Hern et al. 2003).  Given a few static
+``x_m = A (phi - phi_J)`` (the paper's Fig. 2(a); O'Hern et al. 2003).  Given a few static
 packings above jamming, a straight-line fit of x_m against phi gives phi_J (the root) and
 A (the slope).  Uncertainties come from the covariance of the least-squares fit and are
 propagated to the root with the delta method; with samples from independent packings the
@@ -14,6 +14,9 @@ import dataclasses
 from typing import Iterable, Optional, Sequence
 
 import numpy as np
+
+from .packing import Packing
+from .prepare import prepare
 
 __all__ = ["JammingFit", "estimate_phi_j", "jamming_point"]
 
@@ -79,8 +82,6 @@ def estimate_phi_j(packings: Optional[Iterable] = None, *, phi: Optional[Sequenc
         (e.g. packings below jamming, whose mean overlap is zero).
     """
     if packings is not None:
-        from .packing import Packing
-
         try:
             packings = list(packings)
         except TypeError:
@@ -141,8 +142,6 @@ def jamming_point(scene, x_targets=(1e-4, 3e-4, 1e-3, 3e-3), samples: int = 1,
     **prepare_kw
         Passed to :func:`granstoch.prepare.prepare`.
     """
-    from .prepare import prepare
-
     if samples < 1:
         raise ValueError(f"samples must be >= 1, got {samples}")
     packings = [prepare(scene.replace(seed=scene.seed + k), x_target=x, **prepare_kw)

@@ -16,24 +16,41 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .. import fileio
+from ..errors import FileFormatError
+from ..validation import freeze, readonly
+from .core import Engine
 from .scene import Scene
 
-__all__ = ["Packing", "Contacts"]
+__all__ = ["Packing", "Contacts", "rattler_mask"]
 
 SCHEMA = "granstoch.packing"
 SCHEMA_VERSION = 1
 
 
-def _readonly(a):
-    a = np.array(a, copy=True)
-    a.setflags(write=False)
-    return a
+def rattler_mask(i: np.ndarray, j: np.ndarray, n: int) -> np.ndarray:
+    """Rattlers of a contact graph: fewer than 3 contacts, removed iteratively.
 
+    Parameters
+    ----------
+    i, j : (K,) int arrays
+        The two particles of every contact.
+    n : int
+        Number of particles.
 
-def _freeze(a):
-    """Make a private array read-only (no copy: ``a`` must not be shared)."""
-    a.setflags(write=False)
-    return a
+    Returns
+    -------
+    (N,) bool array
+        True for rattlers; the others form the backbone (the 3-core of the graph).
+    """
+    alive = np.ones(n, dtype=bool)
+    while True:
+        keep = alive[i] & alive[j]
+        z = np.bincount(i[keep], minlength=n) + np.bincount(j[keep], minlength=n)
+        drop = alive & (z < 3)
+        if not drop.any():
+            break
+        alive &= ~drop
+    return ~alive
 
 
 def _float_array(name, value, shape):
@@ -138,7 +155,7 @@ class Packing:
         velocities = (np.zeros((n, 2)) if velocities is None
                       else _float_array("velocities", velocities, (n, 2)))
         if omegas is not None:
-            omegas = _freeze(_float_array("omegas", omegas, (n,)))
+            omegas = freeze(_float_array("omegas", omegas, (n,)))
         if history is not None:
             pairs, springs = history
             pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
@@ -146,13 +163,13 @@ class Packing:
             if pairs.size and (pairs.min() < 0 or pairs.max() >= n
                                or (pairs[:, 0] >= pairs[:, 1]).any()):
                 raise ValueError("history pairs must be particle ids with i < j < N")
-            history = (_readonly(pairs), _freeze(springs))
+            history = (readonly(pairs), freeze(springs))
         # every array below is a private copy made by _float_array (or np.mod)
-        self._positions = _freeze(positions)
-        self._radii = _freeze(radii)
+        self._positions = freeze(positions)
+        self._radii = freeze(radii)
         self._box = box
-        self._masses = _freeze(masses)
-        self._velocities = _freeze(velocities)
+        self._masses = freeze(masses)
+        self._velocities = freeze(velocities)
         self._omegas = omegas
         self._history = history
         self._scene = scene
@@ -290,7 +307,7 @@ class Packing:
         keep = x > 0
         order = np.lexsort((j[keep], i[keep]))
         out = [a[keep][order] for a in (i, j, shift, x, dist, d)]
-        return tuple(_readonly(a) for a in out)
+        return tuple(readonly(a) for a in out)
 
     def contacts(self) -> Contacts:
         """Pairs in contact (overlap > 0 at the minimum-image distance).
@@ -338,18 +355,7 @@ class Packing:
     def rattlers(self) -> np.ndarray:
         """Boolean (N,) mask of rattlers: fewer than 3 contacts, removed iteratively."""
         i, j = self._contact_data[0], self._contact_data[1]
-        alive = np.ones(self.n, dtype=bool)
-        while True:
-            keep = alive[i] & alive[j]
-            z = (np.bincount(i[keep], minlength=self.n)
-                 + np.bincount(j[keep], minlength=self.n))
-            drop = alive & (z < 3)
-            if not drop.any():
-                break
-            alive &= ~drop
-        r = ~alive
-        r.setflags(write=False)
-        return r
+        return freeze(rattler_mask(i, j, self.n))
 
     @property
     def coordination(self) -> float:
@@ -362,11 +368,17 @@ class Packing:
         return 2.0 * int((alive[i] & alive[j]).sum()) / n_alive
 
     # ----------------------------------------------------------- dynamics
-    def forces(self):
-        """Forces (N, 2) and torques (N,) or None, evaluated by the compiled core."""
-        from .relax import evaluate_forces
+    def forces(self, threads: int = 1):
+        """Contact forces and torques of the packing as it stands.
 
-        return evaluate_forces(self)
+        Returns
+        -------
+        (forces, torques)
+            (N, 2) forces [k_n sigma_bar] and (N,) torques [k_n sigma_bar^2] (None for
+            frictionless packings), read-only; the scene's full contact law at the
+            packing's velocities, tangential springs projected but not advanced.
+        """
+        return Engine(self, threads).contact_forces()
 
     @functools.cached_property
     def max_acceleration(self) -> float:
@@ -420,8 +432,6 @@ class Packing:
 
     @classmethod
     def _read(cls, g) -> "Packing":
-        from ..errors import FileFormatError
-
         fileio.check_schema(g, SCHEMA, SCHEMA_VERSION)
         try:
             history = None

@@ -54,9 +54,11 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..errors import ConvergenceError, NotJammedError
+from ..validation import check_int, check_positive, check_threads
+from .core import Engine, Mode, Status, time_step
+from .forces import is_jammed
+from .minimize import FIRE, Relaxer
 from .packing import Packing
-from .relax import (FIRE, _check_int, _check_positive, _check_threads, _engine, _time_step,
-                    engine_array, is_jammed, make_engine)
 from .scene import Scene
 
 __all__ = ["prepare", "random_placement", "PHI_J_GUESS", "A_GUESS"]
@@ -101,13 +103,13 @@ def random_placement(radii, box, rng, max_tries=100000):
     if bad.any():
         k = int(np.argmax(bad))
         raise ValueError(f"radii must be finite and > 0, got {float(radii[k])!r} at index {k}")
-    box = _check_positive("box", box)
+    box = check_positive("box", box)
     if not box > 2.0 * float(radii.max()):
         raise ValueError(f"box must exceed the largest diameter {2.0 * float(radii.max())!r}, "
                          f"got {box!r}")
     if not isinstance(rng, np.random.Generator):
         raise TypeError(f"rng must be a numpy.random.Generator, got {rng!r}")
-    max_tries = _check_int("max_tries", max_tries)
+    max_tries = check_int("max_tries", max_tries, 1)
     n = len(radii)
     cs = 2.0 * float(np.max(radii))
     nc = max(1, int(box // cs))
@@ -211,21 +213,22 @@ def prepare(scene, x_target=None, *, method="fire", tol=None, rtol=1e-2, max_ite
         raise TypeError(f"scene must be a granstoch.Scene, got {type(scene).__name__}")
     if x_target is None:
         raise TypeError("prepare() needs x_target (the target mean overlap)")
-    x_target = _check_positive("x_target", x_target)
+    x_target = check_positive("x_target", x_target)
     if x_target > 0.2:
         raise ValueError(f"x_target must be <= 0.2 sigma_bar, got {x_target!r}")
-    rtol = _check_positive("rtol", rtol)
-    tol = scene.tol if tol is None else _check_positive("tol", tol)
+    rtol = check_positive("rtol", rtol)
+    tol = scene.tol if tol is None else check_positive("tol", tol)
     tol_run = min(tol, 1e-2 * scene.k_n * x_target)
-    threads = _check_threads(threads)
-    max_steps = _check_int("max_steps", max_steps)
-    max_iter = _check_int("max_iter", max_iter)
+    threads = check_threads(threads)
+    max_steps = check_int("max_steps", max_steps, 1)
+    max_iter = check_int("max_iter", max_iter, 1)
     if method not in ("fire", "rescale"):
         raise ValueError(f"method must be 'fire' or 'rescale', got {method!r}")
-    if relaxer is not None and not isinstance(relaxer, FIRE):
-        raise TypeError(f"relaxer must be a granstoch.FIRE instance or None, got {relaxer!r}")
+    if relaxer is not None and not isinstance(relaxer, Relaxer):
+        raise TypeError(f"relaxer must be a relaxer (e.g. granstoch.FIRE) or None, got "
+                        f"{relaxer!r}")
     if phi_start is not None:
-        phi_start = _check_positive("phi_start", phi_start)
+        phi_start = check_positive("phi_start", phi_start)
         top = PHI_MAX if method == "fire" else 0.6
         if not phi_start < top:
             raise ValueError(f"phi_start must be in (0, {top}) for method={method!r}, "
@@ -257,7 +260,7 @@ def _prepare_fire(scene, x_target, tol, rtol, max_iter, max_steps, threads, phi_
     radii = scene.sample_radii(rng)
     fire = relaxer if relaxer is not None else FIRE(threads=threads)
     phi0 = (min(0.98, PHI_J_GUESS + max(2 * x_target / A_GUESS, 0.015)) if phi_start is None
-            else _check_positive("phi_start", phi_start))
+            else check_positive("phi_start", phi_start))
     box = _box_for(radii, phi0)
     pk = Packing(rng.uniform(0.0, box, (scene.n, 2)), radii, box, scene=scene)
     jammed = []        # (phi, x_m, packing) of jammed relaxed states
@@ -269,8 +272,9 @@ def _prepare_fire(scene, x_target, tol, rtol, max_iter, max_steps, threads, phi_
     start = pk
     for it in range(max_iter):
         cand = start if it == 0 else _affine(start, phi)
-        new, res = fire.relax(cand, tol=tol, max_steps=max_steps, raise_on_failure=False,
-                              require_jammed=True)
+        res = fire.relax(cand, tol=tol, max_steps=max_steps, raise_on_failure=False,
+                         require_jammed=True)
+        new = res.packing
         steps += res.steps
         evals += res.force_evals
         if not res.converged:
@@ -352,7 +356,7 @@ def _prepare_fire(scene, x_target, tol, rtol, max_iter, max_steps, threads, phi_
 def _prepare_rescale(scene, x_target, tol, rtol, max_steps, threads, phi_start, verbose):
     rng = np.random.default_rng(scene.seed)
     radii = scene.sample_radii(rng)
-    phi_s = 0.4 if phi_start is None else _check_positive("phi_start", phi_start)
+    phi_s = 0.4 if phi_start is None else check_positive("phi_start", phi_start)
     if phi_s >= 0.6:
         raise ValueError(f"phi_start must be < 0.6 for random sequential placement, "
                          f"got {phi_s!r}")
@@ -368,34 +372,30 @@ def _prepare_rescale(scene, x_target, tol, rtol, max_steps, threads, phi_start, 
     s = float(ratio.min()) if ratio.size else 1.5
     radii = radii * min(s, 1.5)
     pk = Packing(pos, radii, box, scene=scene)
-    dt = _time_step(scene, None, pk.masses)
-    eng = make_engine(pk, threads, skin=0.2 * 2 * float(np.mean(radii)), frictional=False,
-                      sort=True)
-    mode = 1 if scene.eta_n_eff > 0 else 0
-    eng.forces(mode, 0.0)
+    dt = time_step(scene, None, pk.masses)
+    eng = Engine(pk, threads, skin=0.2 * 2 * float(np.mean(radii)), frictional=False)
+    mode = Mode.of(scene)
+    eng.compute_forces(mode)
     steps = 0
     status = None
     block = 5000
-    eng.dmean = 2.0 * float(np.mean(eng.rad))
     while steps < max_steps:
         # x_target, lambda and tol are given in units of the current mean diameter,
         # which the kernel tracks exactly (every radius gets the same factor)
-        st, done = eng.md(min(block, max_steps - steps), dt, 0.0, mode, True, tol,
-                          0.0, True, x_target, scene.rescale_length, rtol)
+        st, done = eng.run_rescale(min(block, max_steps - steps), dt, mode, tol, x_target,
+                                   scene.rescale_length, rtol)
         steps += done
-        if st == _engine.CONVERGED:
+        if st == Status.CONVERGED:
             status = "converged"
             break
-        if st == _engine.NONFINITE or not (np.isfinite(eng.pos).all()
-                                           and np.isfinite(eng.vel).all()):
+        if st == Status.NONFINITE or not eng.is_finite():
             raise ConvergenceError(f"non-finite state in the rescaling run by step {steps} "
                                    f"with dt = {dt!r} (status nonfinite)")
         if verbose:
             xm = eng.overlap_sum / max(1, eng.n_contacts)
-            print(f"prepare[rescale] steps {steps}: x_m/d = {xm / eng.dmean:.4e} "
-                  f"phi = {np.pi * np.sum(eng.rad ** 2) / box ** 2:.6f}")
-    new = pk.replace(positions=engine_array(eng, eng.pos), radii=engine_array(eng, eng.rad),
-                     velocities=engine_array(eng, eng.vel))
+            print(f"prepare[rescale] steps {steps}: x_m/d = {xm / eng.mean_diameter:.4e} "
+                  f"phi = {np.pi * np.sum(eng.radii ** 2) / box ** 2:.6f}")
+    new = pk.replace(positions=eng.positions, radii=eng.radii, velocities=eng.velocities)
     if status != "converged":
         raise ConvergenceError(f"prepare(method='rescale') did not converge in {steps} "
                                f"steps", packing=new)
@@ -405,8 +405,8 @@ def _prepare_rescale(scene, x_target, tol, rtol, max_steps, threads, phi_start, 
     unit = _unit_diameter(new)
     polish = 0
     if unit.max_acceleration >= tol:
-        unit, res = FIRE(threads=threads).relax(unit, tol=tol, require_jammed=False)
-        polish = res.steps
+        res = FIRE(threads=threads).relax(unit, tol=tol, require_jammed=False)
+        unit, polish = res.packing, res.steps
     if not is_jammed(unit, tol):
         raise NotJammedError("the rescaling run ended below jamming", packing=unit)
     return unit, dict(steps=steps, force_evals=steps + 1, relaxer="rescale-md",

@@ -51,6 +51,9 @@ from typing import Optional, Tuple
 
 import numpy as np
 
+from ..errors import UnstableTimeStepError
+from ..validation import check_positive as _positive
+
 __all__ = ["Scene", "PRESETS"]
 
 #: Largest number of contacts per particle assumed by the stability bound (see module doc).
@@ -70,17 +73,6 @@ PRESETS = {
     "PL": dict(name="PL", n=1872, mu=0.0, **_POLYDISPERSE),
     "PN": dict(name="PN", n=1872, mu=0.5, **_POLYDISPERSE),
 }
-
-
-def _positive(name, value, allow_zero=False):
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise TypeError(f"{name} must be a real number, got {value!r}") from None
-    if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
-        bound = ">= 0" if allow_zero else "> 0"
-        raise ValueError(f"{name} must be finite and {bound}, got {value!r}")
-    return v
 
 
 @dataclasses.dataclass(frozen=True)
@@ -198,8 +190,6 @@ class Scene:
         if self.dt is not None:
             dt = _positive("dt", self.dt)
             if dt > self.dt_max:
-                from ..errors import UnstableTimeStepError
-
                 raise UnstableTimeStepError(
                     f"dt = {dt!r} exceeds the stability limit dt_max = {self.dt_max:.6g} "
                     f"(k_n = {self.k_n}, m = {self.mass}, frictional = {self.frictional})")

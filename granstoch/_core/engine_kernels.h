@@ -1,0 +1,433 @@
+/* Pair and particle kernels of granstoch's compiled engine, in plain C.
+
+   Included by granstoch/_core/_engine.pyx (``cdef extern from "engine_kernels.h"``); every
+   function is static, so the header belongs to that one translation unit.
+
+   One flat, branch-free, SIMD loop over every listed pair writes the pair force into
+   per-pair buffers; a second scalar pass scatters them onto the particles in the same
+   order as a row-by-row loop would, so the forces are bit-for-bit those of the scalar
+   kernel (no FMA contraction: -ffp-contract=off; vector sqrt and division are correctly
+   rounded like the scalar ones).  On x86-64 with GCC the loops are compiled for AVX-512,
+   AVX2 and baseline, picked at load time (target_clones).
+
+   Array layout: positions, velocities and forces are (N, 2) row-major doubles
+   (x at 2 i, y at 2 i + 1); per-pair arrays are indexed by the list slot k; ``row[k]``
+   and ``nbr[k]`` are the two particles of slot k (row[k] < nbr[k] up to the image
+   shift), ``ox[k]``, ``oy[k]`` the image offset of the partner [sigma_bar].  Units are
+   the scene's: lengths in sigma_bar, forces in k_n sigma_bar, time in the MD time unit.
+*/
+#ifndef GRANSTOCH_ENGINE_KERNELS_H
+#define GRANSTOCH_ENGINE_KERNELS_H
+
+#include <math.h>
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
+#define GS_CLONES __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
+#else
+#define GS_CLONES
+#endif
+
+/* frictionless pairs k0..k1-1: force on j (pf[2k], pf[2k + 1]; 0 if not touching),
+   overlap (0 if not touching); prs[k] = R_i + R_j of the pair (kept by the list, so
+   the loop gathers no radii); returns the number of contacts */
+GS_CLONES static double gs_pairs_nf(long k0, long k1, const double* restrict pos,
+        const double* restrict vel, const double* restrict prs,
+        const int* restrict row, const int* restrict nbr,
+        const double* restrict ox, const double* restrict oy, double kn, double etan,
+        int damped, double* restrict pf, double* restrict pov)
+{
+    double nco = 0.0;
+    long k;
+    if (damped) {
+        #pragma omp simd reduction(+:nco)
+        for (k = k0; k < k1; k++) {
+            int i = row[k], j = nbr[k];
+            double dx = pos[2 * j] + ox[k] - pos[2 * i];
+            double dy = pos[2 * j + 1] + oy[k] - pos[2 * i + 1];
+            double d2 = dx * dx + dy * dy;
+            double rs = prs[k];
+            double d = sqrt(d2);
+            double invd = 1.0 / d;
+            double ov = rs - d;
+            double fn = kn * ov;
+            fn = fn - etan * ((vel[2 * j] - vel[2 * i]) * dx
+                              + (vel[2 * j + 1] - vel[2 * i + 1]) * dy) * invd;
+            fn = fn * invd;
+            int c = d2 < rs * rs;
+            pf[2 * k] = c ? fn * dx : 0.0;
+            pf[2 * k + 1] = c ? fn * dy : 0.0;
+            pov[k] = c ? ov : 0.0;
+            nco += c ? 1.0 : 0.0;
+        }
+    } else {
+        #pragma omp simd reduction(+:nco)
+        for (k = k0; k < k1; k++) {
+            int i = row[k], j = nbr[k];
+            double dx = pos[2 * j] + ox[k] - pos[2 * i];
+            double dy = pos[2 * j + 1] + oy[k] - pos[2 * i + 1];
+            double d2 = dx * dx + dy * dy;
+            double rs = prs[k];
+            double d = sqrt(d2);
+            double invd = 1.0 / d;
+            double ov = rs - d;
+            double fn = kn * ov;
+            fn = fn * invd;
+            int c = d2 < rs * rs;
+            pf[2 * k] = c ? fn * dx : 0.0;
+            pf[2 * k + 1] = c ? fn * dy : 0.0;
+            pov[k] = c ? ov : 0.0;
+            nco += c ? 1.0 : 0.0;
+        }
+    }
+    return nco;
+}
+
+/* frictional pairs k0..k1-1 (see the module doc for the law); advances the springs
+   in hist; omr = omega R per particle and prs = R_i + R_j per pair (no radius is
+   gathered); pf[2k], pf[2k + 1]: force on j; pfs: f_t . t; pov: overlap;
+   pyt: |y|^2 */
+GS_CLONES static double gs_pairs_fr(long k0, long k1, const double* restrict pos,
+        const double* restrict vel, const double* restrict omr,
+        const double* restrict prs, const int* restrict row, const int* restrict nbr,
+        const double* restrict ox, const double* restrict oy, double kn, double etan,
+        double kt, double etat, double mu, double dt, double* restrict hist,
+        double* restrict pf, double* restrict pfs,
+        double* restrict pov, double* restrict pyt)
+{
+    double nco = 0.0, ikt = 1.0 / kt;
+    long k;
+    #pragma omp simd reduction(+:nco)
+    for (k = k0; k < k1; k++) {
+        int i = row[k], j = nbr[k];
+        double dx = pos[2 * j] + ox[k] - pos[2 * i];
+        double dy = pos[2 * j + 1] + oy[k] - pos[2 * i + 1];
+        double d2 = dx * dx + dy * dy;
+        double rs = prs[k];
+        int c = d2 < rs * rs;
+        double d = sqrt(d2);
+        double invd = 1.0 / d;
+        double ov = rs - d;
+        double nx = dx * invd;
+        double ny = dy * invd;
+        double dvx = vel[2 * j] - vel[2 * i];
+        double dvy = vel[2 * j + 1] - vel[2 * i + 1];
+        double vn = dvx * nx + dvy * ny;
+        double fn = kn * ov - etan * vn;
+        double w = omr[i] + omr[j];
+        double vtx = dvx - vn * nx + w * ny;
+        double vty = dvy - vn * ny - w * nx;
+        double hx = hist[2 * k];
+        double hy = hist[2 * k + 1];
+        double hn = hx * nx + hy * ny;
+        hx = hx - hn * nx + vtx * dt;
+        hy = hy - hn * ny + vty * dt;
+        double ftx = -(kt * hx + etat * vtx);
+        double fty = -(kt * hy + etat * vty);
+        double fm2 = ftx * ftx + fty * fty;
+        double fcap = mu * fabs(fn);
+        int slide = fm2 > fcap * fcap;
+        double sc = fcap / sqrt(fm2);
+        double ftx2 = ftx * sc;
+        double fty2 = fty * sc;
+        /* the spring at the Coulomb limit; 1/k_t hoisted (a product, not two
+           divisions per pair: the loop is bound by its divider) */
+        double hx2 = -(ftx2 + etat * vtx) * ikt;
+        double hy2 = -(fty2 + etat * vty) * ikt;
+        ftx = slide ? ftx2 : ftx;
+        fty = slide ? fty2 : fty;
+        hx = slide ? hx2 : hx;
+        hy = slide ? hy2 : hy;
+        hist[2 * k] = c ? hx : 0.0;
+        hist[2 * k + 1] = c ? hy : 0.0;
+        pf[2 * k] = c ? fn * nx + ftx : 0.0;
+        pf[2 * k + 1] = c ? fn * ny + fty : 0.0;
+        pfs[k] = c ? fty * nx - ftx * ny : 0.0;
+        pov[k] = c ? ov : 0.0;
+        pyt[k] = c ? hx * hx + hy * hy : 0.0;
+        nco += c ? 1.0 : 0.0;
+    }
+    return nco;
+}
+
+/* scatter of pair forces onto the particles, pair after pair in list order: fb[j] +=
+   f, fb[i] -= f (the order, hence the bits, of a plain row-by-row loop); the (x, y)
+   pair moves as one 128-bit vector, which halves the loads and stores */
+#if defined(__GNUC__)
+typedef double gs_v2 __attribute__((vector_size(16)));
+static void gs_scatter(long k0, long k1, const int* restrict row,
+        const int* restrict nbr, const double* restrict pf, double* restrict fb)
+{
+    long k;
+    for (k = k0; k < k1; k++) {
+        gs_v2 f, a, b;
+        int i = row[k], j = nbr[k];
+        __builtin_memcpy(&f, pf + 2 * k, sizeof f);
+        __builtin_memcpy(&a, fb + 2 * j, sizeof a);
+        a = a + f;
+        __builtin_memcpy(fb + 2 * j, &a, sizeof a);
+        __builtin_memcpy(&b, fb + 2 * i, sizeof b);
+        b = b - f;
+        __builtin_memcpy(fb + 2 * i, &b, sizeof b);
+    }
+}
+#else
+static void gs_scatter(long k0, long k1, const int* row, const int* nbr,
+                       const double* pf, double* fb)
+{
+    long k;
+    for (k = k0; k < k1; k++) {
+        int i = row[k], j = nbr[k];
+        fb[2 * j] += pf[2 * k];
+        fb[2 * j + 1] += pf[2 * k + 1];
+        fb[2 * i] -= pf[2 * k];
+        fb[2 * i + 1] -= pf[2 * k + 1];
+    }
+}
+#endif
+
+/* frictional scatter: force and the pair's f_t . t in one 4-wide accumulator per
+   particle, f4[4i .. 4i + 3] = (F_x, F_y, sum of f_t . t, unused); the torque is
+   T_i = -R_i * f4[4i + 2] (both partners of a pair get -R f_t . t).  The force
+   components get the adds of gs_scatter in the same order (a + (-f) == a - f). */
+#if defined(__GNUC__)
+typedef double gs_v4 __attribute__((vector_size(32)));
+GS_CLONES static void gs_scatter_fr(long k0, long k1, const int* restrict row,
+        const int* restrict nbr, const double* restrict pf,
+        const double* restrict pfs, double* restrict f4)
+{
+    long k;
+    for (k = k0; k < k1; k++) {
+        int i = row[k], j = nbr[k];
+        double fx = pf[2 * k], fy = pf[2 * k + 1], fs = pfs[k];
+        gs_v4 fj = {fx, fy, fs, 0.0}, fi = {-fx, -fy, fs, 0.0}, a, b;
+        __builtin_memcpy(&a, f4 + 4 * j, sizeof a);
+        a = a + fj;
+        __builtin_memcpy(f4 + 4 * j, &a, sizeof a);
+        __builtin_memcpy(&b, f4 + 4 * i, sizeof b);
+        b = b + fi;
+        __builtin_memcpy(f4 + 4 * i, &b, sizeof b);
+    }
+}
+#else
+static void gs_scatter_fr(long k0, long k1, const int* row, const int* nbr,
+                          const double* pf, const double* pfs, double* f4)
+{
+    long k;
+    for (k = k0; k < k1; k++) {
+        int i = row[k], j = nbr[k];
+        f4[4 * j] += pf[2 * k];
+        f4[4 * j + 1] += pf[2 * k + 1];
+        f4[4 * j + 2] += pfs[k];
+        f4[4 * i] -= pf[2 * k];
+        f4[4 * i + 1] -= pf[2 * k + 1];
+        f4[4 * i + 2] += pfs[k];
+    }
+}
+#endif
+
+/* one thread's accumulators -> frc (N, 2) and trq (N,) */
+GS_CLONES static void gs_unpack_fr(long n, const double* restrict f4,
+        const double* restrict rad, double* restrict frc, double* restrict trq)
+{
+    long i;
+    #pragma omp simd
+    for (i = 0; i < n; i++) {
+        frc[2 * i] = f4[4 * i];
+        frc[2 * i + 1] = f4[4 * i + 1];
+        trq[i] = -(rad[i] * f4[4 * i + 2]);
+    }
+}
+
+/* prs[k] = R_i + R_j for the listed pairs (after a build or a change of radii) */
+static void gs_pair_radii(long m, const int* restrict row, const int* restrict nbr,
+        const double* restrict rad, double* restrict prs)
+{
+    long k;
+    for (k = 0; k < m; k++)
+        prs[k] = rad[row[k]] + rad[nbr[k]];
+}
+
+/* out = a * b elementwise */
+GS_CLONES static void gs_times(long n, const double* restrict a,
+        const double* restrict b, double* restrict out)
+{
+    long i;
+    #pragma omp simd
+    for (i = 0; i < n; i++)
+        out[i] = a[i] * b[i];
+}
+
+/* spins, velocity-Verlet first half kick with background damping */
+GS_CLONES static void gs_spin_kick(long n, double h, double gam, double* restrict omg,
+        const double* restrict trq, const double* restrict invI)
+{
+    long i;
+    #pragma omp simd
+    for (i = 0; i < n; i++)
+        omg[i] += h * (trq[i] * invI[i] - gam * omg[i]);
+}
+
+/* spins, second half kick; out[0] = max(out[0], max (R alpha)^2), out[1] likewise
+   for (R omega)^2 */
+GS_CLONES static void gs_spin_kick2(long n, double h, double c2, double* restrict omg,
+        const double* restrict trq, const double* restrict invI,
+        const double* restrict rad, double* out)
+{
+    double am2 = out[0], vm2 = out[1];
+    long i;
+    #pragma omp simd reduction(max:am2, vm2)
+    for (i = 0; i < n; i++) {
+        double w = (omg[i] + h * trq[i] * invI[i]) * c2;
+        double ri = rad[i];
+        omg[i] = w;
+        double a2 = ri * ri * trq[i] * trq[i] * invI[i] * invI[i];
+        am2 = a2 > am2 ? a2 : am2;
+        double v2 = ri * ri * w * w;
+        vm2 = v2 > vm2 ? v2 : vm2;
+    }
+    out[0] = am2;
+    out[1] = vm2;
+}
+
+/* velocity-Verlet first half: kick (with background damping), drift; returns the
+   largest squared displacement since the list build */
+GS_CLONES static double gs_kick_drift(long n, double h, double dt, double gam,
+        double* restrict vel, const double* restrict frc, const double* restrict invm,
+        double* restrict pos, const double* restrict ref)
+{
+    double m2 = 0.0;
+    long i;
+    #pragma omp simd reduction(max:m2)
+    for (i = 0; i < n; i++) {
+        double vx = vel[2 * i] + h * (frc[2 * i] * invm[i] - gam * vel[2 * i]);
+        double vy = vel[2 * i + 1] + h * (frc[2 * i + 1] * invm[i] - gam * vel[2 * i + 1]);
+        double x = pos[2 * i] + dt * vx;
+        double y = pos[2 * i + 1] + dt * vy;
+        vel[2 * i] = vx;
+        vel[2 * i + 1] = vy;
+        pos[2 * i] = x;
+        pos[2 * i + 1] = y;
+        double dx = x - ref[2 * i];
+        double dy = y - ref[2 * i + 1];
+        double d2 = dx * dx + dy * dy;
+        m2 = d2 > m2 ? d2 : m2;
+    }
+    return m2;
+}
+
+/* velocity-Verlet second half kick; out[0] = max |a|^2, out[1] = max |v|^2 */
+GS_CLONES static void gs_kick2(long n, double h, double c2, double* restrict vel,
+        const double* restrict frc, const double* restrict invm, double* out)
+{
+    double am2 = 0.0, vm2 = 0.0;
+    long i;
+    #pragma omp simd reduction(max:am2, vm2)
+    for (i = 0; i < n; i++) {
+        double ax = frc[2 * i] * invm[i];
+        double ay = frc[2 * i + 1] * invm[i];
+        double vx = (vel[2 * i] + h * ax) * c2;
+        double vy = (vel[2 * i + 1] + h * ay) * c2;
+        vel[2 * i] = vx;
+        vel[2 * i + 1] = vy;
+        double a2 = ax * ax + ay * ay;
+        am2 = a2 > am2 ? a2 : am2;
+        double v2 = vx * vx + vy * vy;
+        vm2 = v2 > vm2 ? v2 : vm2;
+    }
+    out[0] = am2;
+    out[1] = vm2;
+}
+
+/* FIRE helpers.  Sums over particles use GS_LANES fixed accumulators (particle i
+   goes to lane i % GS_LANES, the lanes are added in a fixed tree at the end): the
+   loops vectorise without any reassociation by the compiler, so every ISA clone
+   gives the same bits, and the sums are not one long chain of dependent adds. */
+#define GS_LANES 8
+static double gs_lanes_total(const double* a)
+{
+    return ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7]));
+}
+
+/* out[0] = sum F.v, out[1] = sum |F|^2; returns max |F/m|^2 */
+GS_CLONES static double gs_fire_terms(long n, const double* restrict frc,
+        const double* restrict vel, const double* restrict invm, double* out)
+{
+    double am2 = 0.0, sp[GS_LANES] = {0.0}, sf[GS_LANES] = {0.0};
+    long i, l, nb = n - n % GS_LANES;
+    for (i = 0; i < nb; i += GS_LANES) {
+        #pragma omp simd reduction(max:am2)
+        for (l = 0; l < GS_LANES; l++) {
+            long q = i + l;
+            double fx = frc[2 * q], fy = frc[2 * q + 1];
+            double f2 = fx * fx + fy * fy;
+            double a2 = f2 * invm[q] * invm[q];
+            am2 = a2 > am2 ? a2 : am2;
+            sp[l] += fx * vel[2 * q] + fy * vel[2 * q + 1];
+            sf[l] += f2;
+        }
+    }
+    for (i = nb; i < n; i++) {
+        double fx = frc[2 * i], fy = frc[2 * i + 1];
+        double f2 = fx * fx + fy * fy;
+        double a2 = f2 * invm[i] * invm[i];
+        am2 = a2 > am2 ? a2 : am2;
+        sp[i - nb] += fx * vel[2 * i] + fy * vel[2 * i + 1];
+        sf[i - nb] += f2;
+    }
+    out[0] = gs_lanes_total(sp);
+    out[1] = gs_lanes_total(sf);
+    return am2;
+}
+
+/* v += dt F/m; returns |v|^2 (lane sums as above) */
+GS_CLONES static double gs_fire_kick(long n, double dt, double* restrict vel,
+        const double* restrict frc, const double* restrict invm)
+{
+    double sv[GS_LANES] = {0.0};
+    long i, l, nb = n - n % GS_LANES;
+    for (i = 0; i < nb; i += GS_LANES) {
+        #pragma omp simd
+        for (l = 0; l < GS_LANES; l++) {
+            long q = i + l;
+            double vx = vel[2 * q] + dt * frc[2 * q] * invm[q];
+            double vy = vel[2 * q + 1] + dt * frc[2 * q + 1] * invm[q];
+            vel[2 * q] = vx;
+            vel[2 * q + 1] = vy;
+            sv[l] += vx * vx + vy * vy;
+        }
+    }
+    for (i = nb; i < n; i++) {
+        double vx = vel[2 * i] + dt * frc[2 * i] * invm[i];
+        double vy = vel[2 * i + 1] + dt * frc[2 * i + 1] * invm[i];
+        vel[2 * i] = vx;
+        vel[2 * i + 1] = vy;
+        sv[i - nb] += vx * vx + vy * vy;
+    }
+    return gs_lanes_total(sv);
+}
+
+/* FIRE mixing and drift; returns the largest squared displacement since the build */
+GS_CLONES static double gs_fire_move(long n, double c1, double c2, double dt,
+        double* restrict vel, const double* restrict frc, double* restrict pos,
+        const double* restrict ref)
+{
+    double m2 = 0.0;
+    long i;
+    #pragma omp simd reduction(max:m2)
+    for (i = 0; i < n; i++) {
+        double vx = c1 * vel[2 * i] + c2 * frc[2 * i];
+        double vy = c1 * vel[2 * i + 1] + c2 * frc[2 * i + 1];
+        vel[2 * i] = vx;
+        vel[2 * i + 1] = vy;
+        double x = pos[2 * i] + dt * vx;
+        double y = pos[2 * i + 1] + dt * vy;
+        pos[2 * i] = x;
+        pos[2 * i + 1] = y;
+        double dx = x - ref[2 * i];
+        double dy = y - ref[2 * i + 1];
+        double d2 = dx * dx + dy * dy;
+        m2 = d2 > m2 ? d2 : m2;
+    }
+    return m2;
+}
+
+#endif /* GRANSTOCH_ENGINE_KERNELS_H */
