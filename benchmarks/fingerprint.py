@@ -45,7 +45,7 @@ def main() -> int:
     out["compress DampedMD"] = _h(*_state(after2))
     hot = bl.replace(velocities=np.random.default_rng(1).normal(0, 1e-3, (bl.n, 2)))
     md = gs.run_nve(hot, 2000)
-    md_p = md[0] if isinstance(md, tuple) else md
+    md_p = md[0] if isinstance(md, tuple) else getattr(md, "packing", md)
     out["run_nve"] = _h(*_state(md_p))
     f, _ = gs.evaluate_forces(pn)
     out["forces PN"] = _h(f)
