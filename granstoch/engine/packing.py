@@ -115,15 +115,19 @@ class Packing:
     """
 
     def __init__(self, positions, radii, box, *, masses=None, velocities=None, omegas=None,
-                 history=None, scene: Optional[Scene] = None, metadata=None):
+                 history=None, scene: Optional[Scene] = None, metadata=None,
+                 _trusted: frozenset = frozenset()):
+        # _trusted (used by replace() only): names of arguments that are the validated,
+        # read-only arrays of another Packing; immutable, so they are shared, not copied
         radii = np.asarray(radii)
         if radii.ndim != 1:
             raise ValueError(f"radii must have shape (N,), got {radii.shape}")
         n = radii.shape[0]
         if n < 2:
             raise ValueError(f"a packing needs N >= 2 particles, got N = {n}")
-        radii = _float_array("radii", radii, (n,))
-        if (radii <= 0).any():
+        if "radii" not in _trusted:
+            radii = _float_array("radii", radii, (n,))
+        if "radii" not in _trusted and (radii <= 0).any():
             k = int(np.argmax(radii <= 0))
             raise ValueError(f"radii must be > 0, got {float(radii[k])!r} at index {k}")
         try:
@@ -136,9 +140,13 @@ class Packing:
             raise ValueError(
                 f"box = {box!r} is too small: the largest diameter is {float(2 * radii.max())!r} "
                 f"(a disk would overlap its own periodic image)")
-        positions = _float_array("positions", positions, (n, 2))
-        positions = np.mod(positions, box)
-        positions[positions >= box] = 0.0  # np.mod can round up to exactly box
+        if "positions" not in _trusted:
+            positions = _float_array("positions", positions, (n, 2))
+            # np.mod is slow (~0.5 ms for N = 8192) and returns positions in [0, L)
+            # unchanged (bit for bit; -0.0 becomes +0.0), so wrap only if needed
+            if np.signbit(positions).any() or not positions.max() < box:
+                positions = np.mod(positions, box)
+                positions[positions >= box] = 0.0  # np.mod can round up to exactly box
         phi = float(np.pi * np.sum(radii ** 2) / box ** 2)
         if phi >= 1:
             raise ValueError(f"area fraction phi = {phi!r} is impossible (must be < 1)")
@@ -148,15 +156,17 @@ class Packing:
             raise TypeError(f"scene must be a granstoch.Scene, got {type(scene).__name__}")
         if masses is None:
             masses = np.full(n, scene.mass)
-        masses = _float_array("masses", masses, (n,))
-        if (masses <= 0).any():
+        if "masses" not in _trusted:
+            masses = _float_array("masses", masses, (n,))
+        if "masses" not in _trusted and (masses <= 0).any():
             k = int(np.argmax(masses <= 0))
             raise ValueError(f"masses must be > 0, got {float(masses[k])!r} at index {k}")
-        velocities = (np.zeros((n, 2)) if velocities is None
-                      else _float_array("velocities", velocities, (n, 2)))
-        if omegas is not None:
+        if "velocities" not in _trusted:
+            velocities = (np.zeros((n, 2)) if velocities is None
+                          else _float_array("velocities", velocities, (n, 2)))
+        if omegas is not None and "omegas" not in _trusted:
             omegas = freeze(_float_array("omegas", omegas, (n,)))
-        if history is not None:
+        if history is not None and "history" not in _trusted:
             pairs, springs = history
             pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
             springs = _float_array("history springs", springs, (pairs.shape[0], 2))
@@ -210,8 +220,18 @@ class Packing:
         kw = dict(positions=self._positions, radii=self._radii, box=self._box,
                   masses=self._masses, velocities=self._velocities, omegas=self._omegas,
                   history=self._history, scene=self._scene, metadata=self._metadata)
+        unknown = set(changes) - set(kw)
+        if unknown:
+            raise TypeError(f"replace() got unexpected arguments {sorted(unknown)}")
+        # unchanged arrays are shared (they are read-only and validated); positions only
+        # if the box is unchanged (else they are wrapped again), and only when N is kept
+        same_n = "radii" not in changes or np.shape(changes["radii"]) == self._radii.shape
+        trusted = {k for k in ("radii", "masses", "velocities", "omegas", "history")
+                   if k not in changes and same_n}
+        if "positions" not in changes and "box" not in changes and same_n:
+            trusted.add("positions")
         kw.update(changes)
-        return Packing(**kw)
+        return Packing(**kw, _trusted=frozenset(trusted))
 
     @classmethod
     def from_arrays(cls, positions, radii, box, masses=None, **kw) -> "Packing":
