@@ -1,7 +1,7 @@
 /* Multi-threaded blocks of steps for granstoch's engine (C, OpenMP).
 
-   Included by _engine.pyx after the per-pair and per-particle kernels (gs_pairs_nf,
-   gs_kick_drift, ...), which it calls on sub-ranges.
+   Included by _engine.pyx; calls the per-pair and per-particle kernels of
+   engine_kernels.h (gs_pairs_nf, gs_kick_drift, ...) on sub-ranges.
 
    Design
    ------
@@ -32,6 +32,7 @@
 #include <string.h>
 #include <sched.h>
 #include <time.h>
+#include "engine_kernels.h"
 #ifdef _OPENMP
 #include <omp.h>
 #endif
@@ -105,6 +106,26 @@ typedef struct gs_sys {
     double estT[2];
     long since[2];
 } Sys;
+
+/* FIRE 2.0 state, carried from block to block, and parameters */
+typedef struct {
+    double dt;              /* current FIRE time step */
+    double alpha;           /* current mixing parameter */
+    long iteration;         /* iterations done (one force evaluation each) */
+    long n_pos;             /* consecutive iterations with P > 0 */
+    long n_neg;             /* consecutive iterations with P <= 0 */
+    long n_resets;          /* P <= 0 events so far */
+    double dt_largest;      /* largest dt reached */
+    double max_acc;         /* max |F/m| after the last iteration */
+    double dt_max;
+    double dt_min;
+    double f_inc;
+    double f_dec;
+    double alpha0;
+    double f_alpha;
+    long n_delay;
+    long n_neg_max;
+} FireCtl;
 
 typedef int (*gs_build_fn)(Sys*);
 
@@ -628,25 +649,19 @@ static double gs_lanes_sum(const double* a)
 #define GS_ST_FIRE_STUCK 3
 
 /* fire_block of _engine.pyx with the team: same arguments, same results */
-int gs_fire_block_par(Sys* s, long nsteps, double tol, double* dst, long* ist, int resume,
+int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
                       gs_build_fn build)
 {
     gs_team tm;
-    long ist0[7];
-    double dst_out[10];
+    FireCtl out = *f;
     memset(&tm, 0, sizeof tm);
-    memcpy(ist0, ist, sizeof ist0);
-    memcpy(dst_out, dst, sizeof dst_out);
     #pragma omp parallel num_threads(s->nthr)
     {
         int t = gs_tid(), nt = gs_nteam(), ls = 0, st = GS_ST_OK, res = resume, la, lb;
-        long m = 0, k0 = 0, k1 = 0, it[7];
-        double dt = dst[0], alpha = dst[1], dtmax = dst[2], dtmin = dst[3];
-        double finc = dst[4], fdec = dst[5], alpha0 = dst[6], falpha = dst[7];
-        double dlarge = dst[9], amax = dst[8];
-        double P = 0.0, fn2 = 0.0, vn2, c1, c2, m2, am2, tol2 = tol * tol;
-        long ndelay = ist0[4], nnegmax = ist0[5];
-        memcpy(it, ist0, sizeof it);
+        long m = 0, k0 = 0, k1 = 0;
+        FireCtl c = *f;   /* every thread keeps the same copy of the state */
+        double dt = c.dt, alpha = c.alpha;
+        double P = 0.0, fn2 = 0.0, vn2, c1, c2, am2, m2, tol2 = tol * tol;
         gs_lane_range(t, nt, &la, &lb);
         __atomic_store_n(&tm.bar.n, nt, __ATOMIC_RELAXED);
         if (!res) {
@@ -670,35 +685,34 @@ int gs_fire_block_par(Sys* s, long nsteps, double tol, double* dst, long* ist, i
             P = gs_lanes_sum(tm.lanes[1]);
             fn2 = gs_lanes_sum(tm.lanes[2]);
         }
-        while (it[0] < nsteps) {
+        while (c.iteration < until) {
             m2 = 0.0;
             if (!res) {
                 if (P > 0.0) {
-                    it[2] += 1;
-                    it[3] = 0;
-                    if (it[2] > ndelay) {
-                        dt = dt * finc;
-                        if (dt > dtmax)
-                            dt = dtmax;
-                        alpha = alpha * falpha;
+                    c.n_pos += 1;
+                    c.n_neg = 0;
+                    if (c.n_pos > c.n_delay) {
+                        dt = dt * c.f_inc;
+                        if (dt > c.dt_max)
+                            dt = c.dt_max;
+                        alpha = alpha * c.f_alpha;
                     }
                 } else {
-                    it[2] = 0;
-                    it[3] += 1;
-                    if (it[3] > nnegmax) {
+                    c.n_pos = 0;
+                    c.n_neg += 1;
+                    if (c.n_neg > c.n_neg_max) {
                         st = GS_ST_FIRE_STUCK;
                         break;
                     }
-                    if (it[1] >= ndelay) {
-                        if (dt * fdec >= dtmin)
-                            dt = dt * fdec;
-                        alpha = alpha0;
+                    if (c.iteration >= c.n_delay) {
+                        if (dt * c.f_dec >= c.dt_min)
+                            dt = dt * c.f_dec;
+                        alpha = c.alpha0;
                     }
-                    it[6] += 1;
+                    c.n_resets += 1;
                     gs_fire_back_lanes(s, la, lb, dt);
                 }
-                /* the lanes of lanes[0] may still be read by a slower thread (the
-                   previous P, fn2 came from lanes[1], lanes[2]): lanes[0] is free */
+                /* lanes[0] is free here: the last P, fn2 came from lanes[1], lanes[2] */
                 gs_fire_kick_lanes(s, la, lb, dt, tm.lanes[0]);
                 gs_bar_wait(&tm.bar, &ls);
                 vn2 = gs_lanes_sum(tm.lanes[0]);
@@ -710,8 +724,8 @@ int gs_fire_block_par(Sys* s, long nsteps, double tol, double* dst, long* ist, i
                     c2 = 0.0;
                 }
                 tm.slot[t].v[0] = gs_fire_move_lanes(s, la, lb, c1, c2, dt);
-                if (dt > dlarge)
-                    dlarge = dt;
+                if (dt > c.dt_largest)
+                    c.dt_largest = dt;
                 gs_bar_wait(&tm.bar, &ls);
                 m2 = gs_max_slots(&tm, nt, 0);
             }
@@ -733,12 +747,11 @@ int gs_fire_block_par(Sys* s, long nsteps, double tol, double* dst, long* ist, i
             gs_bar_wait(&tm.bar, &ls);
             tm.slot[t].v[2] = gs_fire_gather_terms(s, la, lb, tm.lanes[1], tm.lanes[2]);
             gs_bar_wait(&tm.bar, &ls);
-            it[1] += 1;
-            it[0] += 1;
+            c.iteration += 1;
             P = gs_lanes_sum(tm.lanes[1]);
             fn2 = gs_lanes_sum(tm.lanes[2]);
             am2 = gs_max_slots(&tm, nt, 2);
-            amax = sqrt(am2);
+            c.max_acc = sqrt(am2);
             if (t == 0)
                 s->ncont = (long)gs_sum_slots(&tm, nt, 1);
             if (!(am2 < 1e300)) {
@@ -752,20 +765,16 @@ int gs_fire_block_par(Sys* s, long nsteps, double tol, double* dst, long* ist, i
         }
         if (t == 0) {
             tm.out_st = st;
-            memcpy(ist0, it, sizeof it);
-            dst_out[0] = dt;
-            dst_out[1] = alpha;
-            dst_out[8] = amax;
-            dst_out[9] = dlarge;
+            c.dt = dt;
+            c.alpha = alpha;
+            out = c;
         }
     }
-    memcpy(ist, ist0, sizeof ist0);
-    memcpy(dst, dst_out, sizeof dst_out);
+    *f = out;
     s->last_mode = 0;
     s->sums_dirty = 1;
     return tm.out_st;
 }
-
 
 /* ------------------------------------------------------- thread-count choice
    Every thread count gives the same bits, so the number of threads can be chosen per
@@ -838,7 +847,7 @@ static void gs_record(Sys* s, int w, int team, double sec, long steps)
 
 typedef int (*gs_md_fn)(Sys*, long, double, double, int, int, double, double, int, double,
                         double, double, long*, int);
-typedef int (*gs_fire_fn)(Sys*, long, double, double*, long*, int);
+typedef int (*gs_fire_fn)(Sys*, long, double, FireCtl*, int);
 
 /* md_block in timed chunks, each with one thread (serial) or the team */
 int gs_md_adaptive(Sys* s, long nsteps, double dt, double gam, int mode, int conv,
@@ -879,31 +888,32 @@ int gs_md_adaptive(Sys* s, long nsteps, double dt, double gam, int mode, int con
 }
 
 /* fire_block in timed chunks (as gs_md_adaptive) */
-int gs_fire_adaptive(Sys* s, long nsteps, double tol, double* dst, long* ist, int resume,
+int gs_fire_adaptive(Sys* s, long until, double tol, FireCtl* f, int resume,
                      gs_fire_fn serial, gs_build_fn build)
 {
     int st = GS_ST_OK, team;
     long end, d0;
     double t0;
-    if (s->estT[1] <= 0.0 && ist[0] < nsteps) {
-        end = ist[0] + 2 < nsteps ? ist[0] + 2 : nsteps;
-        st = gs_fire_block_par(s, end, tol, dst, ist, resume, build);
+    if (s->estT[1] <= 0.0 && f->iteration < until) {
+        /* a first team chunk (thread start-up): not timed */
+        end = f->iteration + 2 < until ? f->iteration + 2 : until;
+        st = gs_fire_block_par(s, end, tol, f, resume, build);
         resume = 0;
         if (st != GS_ST_OK)
             return st;
     }
-    while (ist[0] < nsteps) {
+    while (f->iteration < until) {
         team = gs_pick(s, 1);
-        end = ist[0] + gs_chunk(s, 1, team);
-        if (end > nsteps)
-            end = nsteps;
-        d0 = ist[0];
+        end = f->iteration + gs_chunk(s, 1, team);
+        if (end > until)
+            end = until;
+        d0 = f->iteration;
         t0 = gs_now();
         if (team)
-            st = gs_fire_block_par(s, end, tol, dst, ist, resume, build);
+            st = gs_fire_block_par(s, end, tol, f, resume, build);
         else
-            st = serial(s, end, tol, dst, ist, resume);
-        gs_record(s, 1, team, gs_now() - t0, ist[0] - d0);
+            st = serial(s, end, tol, f, resume);
+        gs_record(s, 1, team, gs_now() - t0, f->iteration - d0);
         resume = 0;
         if (st != GS_ST_OK)
             return st;
