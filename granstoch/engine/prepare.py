@@ -163,6 +163,40 @@ def _unit_diameter(packing):
                            box=packing.box / d, velocities=np.zeros((packing.n, 2)))
 
 
+def _run_tolerance(scene, tol, x_target):
+    """The relaxations' tolerance: residual forces at most 1 % of k_n x_target."""
+    return min(tol, 1e-2 * scene.k_n * x_target)
+
+
+def _checked_args(scene, x_target, method, tol, rtol, max_iter, max_steps, threads,
+                  phi_start, relaxer):
+    """The arguments of :func:`prepare`, validated (errors name the argument)."""
+    if not isinstance(scene, Scene):
+        raise TypeError(f"scene must be a granstoch.Scene, got {type(scene).__name__}")
+    if x_target is None:
+        raise TypeError("prepare() needs x_target (the target mean overlap)")
+    x_target = check_positive("x_target", x_target)
+    if x_target > 0.2:
+        raise ValueError(f"x_target must be <= 0.2 sigma_bar, got {x_target!r}")
+    rtol = check_positive("rtol", rtol)
+    tol = scene.tol if tol is None else check_positive("tol", tol)
+    threads = check_threads(threads)
+    max_steps = check_int("max_steps", max_steps, 1)
+    max_iter = check_int("max_iter", max_iter, 1)
+    if method not in ("fire", "rescale"):
+        raise ValueError(f"method must be 'fire' or 'rescale', got {method!r}")
+    if relaxer is not None and not isinstance(relaxer, Relaxer):
+        raise TypeError(f"relaxer must be a relaxer (e.g. granstoch.FIRE) or None, got "
+                        f"{relaxer!r}")
+    if phi_start is not None:
+        phi_start = check_positive("phi_start", phi_start)
+        top = PHI_MAX if method == "fire" else 0.6
+        if not phi_start < top:
+            raise ValueError(f"phi_start must be in (0, {top}) for method={method!r}, "
+                             f"got {phi_start!r}")
+    return x_target, tol, rtol, max_iter, max_steps, threads, phi_start
+
+
 def prepare(scene, x_target=None, *, method="fire", tol=None, rtol=1e-2, max_iter=60,
             max_steps=5_000_000, threads=1, phi_start=None, relaxer=None,
             verbose=False) -> Packing:
@@ -209,30 +243,9 @@ def prepare(scene, x_target=None, *, method="fire", tol=None, rtol=1e-2, max_ite
     ConvergenceError
         The target was not reached within the budgets.
     """
-    if not isinstance(scene, Scene):
-        raise TypeError(f"scene must be a granstoch.Scene, got {type(scene).__name__}")
-    if x_target is None:
-        raise TypeError("prepare() needs x_target (the target mean overlap)")
-    x_target = check_positive("x_target", x_target)
-    if x_target > 0.2:
-        raise ValueError(f"x_target must be <= 0.2 sigma_bar, got {x_target!r}")
-    rtol = check_positive("rtol", rtol)
-    tol = scene.tol if tol is None else check_positive("tol", tol)
-    tol_run = min(tol, 1e-2 * scene.k_n * x_target)
-    threads = check_threads(threads)
-    max_steps = check_int("max_steps", max_steps, 1)
-    max_iter = check_int("max_iter", max_iter, 1)
-    if method not in ("fire", "rescale"):
-        raise ValueError(f"method must be 'fire' or 'rescale', got {method!r}")
-    if relaxer is not None and not isinstance(relaxer, Relaxer):
-        raise TypeError(f"relaxer must be a relaxer (e.g. granstoch.FIRE) or None, got "
-                        f"{relaxer!r}")
-    if phi_start is not None:
-        phi_start = check_positive("phi_start", phi_start)
-        top = PHI_MAX if method == "fire" else 0.6
-        if not phi_start < top:
-            raise ValueError(f"phi_start must be in (0, {top}) for method={method!r}, "
-                             f"got {phi_start!r}")
+    x_target, tol, rtol, max_iter, max_steps, threads, phi_start = _checked_args(
+        scene, x_target, method, tol, rtol, max_iter, max_steps, threads, phi_start, relaxer)
+    tol_run = _run_tolerance(scene, tol, x_target)
     fl_scene = scene.replace(mu=0.0) if scene.frictional else scene
     t0 = time.perf_counter()
     if method == "fire":
@@ -301,56 +314,64 @@ def _prepare_fire(scene, x_target, tol, rtol, max_iter, max_steps, threads, phi_
             continue
         else:
             phi_lo = phi if phi_lo is None else max(phi_lo, phi)
-        # next phi from the secant of the two jammed points closest to the target
-        pts = sorted(jammed, key=lambda t: abs(math.log(t[1] / x_target)))[:2]
-        if len(pts) == 2 and pts[0][0] != pts[1][0]:
-            a = (pts[0][1] - pts[1][1]) / (pts[0][0] - pts[1][0])
-            if not a > 0:
-                a = A_GUESS
-        else:
-            a = A_GUESS
-        ref_phi, ref_x, ref_pk = min(jammed, key=lambda t: abs(math.log(t[1] / x_target)))
-        # continue from the jammed state closest to the target
-        start = ref_pk
-        nxt = ref_phi + (x_target - ref_x) / a
-        # Safeguard the secant with the bracket [highest phi below target, lowest phi
-        # above target]: x_m(phi) of small packings jumps at rearrangements, where the
-        # secant slope is huge and the step vanishes; bisect then, and stop with a clear
-        # error once the bracket has collapsed around a jump.
-        below = [t[0] for t in jammed if t[1] < x_target]
-        if phi_lo is not None:
-            below.append(phi_lo)
-        above = [t[0] for t in jammed if t[1] > x_target]
-        lo = max(below) if below else None
-        top = min(above) if above else None
-        if lo is not None and top is not None:
-            if top - lo < 1e-12 * top:
-                x_below = max([t[1] for t in jammed if t[1] < x_target], default=0.0)
-                x_above = min(t[1] for t in jammed if t[1] > x_target)
-                raise ConvergenceError(
-                    f"prepare(method='fire') cannot reach x_target = {x_target:g}: x_m jumps "
-                    f"across it at phi = {top:.12f} (a rearrangement; x_m = {x_below:.4g} "
-                    f"below, {x_above:.4g} above). Use another seed, a larger N or a larger "
-                    f"rtol.", packing=ref_pk)
-            width = top - lo
-            if not (lo + 0.05 * width < nxt < top - 0.05 * width):
-                nxt = 0.5 * (lo + top)
-        elif lo is not None and nxt <= lo:
-            nxt = lo + abs(x_target - ref_x) / A_GUESS
-        elif any(abs(nxt - t[0]) <= 1e-14 * nxt for t in jammed):
-            # a repeated phi would repeat the same relaxation: take the model step instead
-            nxt = ref_phi + (x_target - ref_x) / A_GUESS
-        if nxt >= PHI_MAX:
-            if any(t[0] >= PHI_MAX * (1 - 1e-12) for t in jammed):
-                raise ValueError(
-                    f"x_target = {x_target!r} needs an area fraction (sum of disk areas / "
-                    f"L^2) >= {PHI_MAX}, which a Packing does not accept (x_m = "
-                    f"{max(t[1] for t in jammed):.4g} at phi = {PHI_MAX})")
-            nxt = PHI_MAX
-        phi = nxt
+        phi, start = _next_phi(jammed, phi_lo, x_target)
     raise ConvergenceError(f"prepare(method='fire') did not reach x_target = {x_target:g} "
                            f"within rtol = {rtol:g} in {max_iter} relaxations "
                            f"(search: {history[-5:]})")
+
+
+def _next_phi(jammed, phi_lo, x_target):
+    """The next area fraction of the FIRE search and the state to start it from.
+
+    ``jammed``: (phi, x_m, packing) of the jammed relaxed states so far; ``phi_lo``: the
+    highest phi found unjammed (or None).
+    """
+    # next phi from the secant of the two jammed points closest to the target
+    pts = sorted(jammed, key=lambda t: abs(math.log(t[1] / x_target)))[:2]
+    if len(pts) == 2 and pts[0][0] != pts[1][0]:
+        a = (pts[0][1] - pts[1][1]) / (pts[0][0] - pts[1][0])
+        if not a > 0:
+            a = A_GUESS
+    else:
+        a = A_GUESS
+    ref_phi, ref_x, ref_pk = min(jammed, key=lambda t: abs(math.log(t[1] / x_target)))
+    # continue from the jammed state closest to the target
+    nxt = ref_phi + (x_target - ref_x) / a
+    # Safeguard the secant with the bracket [highest phi below target, lowest phi
+    # above target]: x_m(phi) of small packings jumps at rearrangements, where the
+    # secant slope is huge and the step vanishes; bisect then, and stop with a clear
+    # error once the bracket has collapsed around a jump.
+    below = [t[0] for t in jammed if t[1] < x_target]
+    if phi_lo is not None:
+        below.append(phi_lo)
+    above = [t[0] for t in jammed if t[1] > x_target]
+    lo = max(below) if below else None
+    top = min(above) if above else None
+    if lo is not None and top is not None:
+        if top - lo < 1e-12 * top:
+            x_below = max([t[1] for t in jammed if t[1] < x_target], default=0.0)
+            x_above = min(t[1] for t in jammed if t[1] > x_target)
+            raise ConvergenceError(
+                f"prepare(method='fire') cannot reach x_target = {x_target:g}: x_m jumps "
+                f"across it at phi = {top:.12f} (a rearrangement; x_m = {x_below:.4g} "
+                f"below, {x_above:.4g} above). Use another seed, a larger N or a larger "
+                f"rtol.", packing=ref_pk)
+        width = top - lo
+        if not (lo + 0.05 * width < nxt < top - 0.05 * width):
+            nxt = 0.5 * (lo + top)
+    elif lo is not None and nxt <= lo:
+        nxt = lo + abs(x_target - ref_x) / A_GUESS
+    elif any(abs(nxt - t[0]) <= 1e-14 * nxt for t in jammed):
+        # a repeated phi would repeat the same relaxation: take the model step instead
+        nxt = ref_phi + (x_target - ref_x) / A_GUESS
+    if nxt >= PHI_MAX:
+        if any(t[0] >= PHI_MAX * (1 - 1e-12) for t in jammed):
+            raise ValueError(
+                f"x_target = {x_target!r} needs an area fraction (sum of disk areas / "
+                f"L^2) >= {PHI_MAX}, which a Packing does not accept (x_m = "
+                f"{max(t[1] for t in jammed):.4g} at phi = {PHI_MAX})")
+        nxt = PHI_MAX
+    return nxt, ref_pk
 
 
 def _prepare_rescale(scene, x_target, tol, rtol, max_steps, threads, phi_start, verbose):
