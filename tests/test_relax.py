@@ -111,7 +111,7 @@ def test_nve_energy_drift_shrinks_like_dt2(relaxed):
 @pytest.mark.parametrize("kn", [1.0, 1e3, 1e6])
 def test_stiff_contacts_stable_with_auto_dt(kn):
     scene = Scene.preset("BL", n=64, k_n=kn, restitution=1.0)
-    p, res = FIRE().relax(random_packing(scene, 0.9, seed=2), tol=1e-9 * kn)
+    p, res = FIRE().relax(random_packing(scene, 0.9, seed=2), tol=1e-9)   # [k_n sigma_bar / m]
     assert res.converged
     q = p.replace(velocities=np.random.default_rng(0).normal(0, 1e-3 * math.sqrt(kn),
                                                             (64, 2)))

@@ -16,8 +16,18 @@ Every call into the compiled kernels (:mod:`granstoch._core._engine`) goes throu
   (copies in the packing's order) and one method, :meth:`Engine.set_state`, that
   changes them.
 
-Units are the scene's: lengths in sigma_bar (the mean diameter), masses in m, forces in
-k_n sigma_bar, time in sqrt(m / k_n) up to the scene's choice of k_n and m.
+Units: the kernels integrate the scene in its own units (:meth:`Scene.reduced`: sigma_bar,
+k_n and the scene's mass m set to 1), so that a scene with k_n and m rescaled runs the very
+same arithmetic and gives the same positions bit for bit.  At this boundary:
+
+* positions, radii and springs are lengths [sigma_bar] (unchanged);
+* velocities and spins that go in and come out are in the caller's units (converted with
+  :attr:`Scene.rate_scale` = sqrt(k_n / m) and :attr:`Scene.time_scale`), forces and
+  torques come out in the caller's units (k_n sigma_bar), energies in k_n sigma_bar^2;
+* the kernel arguments are in scene units: time steps in sqrt(m / k_n) (what
+  :func:`time_step` returns), damping rates in sqrt(k_n / m), acceleration tolerances in
+  k_n sigma_bar / m, velocity tolerances in sigma_bar sqrt(k_n / m), and
+  :meth:`Engine.max_norms` reports in the same units.
 
 Time step: :func:`time_step` checks the MD step against :meth:`Scene.dt_limit` for the
 smallest particle mass of the packing (``Packing.masses`` may differ from
@@ -148,39 +158,43 @@ class FireState:
 
 def time_step(scene, dt: Optional[float] = None, masses: Optional[np.ndarray] = None,
               damped: bool = True) -> float:
-    """The MD time step: ``dt`` (default ``scene.dt_eff``) checked against the limit.
+    """The MD time step in scene units: ``dt`` (default ``scene.dt_eff``) checked against
+    the stability limit.
 
     Parameters
     ----------
     scene : Scene
     dt : float, optional
-        Requested step [time], > 0.
+        Requested step [time, the caller's units], > 0.
     masses : (N,) array, optional
-        Particle masses [m]; the limit is that of the smallest (default ``scene.mass``).
+        Particle masses; the limit is that of the smallest (default ``scene.mass``).
     damped : bool
         Include the contact dashpots in the limit (False for FIRE).
 
     Returns
     -------
     float
-        The time step [time].
+        The time step [sqrt(m / k_n)]: the kernels' argument (multiply by
+        ``scene.time_scale`` for the caller's units).
 
     Raises
     ------
     UnstableTimeStepError
         The step exceeds :meth:`Scene.dt_limit` for the smallest mass.
     """
+    red, tau = scene.reduced(), scene.time_scale
     given = dt is not None
-    dt = check_positive("dt", dt) if given else scene.dt_eff
+    dt_r = check_positive("dt", dt) / tau if given else red.dt_eff
     m = scene.mass if masses is None or len(masses) == 0 else float(np.min(masses))
-    limit = scene.dt_limit(m, damped=damped)
-    if dt > limit:
-        what = f"dt = {dt!r}" if given else f"the default time step dt_eff = {dt!r}"
+    limit = red.dt_limit(m / scene.mass, damped=damped)
+    if dt_r > limit:
+        dt_a, lim_a = dt_r * tau, limit * tau
+        what = f"dt = {dt!r}" if given else f"the default time step dt_eff = {dt_a!r}"
         raise UnstableTimeStepError(
-            f"{what} exceeds the stability limit {limit:.6g} (k_n = {scene.k_n}, "
+            f"{what} exceeds the stability limit {lim_a:.6g} (k_n = {scene.k_n}, "
             f"eta_n = {scene.eta_n_eff if damped else 0.0:.6g}, smallest mass = {m!r}, "
-            f"frictional = {scene.frictional}); pass dt <= {limit:.6g}")
-    return dt
+            f"frictional = {scene.frictional}); pass dt <= {lim_a:.6g}")
+    return dt_r
 
 
 def default_skin(radii: np.ndarray, skin: Optional[float] = None) -> float:
@@ -228,11 +242,14 @@ def _map_pairs(pairs, springs, index):
     return out, y
 
 
-def _snapshot(a: Optional[np.ndarray], inv: Optional[np.ndarray]) -> Optional[np.ndarray]:
-    """A read-only copy of engine array ``a`` in the packing's order."""
+def _snapshot(a: Optional[np.ndarray], inv: Optional[np.ndarray],
+              unit: float = 1.0) -> Optional[np.ndarray]:
+    """A read-only copy of engine array ``a`` in the packing's order, times ``unit``."""
     if a is None:
         return None
     out = np.array(a) if inv is None else np.take(a, inv, axis=0)
+    if unit != 1.0:
+        out *= unit
     out.setflags(write=False)
     return out
 
@@ -294,8 +311,13 @@ class Engine:
         self._scene = scene
         self._perm = perm
         self._inv = inv
-        self._core = CoreEngine(pos, vel, rad, mass, packing.box, scene.k_n,
-                                scene.eta_n_eff, scene.k_t_eff, scene.eta_t_eff, scene.mu,
+        # the kernels integrate the reduced scene (k_n = m = 1; module docstring)
+        red = scene.reduced()
+        self._kn, self._vs, self._tau = scene.k_n, scene.rate_scale, scene.time_scale
+        vel = np.asarray(vel, dtype=np.float64) / self._vs
+        om = None if om is None else np.asarray(om, dtype=np.float64) * self._tau
+        self._core = CoreEngine(pos, vel, rad, np.asarray(mass) / scene.mass, packing.box,
+                                red.k_n, red.eta_n_eff, red.k_t_eff, red.eta_t_eff, red.mu,
                                 fr, sk, check_threads(threads), omegas=om if fr else None,
                                 hist_pairs=pairs, hist_springs=springs)
 
@@ -318,7 +340,7 @@ class Engine:
     @property
     def velocities(self) -> np.ndarray:
         """(N, 2) velocities [sigma_bar / time]."""
-        return _snapshot(self._core.velocities, self._inv)
+        return _snapshot(self._core.velocities, self._inv, self._vs)
 
     @property
     def radii(self) -> np.ndarray:
@@ -328,17 +350,17 @@ class Engine:
     @property
     def force(self) -> np.ndarray:
         """(N, 2) contact forces of the last evaluation [k_n sigma_bar]."""
-        return _snapshot(self._core.force, self._inv)
+        return _snapshot(self._core.force, self._inv, self._kn)
 
     @property
     def torque(self) -> Optional[np.ndarray]:
         """(N,) torques of the last evaluation [k_n sigma_bar^2], None if frictionless."""
-        return _snapshot(self._core.torque, self._inv)
+        return _snapshot(self._core.torque, self._inv, self._kn)
 
     @property
     def omegas(self) -> Optional[np.ndarray]:
         """(N,) angular velocities [1 / time], None if frictionless."""
-        return _snapshot(self._core.omegas, self._inv)
+        return _snapshot(self._core.omegas, self._inv, 1.0 / self._tau)
 
     def history(self) -> Optional[Tuple[np.ndarray, np.ndarray]]:
         """Tangential springs ``(pairs (K, 2) int64 i < j, springs (K, 2))`` in the
@@ -356,13 +378,15 @@ class Engine:
         """
         args = {}
         n = self.n
-        for name, a, shape in (("positions", positions, (n, 2)),
-                               ("velocities", velocities, (n, 2)), ("omegas", omegas, (n,))):
+        for name, a, shape, unit in (("positions", positions, (n, 2), 1.0),
+                                     ("velocities", velocities, (n, 2), 1.0 / self._vs),
+                                     ("omegas", omegas, (n,), self._tau)):
             if a is not None:
                 a = np.asarray(a, dtype=np.float64)
                 if a.shape != shape:
                     raise ValueError(f"{name} must have shape {shape}, got {a.shape}")
-                args[name] = a if self._perm is None else np.take(a, self._perm, axis=0)
+                a = a if self._perm is None else np.take(a, self._perm, axis=0)
+                args[name] = a * unit if unit != 1.0 else a
         self._core.set_state(**args)
 
     @property
@@ -408,7 +432,8 @@ class Engine:
     def compute_forces(self, mode: Mode, dt: float = 0.0) -> None:
         """Evaluate forces (and torques) at the current state with law ``mode``.
 
-        ``dt`` [time] advances the tangential springs (FRICTIONAL only; 0 keeps them).
+        ``dt`` [sqrt(m / k_n)] advances the tangential springs (FRICTIONAL only; 0 keeps
+        them).
         """
         self._core.compute_forces(int(mode), dt)
 
@@ -426,15 +451,15 @@ class Engine:
         ----------
         n_steps : int
         dt : float
-            Time step [time] (checked by the caller, see :func:`time_step`).
+            Time step [sqrt(m / k_n)], from :func:`time_step`.
         mode : Mode
         damping : float
-            Background viscous damping rate gamma [1 / time] (-gamma m v on every
+            Background viscous damping rate gamma [sqrt(k_n / m)] (-gamma m v on every
             particle, -gamma I omega on every spin).
         tol, vtol : float, optional
             With ``tol`` the run stops (CONVERGED) once every |F/m| < tol
-            [k_n sigma_bar / m] and every |v| < vtol [sigma_bar / time] (frictional:
-            also R |alpha| < tol and R |omega| < vtol).
+            [k_n sigma_bar / m] and every |v| < vtol [sigma_bar sqrt(k_n / m)]
+            (frictional: also R |alpha| < tol and R |omega| < vtol).
         """
         conv = tol is not None
         st, done = self._core.md(n_steps, dt, damping, int(mode), conv,
@@ -469,8 +494,9 @@ class Engine:
 
     # ------------------------------------------------------------ diagnostics
     def max_norms(self) -> Tuple[float, float]:
-        """(max |F_i| / m_i, max |v_i|) of the current state (frictional: also
-        R |T| / I and R |omega|); (nan, nan) if any value is NaN."""
+        """(max |F_i| / m_i [k_n sigma_bar / m], max |v_i| [sigma_bar sqrt(k_n / m)]) of
+        the current state (frictional: also R |T| / I and R |omega|); (nan, nan) if any
+        value is NaN."""
         return self._core.max_norms()
 
     def is_finite(self) -> bool:
@@ -492,15 +518,15 @@ class Engine:
         Potential: k_n x^2 / 2 over contacts plus k_t |y|^2 / 2 of the springs, at the
         last force evaluation.
         """
-        c, scene = self._core, self._scene
+        c, red = self._core, self._scene.reduced()
         m = 1.0 / np.asarray(c.inv_mass)
         vel = c.velocities
         ke = 0.5 * float(np.sum(m * np.einsum("ij,ij->i", vel, vel)))
-        pe = 0.5 * scene.k_n * c.overlap2_sum
+        pe = 0.5 * red.k_n * c.overlap2_sum
         if c.frictional:
             ke += 0.5 * float(np.sum(c.omegas ** 2 / c.inv_inertia))
-            pe += 0.5 * scene.k_t_eff * c.spring2_sum
-        return ke, pe
+            pe += 0.5 * red.k_t_eff * c.spring2_sum
+        return ke * self._kn, pe * self._kn
 
 
 def make_engine(packing, threads: int = 1, skin: Optional[float] = None,

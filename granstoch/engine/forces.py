@@ -12,9 +12,12 @@ Contact law (overlap x = R_i + R_j - d, normal n from i to j, t = (-n_y, n_x)):
 The compiled kernels (``granstoch/_core/engine_kernels.h``) implement it; this module
 gives the public views of it.
 
-Jamming: a relaxed packing is jammed when the contacts whose elastic force k_n x exceeds
-the tolerance, with rattlers (fewer than 3 such contacts) removed iteratively, leave a
-non-empty backbone.
+Jamming: a relaxed packing is jammed when the contacts that carry more force than the
+tolerance resolves, with rattlers (fewer than 3 such contacts) removed iteratively, leave
+a non-empty backbone.  The tolerance is an acceleration in units of k_n sigma_bar / m, so
+the force it resolves is ``tol k_n sigma_bar`` (m times it) and a contact counts when its
+elastic force k_n x exceeds that: when its overlap exceeds ``tol`` sigma_bar, whatever
+k_n and m are.
 """
 
 from __future__ import annotations
@@ -61,12 +64,11 @@ def evaluate_forces(packing: Packing,
 def jamming_overlap(packing: Packing, tol: Optional[float] = None) -> float:
     """The overlap [sigma_bar] above which a contact counts for rigidity.
 
-    A contact carries force when its elastic force k_n x exceeds ``tol`` (default
-    ``scene.tol``): ``x > tol / k_n``.
+    A contact carries force when its elastic force k_n x exceeds the force
+    ``tol k_n sigma_bar`` that the acceleration tolerance ``tol`` [k_n sigma_bar / m]
+    (default ``scene.tol``) resolves: ``x > tol sigma_bar`` (see the module docstring).
     """
-    scene = packing.scene
-    tol = scene.tol if tol is None else check_positive("tol", tol)
-    return tol / scene.k_n
+    return packing.scene.tol if tol is None else check_positive("tol", tol)
 
 
 def is_jammed(packing: Packing, tol: Optional[float] = None) -> bool:

@@ -86,7 +86,8 @@ def run_nve(packing: Packing, n_steps: int, dt: Optional[float] = None, threads:
     check_packing(packing)
     n_steps = check_int("n_steps", n_steps, 0)
     scene = packing.scene
-    dt = time_step(scene, dt, packing.masses)
+    dt = time_step(scene, dt, packing.masses)     # in sqrt(m / k_n)
+    tau = scene.time_scale
     fr = scene.frictional
     mode = Mode.of(scene)
     sample_every = (max(1, n_steps // 100) if sample_every is None
@@ -103,13 +104,13 @@ def run_nve(packing: Packing, n_steps: int, dt: Optional[float] = None, threads:
         # existed are only seen here (checked once per sample block)
         if st == Status.NONFINITE or not eng.is_finite():
             raise nonfinite_error("run_nve", dt, step)
-        rows.append((step, step * dt) + eng.energies())
+        rows.append((step, step * dt * tau) + eng.energies())
     wall = time.perf_counter() - t0
     md = packing.metadata
-    md.update(nve_steps=n_steps, nve_dt=dt, nve_wall_time=wall,
+    md.update(nve_steps=n_steps, nve_dt=dt * tau, nve_wall_time=wall,
               neighbour_builds=int(eng.n_builds))
     new = packing.replace(positions=eng.positions, velocities=eng.velocities,
                           omegas=eng.omegas if fr else None,
                           history=eng.history() if fr else None, metadata=md)
-    return NVEResult(new, np.array(rows, dtype=np.float64), n_steps, dt, wall,
+    return NVEResult(new, np.array(rows, dtype=np.float64), n_steps, dt * tau, wall,
                      int(eng.n_builds))

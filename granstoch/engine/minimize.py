@@ -24,7 +24,15 @@ Relaxers
 
 Both follow the :class:`Relaxer` protocol, which is all that :class:`Compressor` and
 :func:`prepare` rely on: ``relax(packing, tol=None, max_steps=..., raise_on_failure=True,
-require_jammed=True, metadata=None) -> RelaxResult``.
+require_jammed=True, metadata=None, rel_tol=None) -> RelaxResult``.
+
+Tolerances are dimensionless, in the scene's units (:attr:`Scene.acceleration_scale` =
+k_n sigma_bar / m): the relaxers stop when every |F_i| / m_i < tol k_n / m, so that a scene
+with k_n and m rescaled relaxes to the same packing (its time and forces rescaled).  With
+``rel_tol`` the criterion becomes ``min(tol, rel_tol * a_0)``, a_0 the largest acceleration
+of the input state (:attr:`RelaxResult.initial_acceleration`): the relaxation then removes
+the imbalance it started from by the factor ``rel_tol`` at least, whatever its size.
+The background damping of DampedMD is a rate in units of sqrt(k_n / m).
 
 Below jamming (no state with a force-carrying contact network) a converged relaxation is
 reported by :class:`granstoch.errors.NotJammedError` (see :mod:`granstoch.engine.forces`).
@@ -57,7 +65,7 @@ from .forces import check_packing, jamming_overlap
 from .packing import Packing
 
 __all__ = ["RelaxResult", "Relaxer", "FIRE", "DampedMD", "default_relaxer",
-           "nonfinite_error", "DEFAULT_BACKGROUND_DAMPING", "DEFAULT_BLOCK"]
+           "nonfinite_error", "criterion", "DEFAULT_BACKGROUND_DAMPING", "DEFAULT_BLOCK"]
 
 #: Background viscous damping rate of DampedMD [sqrt(k_n / m)].
 DEFAULT_BACKGROUND_DAMPING = 0.1
@@ -86,6 +94,8 @@ class RelaxResult:
         Packing and the jamming test).
     max_acceleration : float
         Final max |F/m| (and R |tau| / I) [k_n sigma_bar / m].
+    initial_acceleration : float
+        The same before the first step (the imbalance the relaxation started from).
     max_velocity : float
         Final max |v| (and R |omega|) [sigma_bar / time].
     relaxer : str
@@ -97,7 +107,8 @@ class RelaxResult:
     status : str
         ``"converged"``, ``"max_steps"``, ``"fire_stuck"`` or ``"nonfinite"``.
     tol : float
-        The acceleration tolerance used [k_n sigma_bar / m].
+        The acceleration criterion used [k_n sigma_bar / m] (``min(tol, rel_tol a_0)``
+        when a relative tolerance was given).
     """
 
     packing: Optional[Packing]
@@ -112,6 +123,7 @@ class RelaxResult:
     jammed: Optional[bool] = None
     status: str = ""
     tol: float = float("nan")
+    initial_acceleration: float = float("nan")
 
     def __iter__(self) -> Iterator:
         return iter((self.packing, self))
@@ -125,11 +137,19 @@ class Relaxer(Protocol):
 
     def relax(self, packing: Packing, tol: Optional[float] = None,
               max_steps: Optional[int] = None, raise_on_failure: bool = True,
-              require_jammed: bool = True,
-              metadata: Optional[Mapping] = None) -> RelaxResult:
-        """Relax ``packing`` to every |a| < tol; ``metadata`` is added to the new
-        packing's metadata."""
+              require_jammed: bool = True, metadata: Optional[Mapping] = None,
+              rel_tol: Optional[float] = None) -> RelaxResult:
+        """Relax ``packing`` to every |a| < min(tol, rel_tol a_0) [k_n sigma_bar / m];
+        ``metadata`` is added to the new packing's metadata."""
         ...
+
+
+def criterion(tol: float, rel_tol: Optional[float], initial: float) -> float:
+    """The stop criterion ``min(tol, rel_tol * initial)`` (``tol`` without ``rel_tol``,
+    or when the initial acceleration is zero) [k_n sigma_bar / m]."""
+    if rel_tol is None or not initial > 0:
+        return tol
+    return min(tol, rel_tol * initial)
 
 
 def nonfinite_error(who: str, dt: float, steps: int,
@@ -144,13 +164,16 @@ def nonfinite_error(who: str, dt: float, steps: int,
 
 @dataclasses.dataclass(frozen=True)
 class _Run:
-    """What a relaxer's kernel loop measured (before the packing is built)."""
+    """What a relaxer's kernel loop measured (before the packing is built); accelerations
+    in the scene's units."""
 
     status: str
     steps: int
     max_acceleration: float
     max_velocity: float
     params: dict
+    initial_acceleration: float
+    rel_tol: Optional[float]
 
 
 def _finish(packing: Packing, eng: Engine, run: _Run, name: str, tol: float,
@@ -163,13 +186,16 @@ def _finish(packing: Packing, eng: Engine, run: _Run, name: str, tol: float,
         # a non-finite state cannot be stored in a Packing: report it before building one
         res = RelaxResult(None, False, run.steps, run.steps + 1, time.perf_counter() - t0,
                           run.max_acceleration, run.max_velocity, name, run.params,
-                          status="nonfinite", tol=tol)
+                          status="nonfinite", tol=tol,
+                          initial_acceleration=run.initial_acceleration)
         raise nonfinite_error(name, run.params.get("dt"), run.steps, res)
     vel = np.zeros((eng.n, 2)) if zero_velocities else eng.velocities
     md = packing.metadata
     md.update(metadata or {})
     md.update(relaxer=name, relaxer_params=run.params, tol=tol, steps=run.steps,
-              converged=converged)
+              converged=converged, initial_acceleration=run.initial_acceleration)
+    if run.rel_tol is not None:
+        md.update(rel_tol=run.rel_tol)
     new = packing.replace(positions=eng.positions, velocities=vel,
                           omegas=eng.omegas if fr else None,
                           history=eng.history() if fr else None, metadata=md)
@@ -178,7 +204,8 @@ def _finish(packing: Packing, eng: Engine, run: _Run, name: str, tol: float,
         jammed = eng.jammed(jamming_overlap(new, tol))
     res = RelaxResult(new, converged, run.steps, run.steps + 1, time.perf_counter() - t0,
                       run.max_acceleration, run.max_velocity, name, run.params,
-                      jammed=jammed, status=run.status, tol=tol)
+                      jammed=jammed, status=run.status, tol=tol,
+                      initial_acceleration=run.initial_acceleration)
     if raise_on_failure and not converged:
         raise ConvergenceError(
             f"{name} did not reach tol = {tol:g} in {run.steps} steps "
@@ -254,9 +281,9 @@ class FIRE:
 
     def relax(self, packing: Packing, tol: Optional[float] = None,
               max_steps: Optional[int] = 2_000_000, raise_on_failure: bool = True,
-              require_jammed: bool = True,
-              metadata: Optional[Mapping] = None) -> RelaxResult:
-        """Relax ``packing`` to every |F_i|/m_i < tol.
+              require_jammed: bool = True, metadata: Optional[Mapping] = None,
+              rel_tol: Optional[float] = None) -> RelaxResult:
+        """Relax ``packing`` to every |F_i|/m_i < tol k_n / m.
 
         Parameters
         ----------
@@ -272,6 +299,9 @@ class FIRE:
             Test the relaxed state for a rigid backbone.
         metadata : mapping, optional
             Added to the new packing's metadata.
+        rel_tol : float, optional
+            Relative criterion: stop at ``min(tol, rel_tol a_0)`` with a_0 the largest
+            initial acceleration (see the module docstring).
 
         Returns
         -------
@@ -298,6 +328,7 @@ class FIRE:
             raise ValueError(f"FIRE relaxes frictionless scenes only, got mu = {scene.mu}; "
                              f"use DampedMD")
         tol = scene.tol if tol is None else check_positive("tol", tol)
+        rel_tol = None if rel_tol is None else check_positive("rel_tol", rel_tol)
         max_steps = check_int("max_steps", 2_000_000 if max_steps is None else max_steps, 1)
         # FIRE integrates the conservative springs only: the undamped limit applies
         dt = time_step(scene, self.dt, packing.masses, damped=False)
@@ -306,7 +337,10 @@ class FIRE:
         eng.compute_forces(Mode.CONSERVATIVE)
         params = self.fire_params(dt)
         state = FireState.start(dt, params)
+        # accelerations and tolerances in the scene's units (k_n sigma_bar / m)
         amax, _ = eng.max_norms()
+        amax0 = amax
+        tol = criterion(tol, rel_tol, amax0)
         status = "converged" if amax < tol else "max_steps"
         while amax >= tol and state.iteration < max_steps:
             st, state = eng.run_fire(min(max_steps, state.iteration + self.block), tol,
@@ -323,10 +357,11 @@ class FIRE:
         amax, _ = eng.max_norms()
         if status == "converged" and not amax < tol:
             status = "max_steps"
-        info = dict(self.params, dt=dt, dt_final=state.dt, dt_largest=state.dt_largest,
-                    n_resets=state.n_resets, neighbour_builds=int(eng.n_builds),
-                    skin=float(eng.skin))
-        run = _Run(status, state.iteration, amax, 0.0, info)
+        tau = scene.time_scale       # time steps reported in the caller's units
+        info = dict(self.params, dt=dt * tau, dt_final=state.dt * tau,
+                    dt_largest=state.dt_largest * tau, n_resets=state.n_resets,
+                    neighbour_builds=int(eng.n_builds), skin=float(eng.skin))
+        run = _Run(status, state.iteration, amax, 0.0, info, amax0, rel_tol)
         return _finish(packing, eng, run, "fire", tol, raise_on_failure, require_jammed,
                        metadata, t0, zero_velocities=True)
 
@@ -339,7 +374,7 @@ class DampedMD:
     background_damping : float, optional
         gamma [sqrt(k_n/m)]; default ``scene.background_damping`` if set, else 0.1.
     velocity_tol_factor : float
-        The velocity condition is |v| < velocity_tol_factor * tol * t_c.
+        The velocity condition is |v| < velocity_tol_factor * (tol k_n / m) * t_c.
     dt, threads, block, skin : as for :class:`FIRE`.
     """
 
@@ -359,7 +394,7 @@ class DampedMD:
         self.skin = None if skin is None else check_positive("skin", skin)
 
     def gamma(self, scene) -> float:
-        """The background damping rate for ``scene`` [1 / time]."""
+        """The background damping rate for ``scene`` [sqrt(k_n / m)]."""
         if self.background_damping is not None:
             return self.background_damping
         if scene.background_damping is not None:
@@ -372,8 +407,8 @@ class DampedMD:
 
     def relax(self, packing: Packing, tol: Optional[float] = None,
               max_steps: Optional[int] = 5_000_000, raise_on_failure: bool = True,
-              require_jammed: bool = True,
-              metadata: Optional[Mapping] = None) -> RelaxResult:
+              require_jammed: bool = True, metadata: Optional[Mapping] = None,
+              rel_tol: Optional[float] = None) -> RelaxResult:
         """Relax until forces and velocities vanish (see the module doc).
 
         Parameters, returns, raises: as :meth:`FIRE.relax` (default budget 5,000,000
@@ -383,14 +418,18 @@ class DampedMD:
         check_packing(packing)
         scene = packing.scene
         tol = scene.tol if tol is None else check_positive("tol", tol)
+        rel_tol = None if rel_tol is None else check_positive("rel_tol", rel_tol)
         max_steps = check_int("max_steps", 5_000_000 if max_steps is None else max_steps, 1)
         dt = time_step(scene, self.dt, packing.masses)
         gam = self.gamma(scene)
-        vtol = self.velocity_tol_factor * tol * scene.t_contact
         mode = Mode.of(scene)
         eng = Engine(packing, self.threads, skin=self.skin)
         eng.compute_forces(mode)
+        # accelerations, velocities, rates and tolerances in the scene's units
         amax, vmax = eng.max_norms()
+        amax0 = amax
+        tol = criterion(tol, rel_tol, amax0)
+        vtol = self.velocity_tol_factor * tol * scene.reduced().t_contact
         steps = 0
         status = "converged" if (amax < tol and vmax < vtol) else "max_steps"
         while status != "converged" and steps < max_steps:
@@ -403,10 +442,11 @@ class DampedMD:
                 status = "nonfinite"
                 break
         amax, vmax = eng.max_norms()
-        info = dict(background_damping=gam, velocity_tol=vtol, dt=dt,
+        vs = scene.rate_scale          # velocities and time reported in the caller's units
+        info = dict(background_damping=gam, velocity_tol=vtol * vs, dt=dt * scene.time_scale,
                     integrator="velocity Verlet", neighbour_builds=int(eng.n_builds),
                     skin=float(eng.skin))
-        run = _Run(status, steps, amax, vmax, info)
+        run = _Run(status, steps, amax, vmax * vs, info, amax0, rel_tol)
         return _finish(packing, eng, run, "damped", tol, raise_on_failure, require_jammed,
                        metadata, t0)
 

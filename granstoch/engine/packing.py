@@ -402,14 +402,15 @@ class Packing:
 
     @functools.cached_property
     def max_acceleration(self) -> float:
-        """max_i |F_i| / m_i (and R_i |torque_i| / I_i for frictional packings)."""
+        """max_i |F_i| / m_i (and R_i |torque_i| / I_i for frictional packings), in units
+        of the scene's k_n sigma_bar / m (the units of ``scene.tol``)."""
         f, torque = self.forces()
         a = np.sqrt(np.einsum("ij,ij->i", f, f)) / self._masses
         amax = float(a.max())
         if torque is not None:
             inertia = 0.5 * self._masses * self._radii ** 2
             amax = max(amax, float(np.max(self._radii * np.abs(torque) / inertia)))
-        return amax
+        return amax / self._scene.acceleration_scale
 
     # --------------------------------------------------------------- HDF5
     def save(self, path, group: str = "/", overwrite: bool = True) -> None:

@@ -39,9 +39,10 @@ different thread count the OpenMP force sums run in another order, so positions 
 differ in the last bits (measured 1.3e-11 sigma_bar, N = 32, x_target = 1e-3, threads 1
 vs 2); for the "fire" route such a difference can occasionally change the search path.
 
-In both routes the relaxation tolerance is ``min(tol, 1e-2 k_n x_target)`` so that the
-residual forces are at most 1 % of a typical contact force; the tolerance used is
-stored in the metadata.  Finally lengths are rescaled so the mean diameter is exactly 1
+In both routes the relaxation tolerance is ``min(tol, 1e-2 x_target)`` [k_n sigma_bar / m]
+so that the residual forces are at most 1 % of a typical contact force k_n x_target; the
+tolerance used is stored in the metadata.  Every threshold is in the scene's units, so a
+scene with k_n (and the mass) rescaled gives the same packing, up to rounding.  Finally lengths are rescaled so the mean diameter is exactly 1
 and velocities are set to zero.
 """
 
@@ -164,8 +165,9 @@ def _unit_diameter(packing):
 
 
 def _run_tolerance(scene, tol, x_target):
-    """The relaxations' tolerance: residual forces at most 1 % of k_n x_target."""
-    return min(tol, 1e-2 * scene.k_n * x_target)
+    """The relaxations' tolerance [k_n sigma_bar / m]: residual forces at most 1 % of the
+    typical contact force k_n x_target (an acceleration x_target in the scene's units)."""
+    return min(tol, 1e-2 * x_target)
 
 
 def _checked_args(scene, x_target, method, tol, rtol, max_iter, max_steps, threads,
@@ -210,8 +212,8 @@ def prepare(scene, x_target=None, *, method="fire", tol=None, rtol=1e-2, max_ite
     method : {"fire", "rescale"}
         See the module docstring.  "fire" is the default.
     tol : float, optional
-        Acceleration tolerance (default ``scene.tol``); the relaxations use
-        ``min(tol, 1e-2 k_n x_target)``.
+        Acceleration tolerance [k_n sigma_bar / m] (default ``scene.tol``); the
+        relaxations use ``min(tol, 1e-2 x_target)``.
     rtol : float
         Relative tolerance on x_m (default 1e-2).
     max_iter : int
@@ -432,6 +434,7 @@ def _prepare_rescale(scene, x_target, tol, rtol, max_steps, threads, phi_start, 
         raise NotJammedError("the rescaling run ended below jamming", packing=unit)
     return unit, dict(steps=steps, force_evals=steps + 1, relaxer="rescale-md",
                       polish_steps=polish,
-                     relaxer_params=dict(rescale_length=scene.rescale_length, dt=dt,
-                                         restitution=scene.restitution,
-                                         background_damping=0.0, phi_start=phi_s))
+                      relaxer_params=dict(rescale_length=scene.rescale_length,
+                                          dt=dt * scene.time_scale,
+                                          restitution=scene.restitution,
+                                          background_damping=0.0, phi_start=phi_s))

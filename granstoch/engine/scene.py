@@ -13,8 +13,14 @@ PL    poly-dispersed  1872    807:434:414:217 at sigma/sigma_4 = .3/.6/.8/1  0
 PN    poly-dispersed  1872    as PL                                        0.5
 ====  ==============  ======  ===========================================  ====
 
-Units: lengths in the mean diameter of the packing (sigma_bar = 1), mass in m, stiffness
-in k_n.  Defaults of the contact law:
+Units: lengths in the mean diameter of the packing (sigma_bar = 1), mass in m (the field
+``mass``), stiffness in k_n.  Every threshold is dimensionless in these units, so that
+rescaling k_n and m rescales time and forces only: ``tol`` is an acceleration in units of
+:attr:`Scene.acceleration_scale` = k_n sigma_bar / m (the relaxers stop when every
+|F_i| / m_i < tol k_n / m), ``background_damping`` a rate in units of sqrt(k_n / m), and a
+contact carries force for the rigidity test when its overlap exceeds ``tol`` sigma_bar
+(elastic force k_n x above tol k_n sigma_bar, i.e. m times the tolerance acceleration).
+Defaults of the contact law:
 
 * ``k_t = k_n / 2`` and ``eta_t = eta_n / 4`` (the paper's choice);
 * ``eta_n`` from a normal restitution coefficient ``e = 0.3`` for a pair with reduced
@@ -103,7 +109,8 @@ class Scene:
     mass : float
         Mass of every particle.
     tol : float
-        Relaxation tolerance on every |acceleration| [k_n sigma_bar / m].
+        Relaxation tolerance on every |acceleration| [k_n sigma_bar / m] (dimensionless:
+        the absolute tolerance is ``tol * acceleration_scale``).
     dt : float, optional
         Time step; default ``min(t_c / 50, dt_max / 2)``.  Must not exceed :attr:`dt_max`.
     seed : int
@@ -111,7 +118,8 @@ class Scene:
     rescale_length : float
         The length lambda of the paper's radius-rescaling protocol [sigma_bar].
     background_damping : float, optional
-        Viscous damping rate [1/time] of the frictional relaxer; None -> relaxer default.
+        Viscous damping rate of the damped-MD relaxer [sqrt(k_n / m)]; None -> relaxer
+        default.
     relaxer : {"auto", "fire", "damped"}
         "auto" is FIRE for frictionless and damped MD for frictional scenes.
     """
@@ -236,6 +244,39 @@ class Scene:
     @property
     def k_t_eff(self) -> float:
         return self.k_n / 2 if self.k_t is None else self.k_t
+
+    @property
+    def acceleration_scale(self) -> float:
+        """The unit of every acceleration tolerance, k_n sigma_bar / m (sigma_bar = 1)."""
+        return self.k_n / self.mass
+
+    @property
+    def rate_scale(self) -> float:
+        """The unit of rates and velocities, sqrt(k_n / m) [1 / time] (sigma_bar = 1)."""
+        return math.sqrt(self.k_n / self.mass)
+
+    @property
+    def time_scale(self) -> float:
+        """The unit of time, sqrt(m / k_n)."""
+        return math.sqrt(self.mass / self.k_n)
+
+    def reduced(self) -> "Scene":
+        """The same system in its own units: k_n = 1 and mass = 1.
+
+        Stiffnesses are divided by k_n, viscosities by sqrt(k_n m), the time step by
+        sqrt(m / k_n); everything dimensionless (restitution, mu, tol, background
+        damping, lengths) is kept.  The engine integrates this scene, so that rescaling
+        k_n and m changes time, velocities and forces only, bit for bit.
+        """
+        if self.k_n == 1.0 and self.mass == 1.0:
+            return self
+        kn, m = self.k_n, self.mass
+        visc = math.sqrt(kn * m)
+        return self.replace(
+            k_n=1.0, mass=1.0, k_t=None if self.k_t is None else self.k_t / kn,
+            eta_n=None if self.eta_n is None else self.eta_n / visc,
+            eta_t=None if self.eta_t is None else self.eta_t / visc,
+            dt=None if self.dt is None else self.dt / self.time_scale)
 
     @property
     def reduced_mass(self) -> float:
