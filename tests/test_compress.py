@@ -65,3 +65,68 @@ def test_argument_types():
         Compressor(1e-3, max_steps=0)
     with pytest.raises(TypeError, match="packing"):
         Compressor(1e-3).compress(3)
+
+
+# ------------------------------------------- no silent under-relaxation (issue 10)
+@pytest.fixture(scope="module")
+def tight():
+    """A relaxed N = 600 packing (residual forces 1e-13) and its dphi = 4e-6 step relaxed
+    to 1e-13: the reference response."""
+    p = prepare(Scene.preset("BL", n=600, seed=4), x_target=1e-3)
+    p = FIRE().relax(p, tol=1e-13).packing
+    ref = Compressor(4e-6, tol=1e-13).compress(p)
+    return p, ref
+
+
+def _nonaffine(before, after):
+    d = after.positions - before.positions
+    return d - before.box * np.rint(d / before.box)
+
+
+def test_default_tolerance_relaxes_small_steps(tight, recwarn):
+    p, ref = tight
+    after, res = Compressor(4e-6).compress(p)          # the scene's tol is 1e-6
+    # the affine step created an imbalance of about 4e-6 (of the order of dphi)
+    assert 1e-6 < res.imbalance < 1e-5
+    assert res.imbalance == pytest.approx(ref.imbalance, rel=1e-9)
+    # relative criterion: relaxed 1e4 below that imbalance, recorded
+    assert res.rel_tol == 1e-4 and res.tol == pytest.approx(1e-4 * res.imbalance)
+    assert res.converged and res.max_acceleration < 1e-4 * res.imbalance
+    assert after.metadata["tol"] == res.tol and after.metadata["rel_tol"] == 1e-4
+    # independent check: the displacement field is that of the tight reference
+    u, u_ref = _nonaffine(p, after), _nonaffine(p, ref.packing)
+    assert np.linalg.norm(u - u_ref) < 1e-2 * np.linalg.norm(u_ref)
+    assert not [w for w in recwarn if issubclass(w.category, UserWarning)]
+
+
+def test_absolute_tolerance_near_the_imbalance_warns(tight):
+    p, ref = tight
+    with pytest.warns(UserWarning, match=r"tolerance 1e-06 .* imbalance 3\.\d+e-06"):
+        after, res = Compressor(4e-6, tol=1e-6).compress(p)
+    assert res.rel_tol is None and res.tol == 1e-6
+    # and it is indeed barely relaxed: the response is far from the reference
+    u, u_ref = _nonaffine(p, after), _nonaffine(p, ref.packing)
+    assert np.linalg.norm(u - u_ref) > 0.3 * np.linalg.norm(u_ref)
+    # rel_tol=None: the scene's absolute tolerance alone warns as well
+    with pytest.warns(UserWarning, match="imbalance"):
+        Compressor(4e-6, rel_tol=None).compress(p)
+
+
+def test_explicit_tolerance_far_below_the_imbalance_is_silent(tight, recwarn):
+    p, _ = tight
+    after, res = Compressor(4e-5, relaxer=FIRE(threads=2), tol=1e-6).compress(p)
+    assert res.converged and res.tol == 1e-6 and res.imbalance > 1e-5
+    assert not [w for w in recwarn if issubclass(w.category, UserWarning)]
+
+
+def test_results_are_frozen_and_unpack(packing):
+    import dataclasses
+
+    out = Compressor(4e-4).compress(packing)
+    after, info = out
+    assert after is out.packing and info is out and out.relax.packing is after
+    assert out.relax_result is out.relax
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        out.dphi = 1.0
+    with pytest.raises(ValueError, match="rel_tol"):
+        Compressor(1e-4, rel_tol=2.0)

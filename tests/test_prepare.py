@@ -121,3 +121,34 @@ def test_estimate_phi_j_rejects_non_packings():
         estimate_phi_j([1, 2])
     with pytest.raises(TypeError, match="packings"):
         estimate_phi_j(3)
+
+
+@pytest.mark.parametrize("change", [dict(k_n=1e-3), dict(k_n=1e3), dict(mass=7.0),
+                                    dict(k_n=1e3, mass=1e-2)])
+def test_rescaling_kn_and_mass_rescales_time_and_forces_only(change):
+    # the model is scale-free in k_n and m: every threshold is in the scene's units, so
+    # the same seed gives the same packing; forces scale with k_n, times with sqrt(m/k_n)
+    ref_scene = Scene(n=400, seed=3)
+    ref = prepare(ref_scene, x_target=1e-3)
+    scene = Scene(n=400, seed=3, **change)
+    p = prepare(scene, x_target=1e-3)
+    assert p.box == pytest.approx(ref.box, rel=1e-12)
+    d = np.abs(p.positions - ref.positions)
+    assert np.minimum(d, p.box - d).max() <= 1e-12 * p.box
+    assert np.allclose(p.radii, ref.radii, rtol=1e-12, atol=0)
+    assert p.metadata["steps"] == ref.metadata["steps"]
+    assert p.max_acceleration == pytest.approx(ref.max_acceleration, rel=1e-6, abs=1e-15)
+    kn = change.get("k_n", 1.0)
+    # a perturbed state: forces scale with k_n (an independent evaluation)
+    q, qr = (x.replace(radii=x.radii * 1.01) for x in (p, ref))
+    assert np.allclose(q.forces()[0], kn * qr.forces()[0], rtol=1e-9, atol=1e-15 * kn)
+    # the scene's time unit: the default time step is dt_eff(k=m=1) sqrt(m / k_n)
+    assert scene.dt_eff == pytest.approx(ref_scene.dt_eff * scene.time_scale, rel=1e-12)
+
+
+def test_rescale_route_is_scale_free():
+    a = prepare(Scene.preset("BL", n=60, seed=2), x_target=5e-2, method="rescale")
+    b = prepare(Scene.preset("BL", n=60, seed=2, k_n=1e3, mass=3.0), x_target=5e-2,
+                method="rescale")
+    assert np.allclose(a.positions, b.positions, rtol=0, atol=1e-12 * a.box)
+    assert a.metadata["steps"] == b.metadata["steps"]

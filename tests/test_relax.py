@@ -122,8 +122,10 @@ def test_stiff_contacts_stable_with_auto_dt(kn):
     # same relaxation in units where k_n = 1: same number of FIRE steps (scale-free)
     if kn == 1e6:
         s1 = Scene.preset("BL", n=64, restitution=1.0)
-        _, r1 = FIRE().relax(random_packing(s1, 0.9, seed=2), tol=1e-9)
-        assert abs(r1.steps - res.steps) <= 0.05 * r1.steps + 5
+        p1, r1 = FIRE().relax(random_packing(s1, 0.9, seed=2), tol=1e-9)
+        # the kernels integrate the reduced scene: the very same iterations
+        assert r1.steps == res.steps
+        assert np.array_equal(p1.positions, p.positions)
 
 
 def test_size_ratio_one_to_ten():
@@ -449,3 +451,36 @@ def test_results_are_frozen_and_unpack(relaxed):
     assert q is out.packing and e is out.energies and e.shape[1] == 4
     with pytest.raises(dataclasses.FrozenInstanceError):
         out.steps = 3
+
+
+@pytest.mark.parametrize("change", [dict(mass=5.0), dict(k_n=1e3), dict(k_n=1e-2, mass=0.3)])
+def test_tolerances_and_jamming_are_in_scene_units(relaxed, change):
+    # the same packing in a scene with k_n and m rescaled: FIRE takes the same path (the
+    # kernels integrate the reduced scene) and the rigidity test counts the same contacts
+    # (overlap > tol sigma_bar, whatever k_n and m), for the relaxer and for is_jammed
+    from granstoch.engine.forces import is_jammed
+
+    p, _ = relaxed
+    scene = p.scene.replace(**change)
+    q0 = random_packing(p.scene, 0.87)
+    q = q0.replace(scene=scene, masses=np.full(q0.n, scene.mass))
+    a, ra = FIRE().relax(q0, tol=1e-10)
+    b, rb = FIRE().relax(q, tol=1e-10)
+    assert rb.steps == ra.steps and np.array_equal(a.positions, b.positions)
+    assert rb.max_acceleration == pytest.approx(ra.max_acceleration, rel=1e-9)
+    assert rb.jammed is ra.jammed is True
+    assert rb.params["dt"] == pytest.approx(ra.params["dt"] * scene.time_scale, rel=1e-12)
+    x = np.sort(a.overlaps)
+    for tol in (1e-300, x[len(x) // 4], x[len(x) // 2], x[-5], 2 * x[-1]):
+        i, j, _ = a.contacts()
+        keep = a.overlaps > tol
+        expect = bool((~rattler_mask(i[keep], j[keep], a.n)).any())
+        for pk in (a, b):
+            assert is_jammed(pk, tol) is expect
+            assert Engine(pk).jammed(tol) is expect
+    # energies and times of NVE scale with k_n and sqrt(m / k_n)
+    v = np.random.default_rng(2).normal(0, 1e-3, (p.n, 2))
+    ea = run_nve(a.replace(velocities=v), 50).energies
+    eb = run_nve(b.replace(velocities=v * scene.rate_scale), 50).energies
+    assert np.allclose(eb[:, 1], ea[:, 1] * scene.time_scale, rtol=1e-12)
+    assert np.allclose(eb[:, 2:], ea[:, 2:] * scene.k_n, rtol=1e-9, atol=0)
