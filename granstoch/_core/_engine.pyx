@@ -67,8 +67,12 @@ from cython.parallel cimport prange, threadid
 from libc.math cimport sqrt, floor, fabs
 from libc.string cimport memcpy, memset
 
+import os
+
 import numpy as np
 cimport numpy as cnp
+
+from ..validation import check_threads
 
 cnp.import_array()
 
@@ -768,6 +772,62 @@ def set_thread_policy(policy):
     return old
 
 
+#: Below this many particles ``threads=None`` means one thread: a step is then too
+#: short (< ~50 us) for a split to pay for its barriers on every machine measured.
+AUTO_MIN_PARTICLES = 16384
+_OMP = None
+
+
+def usable_cores():
+    """CPU cores this process may run on (its affinity mask, else ``os.cpu_count()``).
+
+    Returns
+    -------
+    int
+        >= 1.  ``OMP_NUM_THREADS`` (its first value), when set, caps it.
+    """
+    try:
+        n = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        n = os.cpu_count() or 1
+    env = os.environ.get("OMP_NUM_THREADS", "").split(",")[0].strip()
+    if env.isdigit() and int(env) > 0:
+        n = min(n, int(env))
+    return max(1, n)
+
+
+def auto_threads(long n):
+    """The thread count ``threads=None`` gives for ``n`` particles.
+
+    Parameters
+    ----------
+    n : int
+        Particles.
+
+    Returns
+    -------
+    int
+        1 below :data:`AUTO_MIN_PARTICLES`, else :func:`usable_cores` (at most 64).
+        The blocks still run with one thread whenever that is measured faster (see
+        :func:`set_thread_policy`), and results are the same for every count.
+    """
+    global _OMP
+    if n < AUTO_MIN_PARTICLES:
+        return 1
+    if _OMP is None:
+        _OMP = bool(openmp_enabled())
+    if not _OMP:
+        return 1
+    return min(64, usable_cores())
+
+
+def resolve_threads(threads, long n):
+    """``threads`` checked (an int >= 1), or :func:`auto_threads` of ``n`` for None."""
+    if threads is None:
+        return auto_threads(n)
+    return check_threads(threads)
+
+
 cdef int _md_serial(Sys* s, long nsteps, double dt, double gam, int mode, int conv,
                     double tol, double vtol, int prep, double xt, double lam, double rtol,
                     long* done, int resume) noexcept nogil:
@@ -969,7 +1029,10 @@ cdef class Engine:
         self.pf = np.empty(2 * cap)
         self.prs = np.empty(cap)
         self.pov = np.empty(cap)
+        old_tk = self.tk if keep else None
         self.tk = np.empty(cap if self.nthreads > 1 else 1, dtype=np.intc)
+        if k and self.nthreads > 1:
+            self.tk[:k] = old_tk[:k]     # the transposed list of the kept rows
         if k:
             # the flat per-pair form stays valid for the kept rows (reserve without rebuild)
             self.prow[:k] = old[3][:k]

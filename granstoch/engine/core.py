@@ -53,7 +53,8 @@ from .._core._engine import CONVERGED, FIRE_STUCK, NONFINITE, OK, OVERFLOW
 from .._core._engine import Engine as CoreEngine
 from .._core._engine import cell_order
 from ..errors import UnstableTimeStepError
-from ..validation import check_int, check_positive, check_threads
+from .._core._engine import resolve_threads
+from ..validation import check_int, check_positive
 
 __all__ = ["Mode", "Status", "FireParams", "FireState", "Engine", "make_engine",
            "spatial_order", "time_step", "default_skin", "DEFAULT_SKIN"]
@@ -261,8 +262,8 @@ class Engine:
     ----------
     packing : Packing
         Positions, velocities, masses, radii, spins, springs and scene (contact law).
-    threads : int
-        OpenMP threads of the force loop, >= 1.
+    threads : int or None
+        OpenMP threads, >= 1 (None: one thread below 16384 particles, the usable cores above; the same bits for every count).
     skin : float, optional
         Verlet skin [sigma_bar], > 0 (default 0.2 mean diameters).
     frictional : bool, optional
@@ -282,7 +283,7 @@ class Engine:
     :meth:`compute_forces` before a kernel that needs valid forces.
     """
 
-    def __init__(self, packing, threads: int = 1, *, skin: Optional[float] = None,
+    def __init__(self, packing, threads: Optional[int] = None, *, skin: Optional[float] = None,
                  frictional: Optional[bool] = None, radii: Optional[np.ndarray] = None,
                  velocities: Optional[np.ndarray] = None, sort: bool = True):
         scene = packing.scene
@@ -318,7 +319,7 @@ class Engine:
         om = None if om is None else np.asarray(om, dtype=np.float64) * self._tau
         self._core = CoreEngine(pos, vel, rad, np.asarray(mass) / scene.mass, packing.box,
                                 red.k_n, red.eta_n_eff, red.k_t_eff, red.eta_t_eff, red.mu,
-                                fr, sk, check_threads(threads), omegas=om if fr else None,
+                                fr, sk, resolve_threads(threads, len(rad)), omegas=om if fr else None,
                                 hist_pairs=pairs, hist_springs=springs)
 
     # ------------------------------------------------------------------ state
@@ -529,7 +530,7 @@ class Engine:
         return ke * self._kn, pe * self._kn
 
 
-def make_engine(packing, threads: int = 1, skin: Optional[float] = None,
+def make_engine(packing, threads: Optional[int] = None, skin: Optional[float] = None,
                 frictional: Optional[bool] = None, radii: Optional[np.ndarray] = None,
                 sort: bool = True, velocities: Optional[np.ndarray] = None) -> Engine:
     """An :class:`Engine` loaded with ``packing`` (the arguments of :class:`Engine`)."""

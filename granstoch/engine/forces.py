@@ -40,14 +40,14 @@ def check_packing(packing, name: str = "packing") -> Packing:
 
 
 def evaluate_forces(packing: Packing,
-                    threads: int = 1) -> Tuple[np.ndarray, Optional[np.ndarray]]:
+                    threads: Optional[int] = None) -> Tuple[np.ndarray, Optional[np.ndarray]]:
     """Contact forces and torques of ``packing`` as it stands.
 
     Parameters
     ----------
     packing : Packing
-    threads : int
-        OpenMP threads of the force loop.
+    threads : int or None
+        OpenMP threads (None: one thread below 16384 particles, the usable cores above; the same bits for every count).
 
     Returns
     -------
@@ -58,7 +58,7 @@ def evaluate_forces(packing: Packing,
         not advanced in time, and Coulomb-capped.
     """
     check_packing(packing)
-    return packing.forces(check_threads(threads))
+    return packing.forces(None if threads is None else check_threads(threads))
 
 
 def jamming_overlap(packing: Packing, tol: Optional[float] = None) -> float:

@@ -47,7 +47,7 @@ class NVEResult:
         return iter((self.packing, self.energies))
 
 
-def run_nve(packing: Packing, n_steps: int, dt: Optional[float] = None, threads: int = 1,
+def run_nve(packing: Packing, n_steps: int, dt: Optional[float] = None, threads: Optional[int] = None,
             sample_every: Optional[int] = None, skin: Optional[float] = None) -> NVEResult:
     """Plain velocity-Verlet MD with the scene's contact law (no background damping).
 
@@ -62,8 +62,8 @@ def run_nve(packing: Packing, n_steps: int, dt: Optional[float] = None, threads:
         Time step [time], default ``scene.dt_eff``; above the stability limit for the
         smallest particle mass (``scene.dt_limit(min(packing.masses))``, dashpots
         included) raises UnstableTimeStepError.
-    threads : int
-        OpenMP threads of the force loop.
+    threads : int or None
+        OpenMP threads (None: one thread below 16384 particles, the usable cores above; the same bits for every count).
     sample_every : int, optional
         Steps between energy samples (default n_steps // 100, at least 1).
     skin : float, optional

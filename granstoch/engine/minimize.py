@@ -43,11 +43,9 @@ steps) raises :class:`granstoch.errors.ConvergenceError` with ``status = "nonfin
 (also with ``raise_on_failure=False``: no Packing can hold such a state), naming dt and
 the step.
 
-Reproducibility: the kernels are deterministic for a given thread count, so results are
-bit-identical for the same input (seed) and the same ``threads``.  The OpenMP force loop
-sums the per-particle forces in a thread-dependent order, so results with different
-thread counts may differ in the last bits (about 1e-11 sigma_bar in positions after a
-relaxation; larger after many steps of chaotic MD).
+Reproducibility: results are bit-identical for the same input (seed), whatever
+``threads``: the multi-threaded kernels add every particle's pair forces, and every sum
+over particles, in the one-thread order (granstoch/_core/gs_threads.h).
 """
 
 from __future__ import annotations
@@ -231,8 +229,8 @@ class FIRE:
     dt : float, optional
         The MD time step [time] (default ``scene.dt_eff``); must not exceed the stability
         limit for the smallest particle mass.
-    threads : int
-        OpenMP threads of the force loop.
+    threads : int or None
+        OpenMP threads (None: one thread below 16384 particles, the usable cores above; the same bits for every count).
     block : int
         Iterations per nogil call.
     skin : float, optional
@@ -244,7 +242,8 @@ class FIRE:
     def __init__(self, n_delay: int = 20, n_neg_max: int = 2000, f_inc: float = 1.1,
                  f_dec: float = 0.5, alpha0: float = 0.25, f_alpha: float = 0.99,
                  dt_max_factor: float = 10.0, dt_min_factor: float = 0.02,
-                 dt: Optional[float] = None, threads: int = 1, block: int = DEFAULT_BLOCK,
+                 dt: Optional[float] = None, threads: Optional[int] = None,
+                 block: int = DEFAULT_BLOCK,
                  skin: Optional[float] = None):
         self.n_delay = check_int("n_delay", n_delay, 0)
         self.n_neg_max = check_int("n_neg_max", n_neg_max, 1)
@@ -257,7 +256,7 @@ class FIRE:
         self.dt_max_factor = check_positive("dt_max_factor", dt_max_factor)
         self.dt_min_factor = check_positive("dt_min_factor", dt_min_factor)
         self.dt = None if dt is None else check_positive("dt", dt)
-        self.threads = check_threads(threads)
+        self.threads = None if threads is None else check_threads(threads)
         self.block = check_int("block", block, 1)
         self.skin = None if skin is None else check_positive("skin", skin)
 
@@ -382,14 +381,15 @@ class DampedMD:
 
     def __init__(self, background_damping: Optional[float] = None,
                  velocity_tol_factor: float = 1.0, dt: Optional[float] = None,
-                 threads: int = 1, block: int = DEFAULT_BLOCK, skin: Optional[float] = None):
+                 threads: Optional[int] = None, block: int = DEFAULT_BLOCK,
+                 skin: Optional[float] = None):
         self.background_damping = (None if background_damping is None else
                                    check_positive("background_damping", background_damping,
                                                   allow_zero=True))
         self.velocity_tol_factor = check_positive("velocity_tol_factor",
                                                   velocity_tol_factor)
         self.dt = None if dt is None else check_positive("dt", dt)
-        self.threads = check_threads(threads)
+        self.threads = None if threads is None else check_threads(threads)
         self.block = check_int("block", block, 1)
         self.skin = None if skin is None else check_positive("skin", skin)
 
@@ -451,7 +451,7 @@ class DampedMD:
                        metadata, t0)
 
 
-def default_relaxer(scene, threads: int = 1) -> Relaxer:
+def default_relaxer(scene, threads: Optional[int] = None) -> Relaxer:
     """FIRE for frictionless scenes, DampedMD for frictional ones (or ``scene.relaxer``)."""
     if scene.relaxer_eff == "fire" and not scene.frictional:
         return FIRE(threads=threads)

@@ -388,7 +388,7 @@ class Packing:
         return 2.0 * int((alive[i] & alive[j]).sum()) / n_alive
 
     # ----------------------------------------------------------- dynamics
-    def forces(self, threads: int = 1):
+    def forces(self, threads: Optional[int] = None):
         """Contact forces and torques of the packing as it stands.
 
         Returns

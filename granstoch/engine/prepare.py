@@ -33,11 +33,9 @@ rattler fraction at equal x_m agree.  Cost: "fire" 4 s (PL, x = 3e-6) and 21 s (
 x = 1e-5); "rescale" 22 s (PL, 1e-3), 108 s (PL, 1e-4), 250 s (BL, 1e-3), growing like
 1 / x_target.
 
-Reproducibility: the result is a deterministic function of the scene (its ``seed``),
-the arguments and ``threads``: bit-identical for the same seed and thread count.  With a
-different thread count the OpenMP force sums run in another order, so positions may
-differ in the last bits (measured 1.3e-11 sigma_bar, N = 32, x_target = 1e-3, threads 1
-vs 2); for the "fire" route such a difference can occasionally change the search path.
+Reproducibility: the result is a deterministic function of the scene (its ``seed``) and
+the arguments, bit-identical for every thread count (the multi-threaded kernels add the
+forces in the one-thread order; granstoch/_core/gs_threads.h).
 
 In both routes the relaxation tolerance is ``min(tol, 1e-2 x_target)`` [k_n sigma_bar / m]
 so that the residual forces are at most 1 % of a typical contact force k_n x_target; the
@@ -182,7 +180,7 @@ def _checked_args(scene, x_target, method, tol, rtol, max_iter, max_steps, threa
         raise ValueError(f"x_target must be <= 0.2 sigma_bar, got {x_target!r}")
     rtol = check_positive("rtol", rtol)
     tol = scene.tol if tol is None else check_positive("tol", tol)
-    threads = check_threads(threads)
+    threads = None if threads is None else check_threads(threads)
     max_steps = check_int("max_steps", max_steps, 1)
     max_iter = check_int("max_iter", max_iter, 1)
     if method not in ("fire", "rescale"):
@@ -200,7 +198,7 @@ def _checked_args(scene, x_target, method, tol, rtol, max_iter, max_steps, threa
 
 
 def prepare(scene, x_target=None, *, method="fire", tol=None, rtol=1e-2, max_iter=60,
-            max_steps=5_000_000, threads=1, phi_start=None, relaxer=None,
+            max_steps=5_000_000, threads=None, phi_start=None, relaxer=None,
             verbose=False) -> Packing:
     """A static packing of ``scene`` with mean overlap x_m = x_target (within rtol).
 
@@ -220,7 +218,9 @@ def prepare(scene, x_target=None, *, method="fire", tol=None, rtol=1e-2, max_ite
         Relaxations of the FIRE search.
     max_steps : int
         Step budget of each relaxation ("fire") or of the whole run ("rescale").
-    threads : int
+    threads : int or None
+        OpenMP threads (None: one thread below 16384 particles, the usable cores
+        above; the same bits for every count).
     phi_start : float, optional
         "fire": area fraction of the random start (default see module doc);
         "rescale": area fraction of the random sequential placement (default 0.4).
@@ -229,8 +229,7 @@ def prepare(scene, x_target=None, *, method="fire", tol=None, rtol=1e-2, max_ite
 
     Notes
     -----
-    Bit-identical for the same seed and thread count; across thread counts the result
-    may differ in the last bits (see the module docstring).
+    Bit-identical for the same seed, whatever ``threads`` (see the module docstring).
 
     Returns
     -------

@@ -1,0 +1,143 @@
+"""Multi-threaded engine: every thread count gives the one-thread bits.
+
+The team kernels (granstoch/_core/gs_threads.h) share the pair loop out by pair index and
+let every particle gather its own pair forces in the order of the one-thread scatter;
+FIRE's lane sums are owned by threads lane by lane.  So the results must be *equal*, not
+close, for 1, 2 and 3 threads, with the team forced ("fixed") and with the timed choice
+("auto"), and two runs with the same count must agree too.
+"""
+import numpy as np
+import pytest
+
+import granstoch as gs
+from granstoch._core._engine import (AUTO_MIN_PARTICLES, Engine, auto_threads,
+                                     openmp_enabled, resolve_threads, set_thread_policy)
+
+pytestmark = pytest.mark.skipif(not openmp_enabled(), reason="built without OpenMP")
+
+
+@pytest.fixture
+def policy():
+    old = set_thread_policy("auto")
+    yield set_thread_policy
+    set_thread_policy(old)
+
+
+@pytest.fixture(scope="module")
+def bl():
+    return gs.prepare(gs.Scene.preset("BL", n=400, seed=3, tol=1e-10), x_target=1e-3,
+                      threads=1)
+
+
+@pytest.fixture(scope="module")
+def pn():
+    return gs.prepare(gs.Scene.preset("PN", n=300, seed=5), x_target=4e-3, threads=1)
+
+
+def _state(p):
+    return [p.positions, p.velocities, p.radii] + ([p.omegas] if p.omegas is not None
+                                                   else [])
+
+
+def _same(a, b):
+    return all(np.array_equal(x, y) for x, y in zip(_state(a), _state(b)))
+
+
+def _packing(res):
+    return res.packing if hasattr(res, "packing") else res[0]
+
+
+@pytest.mark.parametrize("mode", ["fixed", "auto"])
+def test_md_and_fire_equal_for_every_thread_count(bl, policy, mode):
+    policy(mode)
+    hot = bl.replace(velocities=np.random.default_rng(1).normal(0, 1e-2, (bl.n, 2)))
+    md = [_packing(gs.run_nve(hot, 1500, threads=t)) for t in (1, 2, 3, 2)]
+    # the hot run rebuilds its list: the team path goes through builds too
+    assert md[0].metadata["neighbour_builds"] > 1
+    fire = [_packing(gs.Compressor(4e-4, relaxer=gs.FIRE(threads=t), tol=1e-10)
+                     .compress(bl)) for t in (1, 2, 3)]
+    for k in range(1, 4):
+        assert _same(md[0], md[k])
+    assert _same(fire[0], fire[1]) and _same(fire[0], fire[2])
+    assert not _same(md[0], hot)          # something did happen
+
+
+@pytest.mark.parametrize("mode", ["fixed", "auto"])
+def test_frictional_damped_md_and_forces_equal(pn, policy, mode):
+    policy(mode)
+    runs = [_packing(gs.Compressor(4e-4, relaxer=gs.DampedMD(threads=t)).compress(pn))
+            for t in (1, 2)]
+    assert _same(runs[0], runs[1])
+    assert np.any(runs[0].omegas != 0)
+    h0, h1 = runs[0].history, runs[1].history
+    assert np.array_equal(h0[0], h1[0]) and np.array_equal(h0[1], h1[1])
+    f1, t1 = gs.evaluate_forces(runs[0], threads=1)
+    f2, t2 = gs.evaluate_forces(runs[0], threads=2)
+    assert np.array_equal(f1, f2) and np.array_equal(t1, t2)
+
+
+@pytest.mark.parametrize("method, mode", [("rescale", "fixed"), ("fire", "auto")])
+def test_preparation_routes_equal(policy, method, mode):
+    # ("fire", "fixed") is left out: thousands of short team blocks, slow on a busy box
+    policy(mode)
+    sc = gs.Scene.preset("BL", n=200, seed=2)
+    a = gs.prepare(sc, x_target=2e-3, threads=1, method=method)
+    b = gs.prepare(sc, x_target=2e-3, threads=2, method=method)
+    assert _same(a, b), method
+
+
+def _engine(n, threads, seed=0):
+    rng = np.random.default_rng(seed)
+    r = np.where(rng.random(n) < 0.5, 0.5, 0.7) / 1.2
+    box = float(np.sqrt(np.pi * np.sum(r ** 2) / 0.84))
+    pos = rng.uniform(0, box, (n, 2))
+    vel = rng.normal(0, 0.05, (n, 2))
+    return Engine(pos, vel, r, np.ones(n), box, 1.0, 0.2, 0.5, 0.05, 0.0, False, 0.2,
+                  threads)
+
+
+def test_list_overflow_inside_a_team_block(policy):
+    """A list that outgrows its capacity in the middle of a team block is rebuilt and
+    the interrupted step finished, as with one thread."""
+    policy("fixed")
+    engines = [_engine(600, t) for t in (1, 2)]
+    for e in engines:
+        e.reserve(e.n_pairs)           # no spare slot: the first growth overflows
+        e.compute_forces(1)
+        st, done = e.md(3000, 0.02, 0.0, 1)
+        assert (st, done) == (0, 3000)
+    assert engines[0].capacity > engines[0].n_pairs or engines[0].n_builds > 1
+    assert np.array_equal(engines[0].positions, engines[1].positions)
+    assert np.array_equal(engines[0].velocities, engines[1].velocities)
+    assert engines[0].n_builds == engines[1].n_builds
+
+
+def test_auto_policy_records_rates(policy):
+    policy("auto")
+    e = _engine(3000, 2, seed=4)
+    e.compute_forces(0)
+    e.md(400, 0.02, 0.0, 0)
+    one, team = e.thread_rates["md"]
+    assert team > 0 and one > 0        # both measured: the faster one is used
+    assert _engine(300, 1).thread_rates["md"] == (0.0, 0.0)
+
+
+def test_thread_arguments():
+    with pytest.raises(ValueError, match="policy"):
+        set_thread_policy("fast")
+    assert auto_threads(AUTO_MIN_PARTICLES - 1) == 1
+    assert auto_threads(AUTO_MIN_PARTICLES) >= 1
+    assert resolve_threads(None, 10) == 1
+    assert resolve_threads(3, 10) == 3
+    with pytest.raises(ValueError, match="threads"):
+        resolve_threads(0, 10)
+    with pytest.raises(TypeError, match="threads"):
+        gs.FIRE(threads=1.5)
+
+
+def test_default_threads_is_auto(bl):
+    a = _packing(gs.run_nve(bl.replace(velocities=np.full((bl.n, 2), 1e-3)), 50))
+    b = _packing(gs.run_nve(bl.replace(velocities=np.full((bl.n, 2), 1e-3)), 50,
+                            threads=2))
+    assert _same(a, b)
+    assert gs.FIRE().threads is None
