@@ -778,14 +778,17 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
 
 /* ------------------------------------------------------- thread-count choice
    Every thread count gives the same bits, so the number of threads can be chosen per
-   chunk of steps by speed alone: the blocks run in chunks of about GS_CHUNK_S seconds,
+   chunk of steps by speed alone: the blocks run in chunks of about GS_CHUNK_S seconds
+   (a quarter of that for the slower choice),
    each with one thread or with the whole team, timed; the faster one is used, and the
    other is timed again now and then (often when the two are close, rarely when it is
    far slower: at most about GS_PROBE_COST of the time goes to such probes).  A team
    whose threads do not get a core (a busy machine) thus falls back to one thread, and
    small systems, where the barriers cost more than the split saves, run on one. */
-#define GS_CHUNK_S 2e-3
+#define GS_CHUNK_S 8e-3
 #define GS_PROBE_COST 0.03
+/* seconds per particle-step assumed before anything is measured */
+#define GS_GUESS_S 1.5e-8
 
 static inline double gs_now(void)
 {
@@ -806,22 +809,25 @@ static int gs_pick(const Sys* s, int w)
         return 0;
     best = eT <= e1;
     r = best ? e1 / eT : eT / e1;
-    every = (long)((r - 1.0) / GS_PROBE_COST);
-    if (every < 8)
-        every = 8;
+    every = (long)(0.25 * (r - 1.0) / GS_PROBE_COST);
+    if (every < 4)
+        every = 4;
     if (every > 4000)
         every = 4000;
     return s->since[w] >= every ? !best : best;
 }
 
-/* steps of the next chunk */
+/* steps of the next chunk (a quarter of it to time the slower choice again) */
 static long gs_chunk(const Sys* s, int w, int team)
 {
     double e = team ? s->estT[w] : s->est1[w];
+    double o = team ? s->est1[w] : s->estT[w];
     double c;
     if (e <= 0.0)
-        return 4;
+        e = GS_GUESS_S;   /* not measured yet: a chunk long enough to time */
     c = GS_CHUNK_S / (e * (double)s->n);
+    if (o > 0.0 && o < e)
+        c *= 0.25;
     if (c < 2.0)
         return 2;
     if (c > 1e6)
