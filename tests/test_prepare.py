@@ -99,7 +99,10 @@ def test_random_placement_validates():
         with pytest.raises(ValueError, match="box"):
             random_placement([0.5, 0.5], box, rng)
     with pytest.raises(TypeError, match="rng"):
-        random_placement([0.5, 0.5], 10.0, 0)
+        random_placement([0.5, 0.5], 10.0, "seed")
+    # an int seed is a random source too (numpy's default_rng convention)
+    assert np.array_equal(random_placement([0.5, 0.5], 10.0, 4),
+                          random_placement([0.5, 0.5], 10.0, np.random.default_rng(4)))
     pos = random_placement([0.5, 0.5, 0.3], 10.0, rng)
     assert pos.shape == (3, 2)
 

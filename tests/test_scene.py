@@ -146,6 +146,9 @@ def test_seed_and_overdamping_rejected():
             Scene(eta_n=eta)
 
 
-def test_sample_radii_needs_a_generator():
+def test_sample_radii_random_argument():
+    # None, an int seed or a Generator (numpy's default_rng convention); nothing else
     with pytest.raises(TypeError, match="rng"):
-        Scene(n=4).sample_radii(3)
+        Scene(n=4).sample_radii("3")
+    s = Scene(n=40, seed=1)
+    assert np.array_equal(s.sample_radii(3), s.sample_radii(np.random.default_rng(3)))

@@ -11,12 +11,13 @@ scatter between them enters through the residuals.
 from __future__ import annotations
 
 import dataclasses
-from typing import Iterable, Optional, Sequence
+from typing import Iterable, Optional, Sequence, Tuple
 
 import numpy as np
 
 from .packing import Packing
 from .prepare import prepare
+from .scene import Scene
 
 __all__ = ["JammingFit", "estimate_phi_j", "jamming_point"]
 
@@ -45,7 +46,7 @@ class JammingFit:
     phi: np.ndarray
     x_m: np.ndarray
 
-    def gamma(self, phi: float, dphi: float):
+    def gamma(self, phi: float, dphi: float) -> Tuple[float, float]:
         """Scaled strain increment ``dphi / (phi - phi_J)`` and its propagated error."""
         dist = phi - self.phi_j
         if dist <= 0:
@@ -128,8 +129,8 @@ def estimate_phi_j(packings: Optional[Iterable] = None, *, phi: Optional[Sequenc
                       phi=phi, x_m=x_m)
 
 
-def jamming_point(scene, x_targets=(1e-4, 3e-4, 1e-3, 3e-3), samples: int = 1,
-                  **prepare_kw) -> JammingFit:
+def jamming_point(scene: Scene, x_targets: Sequence[float] = (1e-4, 3e-4, 1e-3, 3e-3),
+                  samples: int = 1, **prepare_kw) -> JammingFit:
     """Estimate phi_J of a scene by preparing packings at several mean overlaps.
 
     Parameters
@@ -140,7 +141,11 @@ def jamming_point(scene, x_targets=(1e-4, 3e-4, 1e-3, 3e-3), samples: int = 1,
     samples : int
         Independent packings (seeds ``scene.seed + k``) per target.
     **prepare_kw
-        Passed to :func:`granstoch.prepare.prepare`.
+        Passed to :func:`granstoch.engine.prepare.prepare`.
+
+    Returns
+    -------
+    JammingFit
     """
     if samples < 1:
         raise ValueError(f"samples must be >= 1, got {samples}")

@@ -10,7 +10,7 @@ from __future__ import annotations
 import functools
 import json
 import math
-from typing import Optional
+from typing import Optional, Tuple
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -388,7 +388,7 @@ class Packing:
         return 2.0 * int((alive[i] & alive[j]).sum()) / n_alive
 
     # ----------------------------------------------------------- dynamics
-    def forces(self, threads: int = 1):
+    def forces(self, threads: int = 1) -> Tuple[np.ndarray, Optional[np.ndarray]]:
         """Contact forces and torques of the packing as it stands.
 
         Returns

@@ -50,12 +50,13 @@ from __future__ import annotations
 
 import math
 import time
+from typing import Optional
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from ..errors import ConvergenceError, NotJammedError
-from ..validation import check_int, check_positive, check_threads
+from ..validation import RandomLike, as_rng, check_int, check_positive, check_threads
 from .core import Engine, Mode, Status, time_step
 from .forces import is_jammed
 from .minimize import FIRE, Relaxer
@@ -70,7 +71,8 @@ PHI_MAX = 0.995
 A_GUESS = 0.25
 
 
-def random_placement(radii, box, rng, max_tries=100000):
+def random_placement(radii: np.ndarray, box: float, rng: RandomLike = None,
+                     max_tries: int = 100000) -> np.ndarray:
     """Random sequential placement without overlaps (largest disks first).
 
     Parameters
@@ -79,7 +81,8 @@ def random_placement(radii, box, rng, max_tries=100000):
         Finite radii > 0 [length].
     box : float
         Side of the periodic square box [length], larger than the largest diameter.
-    rng : numpy.random.Generator
+    rng : None, int or numpy.random.Generator
+        Random source (``numpy.random.default_rng`` convention).
     max_tries : int
         Attempts per disk.
 
@@ -108,8 +111,7 @@ def random_placement(radii, box, rng, max_tries=100000):
     if not box > 2.0 * float(radii.max()):
         raise ValueError(f"box must exceed the largest diameter {2.0 * float(radii.max())!r}, "
                          f"got {box!r}")
-    if not isinstance(rng, np.random.Generator):
-        raise TypeError(f"rng must be a numpy.random.Generator, got {rng!r}")
+    rng = as_rng(rng)
     max_tries = check_int("max_tries", max_tries, 1)
     n = len(radii)
     cs = 2.0 * float(np.max(radii))
@@ -199,9 +201,10 @@ def _checked_args(scene, x_target, method, tol, rtol, max_iter, max_steps, threa
     return x_target, tol, rtol, max_iter, max_steps, threads, phi_start
 
 
-def prepare(scene, x_target=None, *, method="fire", tol=None, rtol=1e-2, max_iter=60,
-            max_steps=5_000_000, threads=1, phi_start=None, relaxer=None,
-            verbose=False) -> Packing:
+def prepare(scene: Scene, x_target: Optional[float] = None, *, method: str = "fire",
+            tol: Optional[float] = None, rtol: float = 1e-2, max_iter: int = 60,
+            max_steps: int = 5_000_000, threads: int = 1, phi_start: Optional[float] = None,
+            relaxer: Optional[Relaxer] = None, verbose: bool = False) -> Packing:
     """A static packing of ``scene`` with mean overlap x_m = x_target (within rtol).
 
     Parameters

@@ -58,6 +58,7 @@ from typing import Optional, Tuple
 import numpy as np
 
 from ..errors import UnstableTimeStepError
+from ..validation import RandomLike, as_rng
 from ..validation import check_positive as _positive
 
 __all__ = ["Scene", "PRESETS"]
@@ -354,13 +355,13 @@ class Scene:
         return "damped" if self.frictional else "fire"
 
     # ------------------------------------------------------------------ sampling
-    def sample_radii(self, rng: np.random.Generator) -> np.ndarray:
-        """Radii of the ``n`` particles, shape (n,), mean diameter exactly 1.
+    def sample_radii(self, rng: RandomLike = None) -> np.ndarray:
+        """Radii of the ``n`` particles, shape (n,), mean diameter exactly 1 [sigma_bar].
 
-        Species are assigned to ids in a random order drawn from ``rng``.
+        Species are assigned to ids in a random order drawn from ``rng`` (None, an int
+        seed or a numpy Generator).
         """
-        if not isinstance(rng, np.random.Generator):
-            raise TypeError(f"rng must be a numpy.random.Generator, got {rng!r}")
+        rng = as_rng(rng)
         species = np.repeat(np.arange(len(self.diameters)), self.counts)
         rng.shuffle(species)
         d = np.asarray(self.diameters)[species]
