@@ -114,7 +114,7 @@ def test_absolute_tolerance_near_the_imbalance_warns(tight):
 
 def test_explicit_tolerance_far_below_the_imbalance_is_silent(tight, recwarn):
     p, _ = tight
-    after, res = Compressor(4e-5, relaxer=FIRE(threads=2), tol=1e-6).compress(p)
+    after, res = Compressor(4e-5, relaxer=FIRE(threads=1), tol=1e-6).compress(p)
     assert res.converged and res.tol == 1e-6 and res.imbalance > 1e-5
     assert not [w for w in recwarn if issubclass(w.category, UserWarning)]
 
