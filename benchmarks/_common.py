@@ -16,6 +16,7 @@ import statistics
 import subprocess
 import sys
 import time
+import warnings
 
 import numpy as np
 
@@ -120,8 +121,12 @@ def gs_compress(pos, r, box, dphi, kind, threads=1, tol=TOL, max_steps=300_000):
     relaxer = FIRE(threads=threads) if kind == "fire" else DampedMD(threads=threads)
     c0 = time.thread_time()
     t0 = time.perf_counter()
-    new, res = Compressor(dphi, relaxer=relaxer, tol=tol, max_steps=max_steps,
-                          raise_on_failure=False).compress(p)
+    with warnings.catch_warnings():
+        # the side-by-side runs use LAMMPS' absolute tolerance on purpose, also where it
+        # is close to the imbalance of a small step (Compressor warns about that)
+        warnings.simplefilter("ignore", UserWarning)
+        new, res = Compressor(dphi, relaxer=relaxer, tol=tol, max_steps=max_steps,
+                              raise_on_failure=False).compress(p)
     wall = time.perf_counter() - t0
     cpu = time.thread_time() - c0
     rr = res.relax

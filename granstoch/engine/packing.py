@@ -10,9 +10,11 @@ from __future__ import annotations
 import functools
 import json
 import math
-from typing import Optional, Tuple
+import os
+from typing import Optional, Tuple, Union
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.spatial import cKDTree
 
 from .. import fileio
@@ -74,7 +76,7 @@ class Contacts(tuple):
 
     __slots__ = ()
 
-    def __new__(cls, i, j, shift):
+    def __new__(cls, i: np.ndarray, j: np.ndarray, shift: np.ndarray) -> "Contacts":
         return super().__new__(cls, (i, j, shift))
 
     i = property(lambda self: self[0])
@@ -114,8 +116,11 @@ class Packing:
         or an area fraction phi >= 1.
     """
 
-    def __init__(self, positions, radii, box, *, masses=None, velocities=None, omegas=None,
-                 history=None, scene: Optional[Scene] = None, metadata=None,
+    def __init__(self, positions: ArrayLike, radii: ArrayLike, box: float, *,
+                 masses: Optional[ArrayLike] = None, velocities: Optional[ArrayLike] = None,
+                 omegas: Optional[ArrayLike] = None,
+                 history: Optional[Tuple[ArrayLike, ArrayLike]] = None,
+                 scene: Optional[Scene] = None, metadata: Optional[dict] = None,
                  _trusted: frozenset = frozenset()):
         # _trusted (used by replace() only): names of arguments that are the validated,
         # read-only arrays of another Packing; immutable, so they are shared, not copied
@@ -208,10 +213,10 @@ class Packing:
     def n(self) -> int:
         return self._radii.shape[0]
 
-    def __len__(self):
+    def __len__(self) -> int:
         return self.n
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         return (f"Packing(n={self.n}, box={self.box:.6g}, phi={self.phi:.6f}, "
                 f"scene={self.scene.name!r}, frictional={self.history is not None})")
 
@@ -234,12 +239,14 @@ class Packing:
         return Packing(**kw, _trusted=frozenset(trusted))
 
     @classmethod
-    def from_arrays(cls, positions, radii, box, masses=None, **kw) -> "Packing":
+    def from_arrays(cls, positions: ArrayLike, radii: ArrayLike, box: float,
+                    masses: Optional[ArrayLike] = None, **kw) -> "Packing":
         """Build a packing from plain arrays made elsewhere (validated)."""
         return cls(positions, radii, box, masses=masses, **kw)
 
     @classmethod
-    def from_npz(cls, path, scene: Optional[Scene] = None) -> "Packing":
+    def from_npz(cls, path: Union[str, os.PathLike],
+                 scene: Optional[Scene] = None) -> "Packing":
         """Read ``positions``, ``radii``, ``box`` (and optional ``masses``) from an npz."""
         with np.load(path) as z:
             missing = {"positions", "radii", "box"} - set(z.files)
@@ -250,7 +257,7 @@ class Packing:
                        scene=scene)
 
     @classmethod
-    def from_lammps_data(cls, path, scene: Optional[Scene] = None,
+    def from_lammps_data(cls, path: Union[str, os.PathLike], scene: Optional[Scene] = None,
                          masses="lammps") -> "Packing":
         """Read a LAMMPS data file written with ``atom_style sphere`` (2D, square box).
 
@@ -413,7 +420,8 @@ class Packing:
         return amax / self._scene.acceleration_scale
 
     # --------------------------------------------------------------- HDF5
-    def save(self, path, group: str = "/", overwrite: bool = True) -> None:
+    def save(self, path: Union[str, os.PathLike], group: str = "/",
+             overwrite: bool = True) -> None:
         """Write the whole state to HDF5, atomically (see :mod:`granstoch.fileio`).
 
         Parameters
@@ -440,7 +448,7 @@ class Packing:
             g.create_dataset("history_springs", data=self._history[1])
 
     @classmethod
-    def load(cls, path, group: str = "/") -> "Packing":
+    def load(cls, path: Union[str, os.PathLike], group: str = "/") -> "Packing":
         """Read a packing written by :meth:`save`.
 
         Raises
