@@ -122,9 +122,9 @@ def _relax_entry(gs, lm):
 def _ratio_block(gs_runs, lmp_runs, key):
     """Median speedups LAMMPS/granstoch, from medians and from interleaved pairs."""
     g = statistics.median(x[key] for x in gs_runs)
-    l = statistics.median(x[key] for x in lmp_runs)
+    lm = statistics.median(x[key] for x in lmp_runs)
     pairs = [b[key] / a[key] for a, b in zip(gs_runs, lmp_runs) if a[key] > 0]
-    return dict(speedup=l / g, ratio=g / l,
+    return dict(speedup=lm / g, ratio=g / lm,
                 speedup_paired_median=statistics.median(pairs) if pairs else None)
 
 
