@@ -130,3 +130,33 @@ def test_results_are_frozen_and_unpack(packing):
         out.dphi = 1.0
     with pytest.raises(ValueError, match="rel_tol"):
         Compressor(1e-4, rel_tol=2.0)
+
+
+def test_any_relaxer_through_the_protocol(packing):
+    # Compressor knows relaxers only through the Relaxer protocol (no type switch)
+    from granstoch.engine.minimize import Relaxer
+
+    class Counting:
+        name = "counting-fire"
+
+        def __init__(self):
+            self.calls = []
+
+        def relax(self, packing, tol=None, max_steps=None, raise_on_failure=True,
+                  require_jammed=True, metadata=None, rel_tol=None):
+            self.calls.append((packing.phi, tol, rel_tol, dict(metadata)))
+            return FIRE().relax(packing, tol=tol, max_steps=max_steps,
+                                raise_on_failure=raise_on_failure,
+                                require_jammed=require_jammed, metadata=metadata,
+                                rel_tol=rel_tol)
+
+    r = Counting()
+    assert isinstance(r, Relaxer)
+    after, res = Compressor(4e-4, relaxer=r).compress(packing)
+    ref, _ = Compressor(4e-4, relaxer=FIRE()).compress(packing)
+    assert np.array_equal(after.positions, ref.positions)
+    (phi, tol, rel_tol, md), = r.calls
+    assert phi == pytest.approx(packing.phi + 4e-4, rel=1e-12)   # the scaled packing
+    assert tol is None and rel_tol == 1e-4 and md["compression_dphi"] == 4e-4
+    with pytest.raises(TypeError, match="Relaxer"):
+        Compressor(1e-4, relaxer=object())

@@ -257,3 +257,12 @@ def test_frictional_sticking_oscillation_conserves_energy():
         assert e[:, 3].max() - e[0, 3] > 0.1 * e[0, 2]
     assert errs[0] < 1e-2
     assert 3.0 < errs[0] / errs[1] < 5.0, errs
+
+
+def test_kernels_ship_as_a_c_header():
+    # the C kernels are a real header beside the extension (package data), not a string
+    from importlib import resources
+
+    h = resources.files("granstoch._core").joinpath("engine_kernels.h")
+    text = h.read_text()
+    assert "gs_pairs_nf" in text and "#ifndef GRANSTOCH_ENGINE_KERNELS_H" in text
