@@ -19,7 +19,8 @@ module                what it holds
 
 from .scene import PRESETS, Scene
 from .packing import Contacts, Packing
-from .core import Engine, FireParams, FireState, Mode, Status
+# the typed boundary over the compiled core (Engine, Mode, Status, FireParams, FireState)
+# is public in granstoch.engine.core; it is not re-exported at the top level
 from .forces import evaluate_forces, is_jammed
 from .minimize import DampedMD, FIRE, RelaxResult, Relaxer, default_relaxer
 from .md import NVEResult, run_nve
@@ -27,8 +28,7 @@ from .prepare import prepare, random_placement
 from .compress import CompressionResult, Compressor
 from .jamming import JammingFit, estimate_phi_j, jamming_point
 
-__all__ = ["PRESETS", "Scene", "Contacts", "Packing", "Engine", "FireParams", "FireState",
-           "Mode", "Status", "evaluate_forces", "is_jammed", "DampedMD", "FIRE",
-           "RelaxResult", "Relaxer", "default_relaxer", "NVEResult", "run_nve", "prepare",
+__all__ = ["PRESETS", "Scene", "Contacts", "Packing", "evaluate_forces", "is_jammed",
+           "DampedMD", "FIRE", "RelaxResult", "Relaxer", "default_relaxer", "NVEResult", "run_nve", "prepare",
            "random_placement", "CompressionResult", "Compressor", "JammingFit",
            "estimate_phi_j", "jamming_point"]
