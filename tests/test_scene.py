@@ -152,3 +152,18 @@ def test_sample_radii_random_argument():
         Scene(n=4).sample_radii("3")
     s = Scene(n=40, seed=1)
     assert np.array_equal(s.sample_radii(3), s.sample_radii(np.random.default_rng(3)))
+
+
+def test_reduced_scene():
+    # the same system with k_n = m = 1: stiffness ratios, restitution, time in sqrt(m/k_n)
+    s = Scene(k_n=1e3, mass=0.3, mu=0.5, k_t=200.0, eta_t=0.05)
+    r = s.reduced()
+    assert (r.k_n, r.mass, r.mu, r.tol, r.restitution) == (1.0, 1.0, 0.5, s.tol, 0.3)
+    assert r.k_t_eff == pytest.approx(0.2, rel=1e-15)
+    assert r.eta_t_eff == pytest.approx(0.05 / math.sqrt(300.0), rel=1e-15)
+    assert r.eta_n_eff == pytest.approx(s.eta_n_eff / math.sqrt(300.0), rel=1e-12)
+    assert r.t_contact == pytest.approx(s.t_contact / s.time_scale, rel=1e-12)
+    assert Scene().reduced() == Scene()
+    # a time step at the stability limit stays valid in reduced units
+    t = Scene(k_n=1e3, mass=0.3)
+    assert Scene(k_n=1e3, mass=0.3, dt=t.dt_max).reduced().dt <= t.reduced().dt_max

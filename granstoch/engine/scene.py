@@ -273,11 +273,14 @@ class Scene:
             return self
         kn, m = self.k_n, self.mass
         visc = math.sqrt(kn * m)
-        return self.replace(
+        red = self.replace(
             k_n=1.0, mass=1.0, k_t=None if self.k_t is None else self.k_t / kn,
             eta_n=None if self.eta_n is None else self.eta_n / visc,
-            eta_t=None if self.eta_t is None else self.eta_t / visc,
-            dt=None if self.dt is None else self.dt / self.time_scale)
+            eta_t=None if self.eta_t is None else self.eta_t / visc, dt=None)
+        if self.dt is None:
+            return red
+        # a dt at the limit may land one ulp above it after the division
+        return red.replace(dt=min(self.dt / self.time_scale, red.dt_max))
 
     @property
     def reduced_mass(self) -> float:
