@@ -187,7 +187,9 @@ def time_step(scene, dt: Optional[float] = None, masses: Optional[np.ndarray] = 
     dt_r = check_positive("dt", dt) / tau if given else red.dt_eff
     m = scene.mass if masses is None or len(masses) == 0 else float(np.min(masses))
     limit = red.dt_limit(m / scene.mass, damped=damped)
-    if dt_r > limit:
+    # (1 + 1e-15): a dt exactly at the limit in the caller's units may land an ulp above
+    # it after the division by the time unit
+    if dt_r > limit * (1.0 + 1e-15):
         dt_a, lim_a = dt_r * tau, limit * tau
         what = f"dt = {dt!r}" if given else f"the default time step dt_eff = {dt_a!r}"
         raise UnstableTimeStepError(
