@@ -1,335 +1,464 @@
-"""Analysis of a study store: phi_J, gamma, mean lines, Eq. 7 scaling, q-Gaussians."""
+"""Analysis of a study store: phi_J, gamma, step selection, Eq. 7 scaling and q estimates.
+
+:func:`analyse_store` reads every task of a :class:`~granstoch.study.design.SaitohDesign`
+from a store and returns one frozen :class:`StudyAnalysis`:
+
+* phi_J and A per sample path: least-squares fit of x_m = A (phi - phi_J) over the packings
+  with nominal delta <= ``config.jamming_fit_max_delta``; the scene's value is the mean
+  over samples with the t interval of the sample spread;
+* one :class:`~granstoch.study.steps.StepRecord` per compression step, its Transitions
+  built once with the phi_J of its own sample path (gamma = dphi / (phi - phi_J));
+* step selection by :func:`~granstoch.study.selection.select_steps` (network rules and
+  linear response in dphi); excluded steps are listed with their reasons;
+* Eq. 7 amplitudes (:func:`granstoch.model.fit_scaling`) over the kept steps in
+  ``config.scaling_gamma_range``, intervals from the spread of per-sample fits;
+* q estimates per scene and branch (:mod:`granstoch.study.estimators`): the headline
+  (per-step fits summarised over samples), the shape-only pool, the paper's pool and the
+  collapse diagnostic.
+"""
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import time
-from typing import Dict, Optional
+import types
+from typing import Any, Dict, List, Mapping, Optional, Tuple
 
 import numpy as np
 
+from ..engine.jamming import estimate_phi_j
+from ..model.statistics import fit_scaling
 from ..workflow.store import Store
+from .config import AnalysisConfig
 from .design import SeedDesign
+from .estimators import (BranchEstimates, CollapseDiagnostic, collapse_diagnostic,
+                         estimate_branch, fit_steps, per_step_fits,
+                         summarise_samples)
+from .selection import Selection, select_steps
+from .steps import StepRecord, step_from_record
+
+__all__ = ["SceneAnalysis", "StudyAnalysis", "analyse_store", "fit_jamming",
+           "fit_eq7", "estimate_scene"]
+
+_NAN = float("nan")
+EQ7 = ("A_c", "B_c", "B_v", "V_c", "V_v", "A_v")
+BRANCHES = ("c", "v")
 
 
-# ======================================================================================
-# Analysis of a seed-design store: phi_J, gamma, mean lines, Eq. 7, q-Gaussians, Table 2
-# ======================================================================================
-def _t_ci(values, level=0.95):
-    """Mean and two-sided t confidence interval of independent-sample values."""
-    from scipy import stats
-
-    v = np.asarray([x for x in values if np.isfinite(x)], float)
-    if v.size == 0:
-        return float("nan"), (float("nan"), float("nan")), 0
-    m = float(v.mean())
-    if v.size < 2:
-        return m, (float("nan"), float("nan")), 1
-    h = float(stats.t.ppf(0.5 + level / 2, v.size - 1) * v.std(ddof=1) / math.sqrt(v.size))
-    return m, (m - h, m + h), int(v.size)
+# ----------------------------------------------------------------------- jamming point
+def _packing_rows(preps: List[tuple]) -> List[dict]:
+    rows = [{"sample": t["sample"], "delta": float(t["delta"]), "phi": rec["phi"],
+             "x_m": rec["x_m"], "pressure": rec["pressure"], "Z": rec["Z"]}
+            for t, rec in preps]
+    return sorted(rows, key=lambda r: (r["sample"], r["delta"]))
 
 
-def _task_of(record) -> dict:
-    return json.loads(record["_meta"]["task"])
+def fit_jamming(preps: List[tuple], config: AnalysisConfig) -> Tuple[dict, list, dict, list]:
+    """phi_J and A of one scene, per sample path and summarised over samples.
+
+    Parameters
+    ----------
+    preps : list of (task dict, store record)
+        The scene's ``prepare`` tasks.
+    config : AnalysisConfig
+        ``jamming_fit_max_delta`` and ``level``.
+
+    Returns
+    -------
+    (jamming, per_sample_rows, fits, packings)
+        ``jamming``: scene summary (phi_j, phi_j_ci, A, A_ci, n_samples, phi_j_sd and the
+        fit of all samples pooled); ``fits``: sample -> JammingFit; ``packings``: one row
+        per packing with ``delta_measured``.
+    """
+    packs = _packing_rows(preps)
+    near = [r for r in packs if r["delta"] <= config.jamming_fit_max_delta * (1 + 1e-9)]
+    fits, rows = {}, []
+    for s in sorted({r["sample"] for r in packs}):
+        pts = [r for r in near if r["sample"] == s]
+        try:
+            jf = estimate_phi_j(phi=[r["phi"] for r in pts], x_m=[r["x_m"] for r in pts])
+        except ValueError as exc:
+            rows.append({"sample": s, "error": str(exc)})
+            continue
+        fits[s] = jf
+        rows.append({"sample": s, "phi_j": jf.phi_j, "phi_j_err": jf.phi_j_err, "A": jf.A,
+                     "A_err": jf.A_err, "n_points": jf.n_points})
+    pj = summarise_samples([r.get("phi_j", _NAN) for r in rows], config.level)
+    aa = summarise_samples([r.get("A", _NAN) for r in rows], config.level)
+    try:
+        pooled = estimate_phi_j(phi=[r["phi"] for r in near], x_m=[r["x_m"] for r in near])
+    except ValueError:
+        pooled = None
+    sd = np.nanstd([r.get("phi_j", _NAN) for r in rows], ddof=1) if pj.n > 1 else _NAN
+    jamming = {"phi_j": pj.mean, "phi_j_ci": pj.ci, "A": aa.mean, "A_ci": aa.ci,
+               "n_samples": pj.n, "phi_j_sd": float(sd),
+               "pooled_phi_j": pooled.phi_j if pooled else _NAN,
+               "pooled_phi_j_err": pooled.phi_j_err if pooled else _NAN,
+               "pooled_A": pooled.A if pooled else _NAN}
+    for r in packs:
+        jf = fits.get(r["sample"])
+        r["delta_measured"] = r["phi"] - jf.phi_j if jf else _NAN
+    return jamming, rows, fits, packs
 
 
-@dataclasses.dataclass
+# ----------------------------------------------------------------------------- steps
+def _build_steps(comps: List[tuple], jam_fits: dict) -> List[StepRecord]:
+    steps = []
+    for t, rec in comps:
+        jf = jam_fits.get(t["sample"])
+        if jf is None:
+            continue
+        step = step_from_record(t, rec, jf.phi_j, jf.phi_j_err)
+        if step is not None:
+            steps.append(step)
+    steps.sort(key=lambda s: (s.key.sample, s.key.delta, -s.key.dphi))
+    return steps
+
+
+def fit_eq7(steps: List[StepRecord], config: AnalysisConfig) -> Tuple[dict, list]:
+    """Eq. 7 amplitudes over kept steps in ``config.scaling_gamma_range``.
+
+    Parameters
+    ----------
+    steps : list of StepRecord
+        Kept steps of one scene.
+    config : AnalysisConfig
+
+    Returns
+    -------
+    (scaling, per_sample)
+        ``scaling``: per name in A_c, B_c, B_v, V_c, V_v, A_v the pooled amplitude, its
+        error and log-log exponent, the mean of per-sample fits and its t interval
+        (``<name>_ci``); B_a (affine VV offset per gamma) likewise; ``n_steps``.
+        ``per_sample``: one row of amplitudes per sample.
+    """
+    lo, hi = config.scaling_gamma_range
+    sel = [s for s in steps if lo <= s.gamma <= hi and np.isfinite(s.mean_fit.v_c)]
+
+    def scale(group):
+        if not group:
+            return None
+        return fit_scaling([s.mean_fit for s in group], [s.gamma for s in group],
+                           gamma_range=(lo, hi))
+
+    pooled = scale(sel)
+    per_s = []
+    for k in sorted({s.key.sample for s in sel}):
+        f = scale([s for s in sel if s.key.sample == k])
+        per_s.append({"sample": k, **{n: getattr(f, n) for n in EQ7}, "n_steps": f.n_steps})
+    scaling: Dict[str, Any] = {"n_steps": pooled.n_steps if pooled else 0}
+    for n in EQ7:
+        summ = summarise_samples([r[n] for r in per_s], config.level)
+        scaling[n] = getattr(pooled, n) if pooled else _NAN
+        scaling[n + "_err"] = pooled.errors[n] if pooled else _NAN
+        scaling[n + "_exponent"] = pooled.exponents[n] if pooled else _NAN
+        scaling[n + "_sample_mean"], scaling[n + "_ci"] = summ.mean, summ.ci
+    ba = [s.B_a for s in sel]
+    ba_s = summarise_samples([np.nanmean([s.B_a for s in sel if s.key.sample == k])
+                              for k in sorted({s.key.sample for s in sel})], config.level)
+    scaling["B_a"] = float(np.nanmean(ba)) if ba else _NAN
+    scaling["B_a_sample_mean"], scaling["B_a_ci"] = ba_s.mean, ba_s.ci
+    return scaling, per_s
+
+
+def _max_abs(values: List[float]) -> float:
+    v = np.array([x for x in values if np.isfinite(x)], float)
+    return float(np.max(np.abs(v))) if v.size else _NAN
+
+
+def _measurement_checks(steps: List[StepRecord], selection: Selection) -> dict:
+    ge = [s.gamma_err / s.gamma for s in steps]
+    return {"affine_shift_rel_err_max": _max_abs([(s.affine_shift - s.B_a) / s.B_a
+                                                  for s in steps]),
+            "x_bar_vs_x_m_before_rel_err_max": _max_abs(
+                [(s.transitions.x_bar - s.x_m_before) / s.x_m_before for s in steps]),
+            "gamma_rel_err_from_phi_j_max": _max_abs(ge),
+            "gamma_rel_err_from_phi_j_median": float(np.median(ge)) if ge else _NAN,
+            "n_excluded": len(selection.excluded), "n_rearranging": len(selection.excluded),
+            "n_steps": len(steps)}
+
+
+# ------------------------------------------------------------------------- estimates
+def estimate_scene(selection: Selection, config: AnalysisConfig
+                   ) -> Tuple[Dict[str, BranchEstimates], Dict[str, CollapseDiagnostic],
+                              Dict[str, Any]]:
+    """q estimates of one scene from its step selection.
+
+    Parameters
+    ----------
+    selection : Selection
+        The scene's steps after :func:`select_steps`.
+    config : AnalysisConfig
+
+    Returns
+    -------
+    (estimates, per_distance, wide)
+        ``estimates``: branch -> BranchEstimates over the kept steps in
+        ``config.q_gamma_range``; ``per_distance``: branch -> CollapseDiagnostic over every
+        kept step with gamma <= ``config.wide_gamma_max``; ``wide``: the paper's pool over
+        those (``q_<s>_wide``, ``n_<s>_wide``).
+    """
+    wide_steps = [s for s in selection.kept if s.gamma <= config.wide_gamma_max]
+    q_steps = list(selection.in_gamma_range(config.q_gamma_range))
+    estimates, per_distance, wide = {}, {}, {}
+    for b in BRANCHES:
+        cpd = fit_steps(wide_steps, b, config)
+        fits = {s.key: (cpd.per_step[i] if cpd else None) for i, s in enumerate(wide_steps)}
+        missing = [s for s in q_steps if s.key not in fits]
+        fits.update(per_step_fits(missing, b, config) if missing else {})
+        per_distance[b] = collapse_diagnostic(wide_steps, fits, config)
+        estimates[b] = estimate_branch(q_steps, b, config,
+                                       fits={s.key: fits[s.key] for s in q_steps})
+        wide["q_%s_wide" % b] = cpd.pooled.q if cpd else _NAN
+        wide["n_%s_wide" % b] = cpd.pooled.n if cpd else 0
+    return estimates, per_distance, wide
+
+
+# -------------------------------------------------------------------- result objects
+@dataclasses.dataclass(frozen=True)
 class SceneAnalysis:
     """Everything measured for one scene (see :func:`analyse_store`).
 
-    ``steps`` holds one dict per compression step with its arrays (``xi``, ``xi_after``,
-    ``xi_affine``, ``kind``), ``gamma`` (from the phi_J of its own sample path), the
-    mean-line fit and flags; the other attributes are JSON-able summaries.
+    Attributes
+    ----------
+    name : str
+    scene : dict
+        The scene's parameters.
+    jamming : dict
+        phi_J and A (see :func:`fit_jamming`); ``jamming_per_sample`` one row per sample.
+    packings : tuple of dict
+        One row per packing (phi, x_m, pressure, Z, delta_measured).
+    steps : tuple of StepRecord
+        Every step, each marked with its exclusion reason ("" when kept).
+    selection : Selection
+        The step selection (kept and excluded with reasons).
+    scaling : dict
+        Eq. 7 amplitudes (:func:`fit_eq7`); ``scaling_per_sample`` per sample.
+    estimates : mapping branch -> BranchEstimates
+        q estimates over the kept steps in the q gamma range ('c', 'v').
+    per_distance : mapping branch -> CollapseDiagnostic
+        Per-step scales and q per distance over every kept step with gamma <=
+        ``config.wide_gamma_max``.
+    wide : dict
+        The paper's pool over those steps.
+    checks : dict
+        Consistency checks of the measurement.
     """
 
     name: str
     scene: dict
     jamming: dict
-    jamming_per_sample: list
-    packings: list
-    steps: list
+    jamming_per_sample: tuple
+    packings: tuple
+    steps: Tuple[StepRecord, ...]
+    selection: Selection
     scaling: dict
-    scaling_per_sample: list
-    q: dict
-    q_per_sample: list
-    q_per_delta: list
-    rearranging: list
-    checks: dict = dataclasses.field(default_factory=dict)
+    scaling_per_sample: tuple
+    estimates: Mapping[str, BranchEstimates]
+    per_distance: Mapping[str, CollapseDiagnostic]
+    wide: dict
+    checks: dict
+
+    @property
+    def q(self) -> dict:
+        """Flat dict of the q estimates (old access ``sa.q["q_c"]``).
+
+        ``q_<s>``, ``q_<s>_ci``, ``V_<s>``: the headline; ``q_<s>_paper``,
+        ``q_<s>_paper_ci``, ``V_<s>_paper``, ``n_<s>``, ``fit_<s>``: the paper's pool;
+        ``q_<s>_shape``, ``q_<s>_shape_ci``: the shape pool; ``collapse_p_<s>``.
+        """
+        out: Dict[str, Any] = dict(self.wide)
+        for b, e in self.estimates.items():
+            pp, sp = e.paper_pool, e.shape_pool
+            out.update({
+                "q_" + b: e.headline.mean, f"q_{b}_ci": e.headline.ci,
+                f"q_{b}_median": e.headline.median, f"q_{b}_sample_mean": e.headline.mean,
+                "V_" + b: e.headline_V.mean, f"V_{b}_ci": e.headline_V.ci,
+                f"q_{b}_paper": pp.q if pp else _NAN, f"q_{b}_paper_ci": e.paper_pool_samples.ci,
+                f"V_{b}_paper": pp.V if pp else _NAN, "n_" + b: e.n_edges, "fit_" + b: pp,
+                "delta_aic_" + b: pp.delta_aic if pp else _NAN,
+                "ks_" + b: pp.ks if pp else _NAN,
+                f"q_{b}_shape": sp.q if sp else _NAN, f"q_{b}_shape_ci": e.shape_pool_samples.ci,
+                "collapse_p_" + b: e.collapse.p_value, "n_steps_" + b: e.n_steps})
+            out["n_samples"] = e.headline.n
+        return out
+
+    @property
+    def q_per_sample(self) -> List[dict]:
+        """One row per sample: its headline q and V per branch (median of its steps)."""
+        rows: Dict[int, dict] = {}
+        samples = sorted({s.key.sample for s in self.selection.kept})
+        for b, e in self.estimates.items():
+            for k, (q, v) in zip(samples, zip(e.headline.values, e.headline_V.values)):
+                rows.setdefault(k, {"sample": k}).update({"q_" + b: q, "V_" + b: v})
+        return [rows[k] for k in sorted(rows)]
+
+    @property
+    def q_per_delta(self) -> List[dict]:
+        """One row per distance: median per-step q and V over samples (both branches)."""
+        out = []
+        for i, r in enumerate(self.per_distance["c"].rows):
+            row = {"delta": r.delta, "delta_measured": r.delta_measured,
+                   "gammas": list(r.gammas), "n_steps": r.n_steps}
+            for b in BRANCHES:
+                rb = self.per_distance[b].rows[i]
+                row.update({"q_" + b: rb.q.mean, "V_" + b: rb.V.mean,
+                            f"V_{b}_ci": rb.V.ci, "n_" + b: rb.V.n})
+            out.append(row)
+        return out
+
+    @property
+    def rearranging(self) -> List[dict]:
+        """The excluded steps: key fields, counts, flips, b_v, v_v and the reason."""
+        return [{**{k: s.summary()[k] for k in ("sample", "delta", "dphi", "gamma",
+                                                 "counts", "n_flipped", "b_v", "v_v",
+                                                 "max_displacement")},
+                 "reason": s.excluded} for s in self.steps if s.excluded]
 
     def summary(self) -> dict:
-        d = dataclasses.asdict(self)
-        d["steps"] = [{k: v for k, v in s.items() if not isinstance(v, np.ndarray)}
-                      for s in self.steps]
-        return d
+        """JSON-able summary (no arrays)."""
+        return {"name": self.name, "scene": self.scene, "jamming": self.jamming,
+                "jamming_per_sample": list(self.jamming_per_sample),
+                "packings": list(self.packings), "steps": [s.summary() for s in self.steps],
+                "excluded": [{"step": str(k), "reason": r} for k, r in self.selection.excluded],
+                "scaling": self.scaling, "scaling_per_sample": list(self.scaling_per_sample),
+                "q": {k: v for k, v in self.q.items() if not k.startswith("fit_")},
+                "estimates": {b: dataclasses.asdict(e) for b, e in self.estimates.items()},
+                "per_distance": {b: dataclasses.asdict(d) for b, d in self.per_distance.items()},
+                "q_per_sample": self.q_per_sample, "checks": self.checks}
 
 
-#: Upper gamma of the "wide" q fits (per distance, and pooled over all non-rearranging
-#: steps) reported beside the pooled fit in the seed's collapse range.
-WIDE_Q_GAMMA_MAX = 0.1
-#: A step is a *rearrangement step* when more than these fractions of its edges flip or
-#: change kind (CV/VC), or when its VV mean line moves against the affine direction
-#: (b_v <= 0): the network is then not responding linearly (cpd-sensitivity note, point 4).
-REARRANGE_FLIP_FRACTION = 1e-3
-REARRANGE_CROSS_FRACTION = 1e-2
+@dataclasses.dataclass(frozen=True)
+class StudyAnalysis:
+    """Result of :func:`analyse_store`.
 
+    Attributes
+    ----------
+    design : SaitohDesign
+    config : AnalysisConfig
+        The thresholds used (written to analysis.json).
+    label : str
+        The design's label (e.g. "QUICK").
+    scenes : mapping name -> SceneAnalysis
+    timing : dict
+        Seconds per stage summed over tasks (prepare_s, compress_s, triangulate_s) and the
+        analysis' own fit_s.
+    task_wall_s : dict
+        Task wall time by kind.
+    completeness : dict
+        ``complete`` (bool), ``expected``, ``present`` and ``missing`` (kind -> count) of
+        the design's tasks in the store.
 
-def _is_rearranging(step) -> bool:
-    e = max(step["n_edges"], 1)
-    c = step["counts"]
-    return bool(step["n_flipped"] / e > REARRANGE_FLIP_FRACTION
-                or (c[2] + c[3]) / e > REARRANGE_CROSS_FRACTION
-                or not step["b_v"] > 0)
-
-
-def _residuals(step, branch):
-    from ..model.statistics import scaled_residuals
-
-    return scaled_residuals((step["xi"], step["xi_after"], step["kind"], step["gamma"]),
-                            branch)
-
-
-def analyse_store(store, design: Optional[SeedDesign] = None, *, n_boot: int = 0,
-                  min_edges: int = 30) -> dict:
-    """Fit everything the seed reports, for every scene of a seed-design store.
-
-    Definitions (what the numbers mean):
-
-    * phi_J and A: least-squares fit of x_m = A (phi - phi_J) over the packings of one
-      sample path with nominal delta <= ``design.jamming_fit_max_delta``; the scene's
-      value is the mean over samples, its interval the t interval of the sample spread.
-    * gamma = dphi / (phi - phi_J) with the phi_J of the step's own sample path;
-      ``gamma_err`` propagates that path's phi_J error.
-    * mean lines, v_s: :func:`granstoch.statistics.fit_mean_lines` (seed regions: CC by the
-      signs of xi and xi', v_s = xi-averaged residual standard deviation).
-    * Eq. 7 amplitudes: :func:`granstoch.statistics.fit_scaling` over steps in
-      ``design.scaling_gamma_range``, all samples pooled; intervals from the spread of the
-      per-sample fits (t interval), never from bootstrap over edges.
-    * q_s: ML q-Gaussian of Xi_s/gamma pooled over the steps in ``design.q_gamma_range``
-      (each step about its own mean line), all samples pooled; interval from the spread of
-      per-sample fits.  Per-delta fits (all non-rearranging steps with gamma <=
-      WIDE_Q_GAMMA_MAX) are reported beside (pooling mixes widths).
-    * Rearrangement steps (flipped or CV/VC fractions above REARRANGE_*_FRACTION, or
-      b_v <= 0) are excluded from all fits and listed separately.
-    * B_a = <D>_VV (phi - phi_J) / (2 phi x_bar): the affine VV offset per gamma.
-
-    Returns
-    -------
-    dict with keys ``design`` (SeedDesign), ``label``, ``scenes`` (name -> SceneAnalysis),
-    ``timing`` (stage -> seconds) and ``fit_s``.
+    ``analysis["scenes"]`` etc. still work (old dict access).
     """
-    from ..engine.jamming import estimate_phi_j
-    from ..model.statistics import fit_mean_lines, fit_q_gaussian, fit_scaling
 
-    t_fit0 = time.perf_counter()
-    st = store if isinstance(store, Store) else Store(store, mode="r")
-    if design is None:
-        design = SeedDesign.from_dict(st.manifest["config"]["design"])
+    design: SeedDesign
+    config: AnalysisConfig
+    label: str
+    scenes: Mapping[str, SceneAnalysis]
+    timing: dict
+    task_wall_s: dict
+    completeness: dict
+
+    def __getitem__(self, name: str) -> Any:
+        if name == "fit_s":
+            return self.timing.get("fit_s", _NAN)
+        if name in {f.name for f in dataclasses.fields(self)}:
+            return getattr(self, name)
+        raise KeyError(name)
+
+    def get(self, name: str, default: Any = None) -> Any:
+        """Dict-like ``get``."""
+        try:
+            return self[name]
+        except KeyError:
+            return default
+
+
+# ------------------------------------------------------------------------ the driver
+def _read_store(st: Store, design: SeedDesign) -> Tuple[dict, dict, dict, dict, dict]:
     timing = {"prepare_s": 0.0, "compress_s": 0.0, "triangulate_s": 0.0}
-    task_wall = {}
+    task_wall: Dict[str, float] = {}
     preps: Dict[str, list] = {}
     comps: Dict[str, list] = {}
-    wanted = {t.key for t in design.tasks()}
-    for key in st.keys():
-        if key not in wanted:
-            continue
+    wanted = {t.key: t.kind for t in design.tasks()}
+    present = [k for k in st.keys() if k in wanted]
+    for key in present:
         rec = st.read(key)
-        t = _task_of(rec)
-        name = t["scene"]["name"]
+        t = json.loads(rec["_meta"]["task"])
         for k, v in rec.get("timing", {}).items():
             timing[k] = timing.get(k, 0.0) + float(v)
         task_wall[t["kind"]] = task_wall.get(t["kind"], 0.0) + float(rec["_meta"]["wall_s"])
-        (preps if t["kind"] == "prepare" else comps).setdefault(name, []).append((t, rec))
-    scenes = {}
-    lo_s, hi_s = design.scaling_gamma_range
-    lo_q, hi_q = design.q_gamma_range
-    for scene in design.scenes:
-        name = scene.name
-        if name not in preps:
-            continue
-        # ---- jamming point per sample path
-        jam_s, packs = {}, []
-        for t, rec in preps[name]:
-            packs.append({"sample": t["sample"], "delta": float(t["delta"]),
-                          "phi": rec["phi"], "x_m": rec["x_m"], "pressure": rec["pressure"],
-                          "Z": rec["Z"]})
-        packs.sort(key=lambda r: (r["sample"], r["delta"]))
-        jam_rows = []
-        for s in sorted({r["sample"] for r in packs}):
-            rows = [r for r in packs if r["sample"] == s
-                    and r["delta"] <= design.jamming_fit_max_delta * (1 + 1e-9)]
-            try:
-                jf = estimate_phi_j(phi=[r["phi"] for r in rows], x_m=[r["x_m"] for r in rows])
-                jam_s[s] = jf
-                jam_rows.append({"sample": s, "phi_j": jf.phi_j, "phi_j_err": jf.phi_j_err,
-                                 "A": jf.A, "A_err": jf.A_err, "n_points": jf.n_points})
-            except ValueError as exc:
-                jam_rows.append({"sample": s, "error": str(exc)})
-        pj = _t_ci([r.get("phi_j", np.nan) for r in jam_rows])
-        aa = _t_ci([r.get("A", np.nan) for r in jam_rows])
-        pooled_jf = None
-        try:
-            rows = [r for r in packs if r["delta"] <= design.jamming_fit_max_delta * (1 + 1e-9)]
-            pooled_jf = estimate_phi_j(phi=[r["phi"] for r in rows], x_m=[r["x_m"] for r in rows])
-        except ValueError:
-            pass
-        jamming = {"phi_j": pj[0], "phi_j_ci": pj[1], "A": aa[0], "A_ci": aa[1],
-                   "n_samples": pj[2],
-                   "phi_j_sd": float(np.nanstd([r.get("phi_j", np.nan) for r in jam_rows],
-                                               ddof=1)) if pj[2] > 1 else float("nan"),
-                   "pooled_phi_j": pooled_jf.phi_j if pooled_jf else float("nan"),
-                   "pooled_phi_j_err": pooled_jf.phi_j_err if pooled_jf else float("nan"),
-                   "pooled_A": pooled_jf.A if pooled_jf else float("nan")}
-        for r in packs:
-            jf = jam_s.get(r["sample"])
-            r["delta_measured"] = r["phi"] - jf.phi_j if jf else float("nan")
-        # ---- steps
-        steps = []
-        for t, rec in comps.get(name, []):
-            jf = jam_s.get(t["sample"])
-            if jf is None:
-                continue
-            dist = rec["phi"] - jf.phi_j
-            if not dist > 0:
-                continue
-            dphi = float(t["dphi"])
-            gamma = dphi / dist
-            step = {"sample": t["sample"], "delta": float(t["delta"]), "delta_measured": dist,
-                    "dphi": dphi, "gamma": gamma, "gamma_err": gamma * jf.phi_j_err / dist,
-                    "xi": rec["xi"], "xi_after": rec["xi_after"], "xi_affine": rec["xi_affine"],
-                    "kind": rec["kind"], "x_bar": rec["x_bar"], "phi": rec["phi"],
-                    "n_edges": int(rec["kind"].size),
-                    "counts": [int(c) for c in rec["counts"]],
-                    "n_flipped": int(np.sum(rec["flipped"])),
-                    "Z_before": rec["before"]["Z"], "Z_after": rec["after"]["Z"],
-                    "p_before": rec["before"]["pressure"], "p_after": rec["after"]["pressure"],
-                    "relax_steps": rec.get("relax", {}).get("steps", -1)}
-            vv = step["kind"] == 1
-            # affine baseline (Eqs. 4-5): xi_affine - xi = D dphi / (2 phi x_bar), so over VV
-            # edges B_a gamma = <D>_VV dphi / (2 phi x_bar), i.e. B_a = <D>_VV (phi - phi_J)
-            # / (2 phi x_bar); "affine_shift" is the same mean measured from the stored arrays
-            if "lengths" in rec and vv.any():
-                step["B_a"] = float(np.mean(rec["lengths"][vv]) * dist
-                                    / (2 * rec["phi"] * rec["x_bar"]))
-            else:
-                step["B_a"] = float("nan")
-            step["affine_shift"] = (float(np.mean(step["xi_affine"][vv] - step["xi"][vv]))
-                                    / gamma if vv.any() else float("nan"))
-            # x_bar must be the mean overlap of the contacts before the step
-            step["x_m_before"] = float(rec["before"]["x_m"])
-            mf = fit_mean_lines((step["xi"], step["xi_after"], step["kind"], gamma))
-            step["fit"] = mf
-            for c in ("a_c", "b_c", "v_c", "a_v", "b_v", "v_v"):
-                step[c] = getattr(mf, c)
-                step[c + "_err"] = mf.errors.get(c, float("nan"))
-            step["rearranging"] = _is_rearranging(step)
-            steps.append(step)
-        steps.sort(key=lambda s: (s["sample"], s["delta"], -s["dphi"]))
-        # ---- Eq. 7 scaling: pooled and per sample
-        names = ("A_c", "B_c", "B_v", "V_c", "V_v", "A_v")
-
-        def scale(sel):
-            sel = [s for s in sel if lo_s <= s["gamma"] <= hi_s and np.isfinite(s["v_c"])
-                   and not s["rearranging"]]
-            if not sel:
-                return None
-            return fit_scaling([s["fit"] for s in sel], [s["gamma"] for s in sel],
-                               gamma_range=(lo_s, hi_s))
-
-        pooled = scale(steps)
-        per_s = []
-        for s in sorted({x["sample"] for x in steps}):
-            f = scale([x for x in steps if x["sample"] == s])
-            if f is not None:
-                per_s.append({"sample": s, **{n: getattr(f, n) for n in names},
-                              "n_steps": f.n_steps})
-        scaling = {"n_steps": pooled.n_steps if pooled else 0}
-        # affine baseline B_a over the same steps (per-sample means -> t interval)
-        in_s = [x for x in steps if lo_s <= x["gamma"] <= hi_s and not x["rearranging"]]
-        ba = [x["B_a"] for x in in_s]
-        ba_s = [np.nanmean([x["B_a"] for x in in_s if x["sample"] == k])
-                for k in sorted({x["sample"] for x in in_s})]
-        scaling["B_a"] = float(np.nanmean(ba)) if ba else float("nan")
-        scaling["B_a_sample_mean"], scaling["B_a_ci"], _ = _t_ci(ba_s)
-        shifts = np.array([(x["affine_shift"] - x["B_a"]) / x["B_a"] for x in steps
-                           if np.isfinite(x["B_a"])])
-        xb = np.array([(x["x_bar"] - x["x_m_before"]) / x["x_m_before"] for x in steps])
-        ge = np.array([x["gamma_err"] / x["gamma"] for x in steps])
-        checks = {"affine_shift_rel_err_max": float(np.max(np.abs(shifts))) if shifts.size
-                  else float("nan"),
-                  "x_bar_vs_x_m_before_rel_err_max": float(np.max(np.abs(xb))) if xb.size
-                  else float("nan"),
-                  "gamma_rel_err_from_phi_j_max": float(np.max(ge)) if ge.size else float("nan"),
-                  "gamma_rel_err_from_phi_j_median": float(np.median(ge)) if ge.size
-                  else float("nan"),
-                  "n_rearranging": int(sum(x["rearranging"] for x in steps)),
-                  "n_steps": len(steps)}
-        for n in names:
-            m, ci, k = _t_ci([r[n] for r in per_s])
-            scaling[n] = getattr(pooled, n) if pooled else float("nan")
-            scaling[n + "_err"] = pooled.errors[n] if pooled else float("nan")
-            scaling[n + "_exponent"] = pooled.exponents[n] if pooled else float("nan")
-            scaling[n + "_sample_mean"], scaling[n + "_ci"] = m, ci
-        # ---- q-Gaussians
-        in_q = [s for s in steps if lo_q <= s["gamma"] <= hi_q and not s["rearranging"]]
-        # wider selection (every non-rearranging step up to gamma = WIDE_Q_GAMMA_MAX) for the
-        # per-distance fits and the "pooled over everything" comparison
-        in_w = [s for s in steps if s["gamma"] <= WIDE_Q_GAMMA_MAX and not s["rearranging"]]
-
-        def qfit(sel, branch):
-            r = [_residuals(s, branch) for s in sel]
-            r = np.concatenate([x for x in r if x.size]) if r else np.empty(0)
-            if r.size < min_edges:
-                return None
-            return fit_q_gaussian(r, n_boot=n_boot, rng=0)
-
-        q = {}
-        q_per_sample = []
-        samples = sorted({s["sample"] for s in in_q})
-        for s in samples:
-            row = {"sample": s}
-            for b in ("c", "v"):
-                f = qfit([x for x in in_q if x["sample"] == s], b)
-                row["q_" + b] = f.q if f else float("nan")
-                row["V_" + b] = f.V if f else float("nan")
-            q_per_sample.append(row)
-        for b in ("c", "v"):
-            f = qfit(in_q, b)
-            m, ci, k = _t_ci([r["q_" + b] for r in q_per_sample])
-            q["q_" + b] = f.q if f else float("nan")
-            q["V_" + b] = f.V if f else float("nan")
-            q["n_" + b] = f.n if f else 0
-            q["delta_aic_" + b] = f.delta_aic if f else float("nan")
-            q["ks_" + b] = f.ks if f else float("nan")
-            q["q_%s_sample_mean" % b], q["q_%s_ci" % b] = m, ci
-            q["n_samples"] = k
-            q["fit_" + b] = f
-        for b in ("c", "v"):
-            f = qfit(in_w, b)
-            q["q_%s_wide" % b] = f.q if f else float("nan")
-            q["n_%s_wide" % b] = f.n if f else 0
-        q_delta = []
-        for d in sorted({s["delta"] for s in in_w}):
-            sel_d = [x for x in in_w if x["delta"] == d]
-            row = {"delta": d, "delta_measured": float(np.mean([x["delta_measured"]
-                                                                for x in sel_d])),
-                   "gammas": sorted({float(f"{x['gamma']:.2e}") for x in sel_d})}
-            for b in ("c", "v"):
-                f = qfit(sel_d, b)
-                row["q_" + b] = f.q if f else float("nan")
-                row["V_" + b] = f.V if f else float("nan")
-                row["n_" + b] = f.n if f else 0
-            q_delta.append(row)
-        rearr = [{k: s[k] for k in ("sample", "delta", "dphi", "gamma", "counts", "n_flipped",
-                                     "b_v", "v_v")} for s in steps if s["rearranging"]]
-        scenes[name] = SceneAnalysis(
-            name=name, scene=scene.to_dict(), jamming=jamming, jamming_per_sample=jam_rows,
-            packings=packs, steps=steps, scaling=scaling, scaling_per_sample=per_s, q=q,
-            q_per_sample=q_per_sample, q_per_delta=q_delta, rearranging=rearr, checks=checks)
-    fit_s = time.perf_counter() - t_fit0
-    timing["fit_s"] = fit_s
-    return {"design": design, "label": design.label, "scenes": scenes, "timing": timing,
-            "task_wall_s": task_wall}
+        (preps if t["kind"] == "prepare" else comps).setdefault(t["scene"]["name"], []).append(
+            (t, rec))
+    missing: Dict[str, int] = {}
+    for k in set(wanted) - set(present):
+        missing[wanted[k]] = missing.get(wanted[k], 0) + 1
+    completeness = {"complete": not missing, "expected": len(wanted), "present": len(present),
+                    "missing": missing}
+    return preps, comps, timing, task_wall, completeness
 
 
+def _analyse_scene(scene: Any, preps: list, comps: list, config: AnalysisConfig
+                   ) -> SceneAnalysis:
+    jamming, jam_rows, jam_fits, packs = fit_jamming(preps, config)
+    steps = _build_steps(comps, jam_fits)
+    selection = select_steps(steps, config)
+    scaling, per_s = fit_eq7(list(selection.kept), config)
+    estimates, per_distance, wide = estimate_scene(selection, config)
+    return SceneAnalysis(
+        name=scene.name, scene=scene.to_dict(), jamming=jamming,
+        jamming_per_sample=tuple(jam_rows), packings=tuple(packs), steps=selection.steps,
+        selection=selection, scaling=scaling, scaling_per_sample=tuple(per_s),
+        estimates=types.MappingProxyType(estimates),
+        per_distance=types.MappingProxyType(per_distance), wide=wide,
+        checks=_measurement_checks(list(selection.steps), selection))
+
+
+def _config_of(st: Store, design: SeedDesign, config: Optional[AnalysisConfig],
+               overrides: dict) -> AnalysisConfig:
+    if config is None:
+        stored = st.manifest.get("config", {}).get("analysis")
+        config = (AnalysisConfig.from_dict(stored) if stored
+                  else AnalysisConfig.for_design(design))
+    elif not isinstance(config, AnalysisConfig):
+        raise TypeError(f"config must be an AnalysisConfig or None, got "
+                        f"{type(config).__name__}")
+    overrides = {k: v for k, v in overrides.items() if v is not None}
+    return config.replace(**overrides) if overrides else config
+
+
+def analyse_store(store: Any, design: Optional[SeedDesign] = None,
+                  config: Optional[AnalysisConfig] = None, *, n_boot: Optional[int] = None,
+                  min_edges: Optional[int] = None) -> StudyAnalysis:
+    """Fit everything Table 2 reports, for every scene of a study store.
+
+    Parameters
+    ----------
+    store : Store or str or os.PathLike
+        A store written by :func:`granstoch.study.run_design`.
+    design : SaitohDesign, optional
+        Default: the design recorded in the store's manifest.
+    config : AnalysisConfig, optional
+        Default: the one recorded in the manifest (``config["analysis"]``) if any, else
+        :meth:`AnalysisConfig.for_design` of the design.
+    n_boot, min_edges : int, optional
+        Shortcuts that override the same fields of ``config`` (old keywords).
+
+    Returns
+    -------
+    StudyAnalysis
+    """
+    t0 = time.perf_counter()
+    st = store if isinstance(store, Store) else Store(store, mode="r")
+    if design is None:
+        design = SeedDesign.from_dict(st.manifest["config"]["design"])
+    config = _config_of(st, design, config, {"n_boot": n_boot, "min_edges": min_edges})
+    preps, comps, timing, task_wall, completeness = _read_store(st, design)
+    scenes = {sc.name: _analyse_scene(sc, preps[sc.name], comps.get(sc.name, []), config)
+              for sc in design.scenes if sc.name in preps}
+    timing["fit_s"] = time.perf_counter() - t0
+    return StudyAnalysis(design=design, config=config, label=design.label,
+                         scenes=types.MappingProxyType(scenes), timing=timing,
+                         task_wall_s=task_wall, completeness=completeness)
