@@ -2,11 +2,14 @@
 jamming, compression steps, samples), its task functions, the analysis of a store and
 the Table 2 report writers."""
 
-from .design import (DELTAS, DPHIS, SEED_AMPLITUDES, SEED_JAMMING, SEED_Q, SeedDesign,
-                     compress_task, pipeline_task, prepare_task, run_design)
+from .design import (DELTAS, DPHIS, FULL_SAMPLES, PAPER_AMPLITUDES, PAPER_JAMMING, PAPER_Q,
+                     SEED_AMPLITUDES, SEED_JAMMING, SEED_Q, SaitohDesign, SeedDesign,
+                     run_design)
+from .pipeline import compress_task, pipeline_task, prepare_task
 from .analysis import SceneAnalysis, analyse_store
 from .report import table2_checks, write_table2
 
 __all__ = ["DELTAS", "DPHIS", "SEED_AMPLITUDES", "SEED_JAMMING", "SEED_Q", "SeedDesign",
            "compress_task", "pipeline_task", "prepare_task", "run_design", "SceneAnalysis",
-           "analyse_store", "table2_checks", "write_table2"]
+           "analyse_store", "table2_checks", "write_table2",
+           "SaitohDesign", "PAPER_Q", "PAPER_AMPLITUDES", "PAPER_JAMMING", "FULL_SAMPLES"]
