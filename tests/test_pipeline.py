@@ -61,15 +61,22 @@ def test_table_and_analysis_agree_with_store(tiny_run):
 
     out, store, an, design = tiny_run
     md = open(out / "table2.md").read()
-    assert "TINY" in md and "q_s^PL" in md and "1.37" in md  # seed value beside ours
+    assert "TINY" in md and "q_s^PL" in md and "1.37" in md  # the paper's value beside ours
+    assert "Complete: all 18 tasks" in md and "seed" not in md.lower()
     rows = list(csv.DictReader(open(out / "table2.csv")))
-    got = {(r["scene"], r["quantity"]): r for r in rows}
+    assert "seed" not in rows[0] and "paper" in rows[0]
+    got = {(r["scene"], r["quantity"], r["estimator"].split(":")[0]): r for r in rows}
     sa = an["scenes"]["PL"]
-    assert float(got[("PL", "q_c")]["value"]) == pytest.approx(sa.q["q_c"])
-    assert float(got[("PL", "q_v")]["seed"]) == 1.79
+    assert float(got[("PL", "q_c", "headline")]["value"]) == pytest.approx(sa.q["q_c"])
+    assert float(got[("PL", "q_c", "paper's pool of Xi/gamma")]["value"]) == \
+        pytest.approx(sa.q["q_c_paper"])
+    assert float(got[("PL", "q_v", "headline")]["paper"]) == 1.79
     assert all(r["label"] == "TINY" for r in rows)
     js = json.load(open(out / "analysis.json"))
     assert js["scenes"]["PL"]["q"]["q_c"] == pytest.approx(sa.q["q_c"])
+    assert js["analysis_config"] == an["config"].to_dict()
+    assert gs.AnalysisConfig.from_dict(js["analysis_config"]) == an["config"]
+    assert js["completeness"]["complete"] is True
     # gamma of every step recomputed independently from the stored packings and phi_J
     st = Store(store)
     jam = {r["sample"]: r["phi_j"] for r in sa.jamming_per_sample}
@@ -89,11 +96,20 @@ def test_table_and_analysis_agree_with_store(tiny_run):
         assert len(pts) == 2
         a, b = np.polyfit(*zip(*pts), 1)
         assert pj == pytest.approx(-b / a, rel=1e-9)
-    # the q CI comes from the per-sample q's (t interval), not from edges
-    qs = [r["q_c"] for r in sa.q_per_sample]
+    # the headline: each sample's median of its per-step q's (refitted here with the model
+    # functions), t interval over the samples
+    lo_q, hi_q = design.q_gamma_range
+    sel = [x for x in sa.steps if lo_q <= x["gamma"] <= hi_q and not x["rearranging"]]
+    per_sample = {}
+    for x in sel:
+        r = gs.scaled_residuals(x.transitions, "c")
+        if r.size >= an["config"].min_edges:
+            per_sample.setdefault(x["sample"], []).append(gs.fit_q_gaussian(r, n_boot=0).q)
+    qs = [np.median(v) for _, v in sorted(per_sample.items())]
+    assert [r["q_c"] for r in sa.q_per_sample] == pytest.approx(qs, rel=1e-9)
     assert len(qs) == 2
     lo, hi = sa.q["q_c_ci"]
-    assert lo < np.mean(qs) < hi
+    assert sa.q["q_c"] == pytest.approx(np.mean(qs), rel=1e-12)
     assert (hi - lo) / 2 == pytest.approx(12.7062 * np.std(qs, ddof=1) / np.sqrt(2), rel=1e-3)
     # affine baseline, x_bar and the rearrangement flag, recomputed from the stored arrays
     preps = {(json.loads(r["_meta"]["task"])["sample"], float(json.loads(r["_meta"]["task"])
@@ -118,17 +134,18 @@ def test_table_and_analysis_agree_with_store(tiny_run):
         assert rec["x_bar"] == pytest.approx(x[x > 0].mean(), rel=1e-9)
         c = rec["counts"]
         e = c.sum()
-        flag = (int(np.sum(rec["flipped"])) / e > 1e-3 or (c[2] + c[3]) / e > 1e-2
-                or not s["b_v"] > 0)
-        assert s["rearranging"] == flag
-    # the pooled q fit uses exactly the non-rearranging steps in the q gamma range
-    lo_q, hi_q = design.q_gamma_range
-    sel = [x for x in sa.steps if lo_q <= x["gamma"] <= hi_q and not x["rearranging"]]
-    n_c = sum(gs.scaled_residuals((x["xi"], x["xi_after"], x["kind"], x["gamma"]), "c").size
-              for x in sel)
+        network = (int(np.sum(rec["flipped"])) / e > 1e-3 or (c[2] + c[3]) / e > 1e-2
+                   or not s["b_v"] > 0)
+        assert s["rearranging"] == bool(s.excluded)
+        assert network <= s["rearranging"]  # a rearranged network is always excluded
+        if s["rearranging"] and not network:
+            assert "event" in s.excluded  # else only for a non-linear response in dphi
+        assert s.excluded in md or not s.excluded  # every exclusion listed with its reason
+    # the paper's pool uses exactly the kept steps in the q gamma range
+    n_c = sum(gs.scaled_residuals(x.transitions, "c").size for x in sel)
     assert sa.q["n_c"] == n_c > 0
-    md_b = [ln for ln in md.splitlines() if ln.startswith("| PL |")][0]
-    assert f"{sa.scaling['B_a']:.3f}" in md_b  # B_a reported beside B_v
+    md_b = [ln for ln in md.splitlines() if ln.startswith("| PL |") and ln.count("|") == 12]
+    assert f"{sa.scaling['B_a']:.3f}" in md_b[0]  # B_a reported beside B_v
     timing = open(out / "timing.md").read()
     for stage in ("prepare", "compress", "triangulate", "fit"):
         assert stage in timing

@@ -6,10 +6,19 @@ from .design import (DELTAS, DPHIS, FULL_SAMPLES, PAPER_AMPLITUDES, PAPER_JAMMIN
                      SEED_AMPLITUDES, SEED_JAMMING, SEED_Q, SaitohDesign, SeedDesign,
                      run_design)
 from .pipeline import compress_task, pipeline_task, prepare_task
-from .analysis import SceneAnalysis, analyse_store
-from .report import table2_checks, write_table2
+from .config import AnalysisConfig
+from .steps import StepKey, StepRecord
+from .selection import Selection, select_steps
+from .estimators import (BranchEstimates, CollapseDiagnostic, SampleSummary,
+                         collapse_diagnostic, estimate_branch, summarise_samples)
+from .analysis import SceneAnalysis, StudyAnalysis, analyse_store
+from .report import Table2Files, table2_checks, write_table2
 
 __all__ = ["DELTAS", "DPHIS", "SEED_AMPLITUDES", "SEED_JAMMING", "SEED_Q", "SeedDesign",
            "compress_task", "pipeline_task", "prepare_task", "run_design", "SceneAnalysis",
            "analyse_store", "table2_checks", "write_table2",
-           "SaitohDesign", "PAPER_Q", "PAPER_AMPLITUDES", "PAPER_JAMMING", "FULL_SAMPLES"]
+           "SaitohDesign", "PAPER_Q", "PAPER_AMPLITUDES", "PAPER_JAMMING", "FULL_SAMPLES",
+           # analysis (h-analysis)
+           "AnalysisConfig", "StepKey", "StepRecord", "Selection", "select_steps",
+           "BranchEstimates", "CollapseDiagnostic", "SampleSummary", "collapse_diagnostic",
+           "estimate_branch", "summarise_samples", "StudyAnalysis", "Table2Files"]

@@ -31,7 +31,7 @@ from ..engine.jamming import estimate_phi_j
 from ..model.statistics import fit_scaling
 from ..workflow.store import Store
 from .config import AnalysisConfig
-from .design import SeedDesign
+from .design import SaitohDesign
 from .estimators import (BranchEstimates, CollapseDiagnostic, collapse_diagnostic,
                          estimate_branch, fit_steps, per_step_fits,
                          summarise_samples)
@@ -353,7 +353,7 @@ class StudyAnalysis:
     ``analysis["scenes"]`` etc. still work (old dict access).
     """
 
-    design: SeedDesign
+    design: SaitohDesign
     config: AnalysisConfig
     label: str
     scenes: Mapping[str, SceneAnalysis]
@@ -377,7 +377,7 @@ class StudyAnalysis:
 
 
 # ------------------------------------------------------------------------ the driver
-def _read_store(st: Store, design: SeedDesign) -> Tuple[dict, dict, dict, dict, dict]:
+def _read_store(st: Store, design: SaitohDesign) -> Tuple[dict, dict, dict, dict, dict]:
     timing = {"prepare_s": 0.0, "compress_s": 0.0, "triangulate_s": 0.0}
     task_wall: Dict[str, float] = {}
     preps: Dict[str, list] = {}
@@ -416,7 +416,7 @@ def _analyse_scene(scene: Any, preps: list, comps: list, config: AnalysisConfig
         checks=_measurement_checks(list(selection.steps), selection))
 
 
-def _config_of(st: Store, design: SeedDesign, config: Optional[AnalysisConfig],
+def _config_of(st: Store, design: SaitohDesign, config: Optional[AnalysisConfig],
                overrides: dict) -> AnalysisConfig:
     if config is None:
         stored = st.manifest.get("config", {}).get("analysis")
@@ -429,7 +429,7 @@ def _config_of(st: Store, design: SeedDesign, config: Optional[AnalysisConfig],
     return config.replace(**overrides) if overrides else config
 
 
-def analyse_store(store: Any, design: Optional[SeedDesign] = None,
+def analyse_store(store: Any, design: Optional[SaitohDesign] = None,
                   config: Optional[AnalysisConfig] = None, *, n_boot: Optional[int] = None,
                   min_edges: Optional[int] = None) -> StudyAnalysis:
     """Fit everything Table 2 reports, for every scene of a study store.
@@ -453,7 +453,7 @@ def analyse_store(store: Any, design: Optional[SeedDesign] = None,
     t0 = time.perf_counter()
     st = store if isinstance(store, Store) else Store(store, mode="r")
     if design is None:
-        design = SeedDesign.from_dict(st.manifest["config"]["design"])
+        design = SaitohDesign.from_dict(st.manifest["config"]["design"])
     config = _config_of(st, design, config, {"n_boot": n_boot, "min_edges": min_edges})
     preps, comps, timing, task_wall, completeness = _read_store(st, design)
     scenes = {sc.name: _analyse_scene(sc, preps[sc.name], comps.get(sc.name, []), config)

@@ -19,6 +19,8 @@ from ..model.statistics import MeanLineFit, fit_mean_lines
 __all__ = ["StepKey", "StepRecord", "step_from_record", "transitions_from_record"]
 
 _NAN = float("nan")
+#: Fields of a Transitions tree (:meth:`Transitions.to_tree`)
+_TREE_FIELDS = tuple(f.name for f in dataclasses.fields(Transitions))
 
 
 class StepKey(NamedTuple):
@@ -175,6 +177,13 @@ class StepRecord:
             return getattr(self, name)
         raise KeyError(name)
 
+    def get(self, name: str, default: Any = None) -> Any:
+        """Dict-like ``get`` over the names of :meth:`__getitem__`."""
+        try:
+            return self[name]
+        except KeyError:
+            return default
+
 
 def transitions_from_record(rec: Mapping[str, Any], dphi: float,
                             phi_j: Optional[float] = None) -> Transitions:
@@ -183,9 +192,10 @@ def transitions_from_record(rec: Mapping[str, Any], dphi: float,
     Parameters
     ----------
     rec : mapping
-        A store record of a ``compress`` task: either ``rec["transitions"]`` holds the tree
-        of :meth:`Transitions.to_tree`, or the record holds the arrays ``xi``,
-        ``xi_after``, ``kind`` (and ``xi_affine``, ``flipped``, ``x_bar``, ``phi``).
+        A store record of a ``compress`` task: ``rec["transitions"]`` or the record itself
+        holds the tree of :meth:`Transitions.to_tree` (other keys ignored); records of
+        older stores hold only the arrays ``xi``, ``xi_after``, ``kind`` (and
+        ``xi_affine``, ``flipped``, ``x_bar``, ``phi``).
     dphi : float
         The step's nominal dphi (the task's).
     phi_j : float, optional
@@ -196,14 +206,16 @@ def transitions_from_record(rec: Mapping[str, Any], dphi: float,
     Transitions
     """
     tree = rec.get("transitions")
+    if not isinstance(tree, Mapping) and "edges" in rec:
+        # the record holds ``Transitions.to_tree()`` flattened beside the task's own keys
+        tree = {k: rec[k] for k in _TREE_FIELDS if k in rec}
     if isinstance(tree, Mapping):
         tr = Transitions.from_tree(dict(tree))
-    else:
+    else:  # records written before Transitions.to_tree existed
         tr = Transitions.from_arrays(
             rec["xi"], rec["xi_after"], rec.get("kind"), xi_affine=rec.get("xi_affine"),
             flipped=rec.get("flipped"), x_bar=float(rec.get("x_bar", 1.0)), dphi=float(dphi),
-            phi=float(rec["phi"]),
-            max_displacement=float(rec.get("max_displacement", _NAN)))
+            phi=float(rec["phi"]), max_displacement=float(rec.get("max_displacement", _NAN)))
     return tr if phi_j is None else tr.with_phi_j(float(phi_j))
 
 
