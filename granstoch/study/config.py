@@ -56,6 +56,10 @@ class AnalysisConfig:
         Linear-response rule on the widths: a step whose standard deviation per gamma
         (v_c / gamma or v_v / gamma) exceeds this factor times the smallest one among the
         steps of its packing is excluded ("event: width").
+    max_sample_width_ratio : float
+        Across samples: a step whose v_s / gamma exceeds this factor times the median over
+        all steps of the scene at the same nominal phi - phi_J is excluded ("outlier among
+        samples"; a packing whose every dphi carries the same event).
     min_edges : int
         A branch of a step with fewer residuals than this gets no per-step fit.
     n_boot : int
@@ -74,6 +78,7 @@ class AnalysisConfig:
     require_positive_b_v: bool = True
     max_displacement_ratio: float = 3.0
     max_width_ratio: float = 3.0
+    max_sample_width_ratio: float = 3.0
     min_edges: int = 30
     n_boot: int = 0
     level: float = 0.95
@@ -88,7 +93,7 @@ class AnalysisConfig:
                                            and math.isfinite(v)):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
             object.__setattr__(self, name, float(v))
-        for name in ("max_displacement_ratio", "max_width_ratio"):
+        for name in ("max_displacement_ratio", "max_width_ratio", "max_sample_width_ratio"):
             v = getattr(self, name)
             if isinstance(v, bool) or not (isinstance(v, (int, float)) and v >= 1):
                 raise ValueError(f"{name} must be a number >= 1 (inf disables the rule), "

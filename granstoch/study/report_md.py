@@ -72,7 +72,9 @@ def _header(analysis: Any, completeness: dict) -> List[str]:
         + (", b_v <= 0" if cfg.require_positive_b_v else "") +
         f"; linear response in dphi: largest displacement / dphi > "
         f"{cfg.max_displacement_ratio:g} x, or v_s / gamma > {cfg.max_width_ratio:g} x the "
-        f"smallest among the steps of the same packing.  Intervals: {cfg.level:.0%} t "
+        f"smallest among the steps of the same packing; v_s / gamma > "
+        f"{cfg.max_sample_width_ratio:g} x the median over all samples at the same "
+        f"phi - phi_J.  Intervals: {cfg.level:.0%} t "
         f"intervals over independent samples (n/a with one sample).", ""]
     return lines
 
@@ -250,7 +252,8 @@ def _conclusions(analysis: Any) -> List[str]:
         for i, b in enumerate(("c", "v")):
             e, pv = analysis["scenes"][n].estimates[b], PAPER_Q[n][i]
             for what, summ in (("headline", e.headline),
-                               ("our run of the paper's pool", e.paper_pool_samples)):
+                               ("paper's-pool (our data pooled as the paper does)",
+                                e.paper_pool_samples)):
                 ci = summ.ci
                 if np.all(np.isfinite(ci)) and not ci[0] <= pv <= ci[1]:
                     lines.append(f"- {n} q_{b}: paper {pv:.2f} outside the {what} interval "

@@ -10,7 +10,10 @@ A step is kept only if
    per dphi is at most ``max_displacement_ratio`` times the smallest of the packing, and
    its widths per gamma (v_c / gamma, v_v / gamma) are at most ``max_width_ratio`` times
    the smallest of the packing.  A discrete event (a particle jump of fixed size) gives the
-   same displacement whatever dphi, so its displacement per dphi grows as 1 / dphi.
+   same displacement whatever dphi, so its displacement per dphi grows as 1 / dphi;
+3. its widths per gamma are at most ``max_sample_width_ratio`` times the median over all
+   steps of the scene at the same phi - phi_J (all samples): this catches a packing
+   whose every step carries the same event, which rule 2 cannot see.
 
 Every threshold is a field of :class:`~granstoch.study.config.AnalysisConfig`.
 :func:`select_steps` is the one rule Table 2 and the prediction figure use.
@@ -20,12 +23,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import statistics
 from typing import Callable, Dict, Iterable, List, Optional, Sequence, Tuple
 
 from .config import AnalysisConfig
 from .steps import StepKey, StepRecord
 
-__all__ = ["Selection", "select_steps", "network_reasons", "linear_response_reasons"]
+__all__ = ["Selection", "select_steps", "network_reasons", "linear_response_reasons",
+           "sample_outlier_reasons"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -94,14 +99,18 @@ def network_reasons(step: StepRecord, config: AnalysisConfig) -> List[str]:
 
 
 def _ratio_reasons(group: Sequence[StepRecord], value: Callable[[StepRecord], float],
-                   limit: float, what: str) -> Dict[StepKey, str]:
+                   limit: float, what: str, reference: str = "smallest"
+                   ) -> Dict[StepKey, str]:
+    """Steps whose ``value`` exceeds ``limit`` times the group's smallest (or median)."""
     vals = [(s, value(s)) for s in group]
     finite = [v for _, v in vals if math.isfinite(v) and v > 0]
     if len(finite) < 2 or not math.isfinite(limit):
         return {}
-    ref = min(finite)
-    return {s.key: (f"event: {what} {v:.3g} is {v / ref:.1f} x the packing's smallest "
-                    f"({ref:.3g}) > {limit:g} x")
+    if reference == "smallest":
+        ref, where = min(finite), "the packing's smallest"
+    else:
+        ref, where = statistics.median(finite), "the median at this phi - phi_J"
+    return {s.key: f"{what} {v:.3g} is {v / ref:.1f} x {where} ({ref:.3g}) > {limit:g} x"
             for s, v in vals if math.isfinite(v) and v > limit * ref}
 
 
@@ -129,7 +138,35 @@ def linear_response_reasons(group: Sequence[StepRecord],
              (lambda s: s.width_per_gamma("v"), config.max_width_ratio, "v_v / gamma")]
     for value, limit, what in rules:
         for key, text in _ratio_reasons(group, value, limit, what).items():
-            out.setdefault(key, []).append(text)
+            out.setdefault(key, []).append("event: " + text)
+    return out
+
+
+def sample_outlier_reasons(group: Sequence[StepRecord],
+                           config: AnalysisConfig) -> Dict[StepKey, List[str]]:
+    """Steps whose width per gamma is far above the others at the same distance.
+
+    Catches a packing whose every step carries the same event (so that the comparison
+    across its own dphi values sees nothing): its v_s / gamma is compared with the median
+    over all steps of the scene at the same nominal phi - phi_J (all samples, all dphi).
+
+    Parameters
+    ----------
+    group : sequence of StepRecord
+        The steps of one scene at one distance from jamming.
+    config : AnalysisConfig
+        ``max_sample_width_ratio``.
+
+    Returns
+    -------
+    dict StepKey -> list of str
+    """
+    out: Dict[StepKey, List[str]] = {}
+    for b in ("c", "v"):
+        for key, text in _ratio_reasons(group, lambda s: s.width_per_gamma(b),
+                                        config.max_sample_width_ratio, f"v_{b} / gamma",
+                                        reference="median").items():
+            out.setdefault(key, []).append("outlier among samples: " + text)
     return out
 
 
@@ -162,8 +199,14 @@ def select_steps(steps: Iterable[StepRecord],
     groups: Dict[tuple, List[StepRecord]] = {}
     for s in steps:
         groups.setdefault(s.key.packing, []).append(s)
+    distances: Dict[tuple, List[StepRecord]] = {}
+    for s in steps:
+        distances.setdefault((s.key.scene, s.key.delta), []).append(s)
     for group in groups.values():
         for key, texts in linear_response_reasons(group, config).items():
+            reasons[key].extend(texts)
+    for group in distances.values():
+        for key, texts in sample_outlier_reasons(group, config).items():
             reasons[key].extend(texts)
     marked = tuple(s.with_exclusion("; ".join(reasons[s.key])) for s in steps)
     return Selection(steps=marked, kept=tuple(s for s in marked if s.kept),
