@@ -1,4 +1,5 @@
 """Tests of granstoch.model.kernel: Eq. 11 <-> Student t, limits, sampling, validation, I/O."""
+import dataclasses
 import math
 
 import h5py
@@ -7,8 +8,8 @@ import pytest
 from scipy import integrate, special, stats
 
 from granstoch.errors import FileFormatError
-from granstoch.model.kernel import (TransitionKernel, _std_int_cdf0, _std_partial_mean,
-                              _std_positive_part_mean, nu_from_q, q_from_nu, q_gaussian)
+from granstoch.model.kernel import TransitionKernel, nu_from_q, q_from_nu, q_gaussian
+from granstoch.model.qgaussian import std_int_cdf0, std_partial_mean, std_positive_part_mean
 
 BL = dict(q_c=1.13, q_v=1.39, V_c=0.3, V_v=1.22, A_c=0.39, B_c=0.81, B_v=1.32)
 
@@ -64,17 +65,17 @@ def test_integrated_cdf_closed_form(nu):
     f = (lambda z: stats.norm.pdf(z)) if nu > 1e6 else (lambda z: stats.t.pdf(z, nu))
     for u in (-30.0, -2.0, -0.1, 0.0, 0.5, 3.0, 25.0):
         ref = integrate.quad(G, 0, u, limit=200, epsabs=1e-13)[0]
-        assert _std_int_cdf0(u, nu) == pytest.approx(ref, rel=1e-8, abs=1e-11)
+        assert std_int_cdf0(u, nu) == pytest.approx(ref, rel=1e-8, abs=1e-11)
         refj = integrate.quad(lambda z: z * f(z), 0, u, limit=200, epsabs=1e-13)[0]
-        assert _std_partial_mean(u, nu) == pytest.approx(refj, rel=1e-8, abs=1e-11)
+        assert std_partial_mean(u, nu) == pytest.approx(refj, rel=1e-8, abs=1e-11)
     if nu > 1.01:
         for u in (-3.0, 0.0, 2.0):
             ref = integrate.quad(lambda z: (u + z) * f(z), -u, np.inf, limit=200)[0]
-            assert _std_positive_part_mean(u, nu) == pytest.approx(ref, rel=1e-7)
+            assert std_positive_part_mean(u, nu) == pytest.approx(ref, rel=1e-7)
     else:
         if nu <= 1.0:
             with pytest.raises(ValueError):
-                _std_positive_part_mean(0.0, nu)
+                std_positive_part_mean(0.0, nu)
 
 
 def test_mean_width_branches():
@@ -137,10 +138,33 @@ def test_validation_types_and_gamma():
     with pytest.raises(ValueError, match="gamma"):
         k.cdf(1.0, 1.0, -1.0)
     with pytest.raises(TypeError, match="rng"):
-        k.sample([1.0], 0.1, 3)
+        k.sample([1.0], 0.1, "3")
+    # an int seed is accepted (numpy's default_rng convention) and reproducible
+    assert k.sample([1.0, -1.0], 0.1, 3).tolist() == k.sample([1.0, -1.0], 0.1, 3).tolist()
     neg = TransitionKernel(**{**BL, "A_c": -2.0})
     with pytest.raises(ValueError, match="slope"):
         neg.branch("c", 0.6)
+
+
+def test_kernel_is_frozen_and_hashable():
+    k = TransitionKernel(**BL, a_v=-0.02)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        k.q_c = 1.5
+    k2 = TransitionKernel(**BL, a_v=-0.02)
+    assert k == k2 and hash(k) == hash(k2) and len({k, k2}) == 1
+    assert TransitionKernel(**BL, a_v=0.01) != k
+    assert {k: 1}[dataclasses.replace(k)] == 1
+
+
+def test_legacy_version_1_kernel_file_is_read(tmp_path):
+    k = TransitionKernel(**BL)
+    path = tmp_path / "old.h5"
+    with h5py.File(path, "w") as fh:      # what granstoch wrote before fileio existed
+        fh.attrs["schema"] = "granstoch.kernel"
+        fh.attrs["schema_version"] = 1
+        for name, v in k.to_dict().items():
+            fh.attrs[name] = v
+    assert TransitionKernel.load(path) == k
 
 
 def test_dict_and_hdf5_roundtrip(tmp_path):
@@ -158,7 +182,7 @@ def test_dict_and_hdf5_roundtrip(tmp_path):
         g.attrs["schema_version"] = 99
     with h5py.File(path, "r") as fh:
         assert TransitionKernel.load(fh["model"]) == k
-        with pytest.raises(FileFormatError, match="not a granstoch.kernel"):
+        with pytest.raises(FileFormatError, match="not a .granstoch.kernel"):
             TransitionKernel.load(fh["foreign"])
         with pytest.raises(FileFormatError, match="schema_version"):
             TransitionKernel.load(fh["future"])

@@ -3,9 +3,11 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from granstoch.model.kernel import TransitionKernel
-from granstoch.model.statistics import (CC, CV, VC, VV, MeanLineFit, as_arrays, collapse, fit_cpd, fit_mean_lines, fit_q_gaussian, fit_scaling, scaled_residuals,
-                                  synthetic_transitions)
+from granstoch.geometry.transitions import Transitions
+from granstoch.model.kernel import KernelFit, TransitionKernel
+from granstoch.model.statistics import (CC, CV, VC, VV, MeanLineFit, as_transitions, collapse,
+                                        fit_cpd, fit_mean_lines, fit_q_gaussian, fit_scaling,
+                                        scaled_residuals, synthetic_transitions)
 
 TRUE = dict(q_c=1.2, q_v=1.4, V_c=0.3, V_v=1.2, A_c=0.4, B_c=0.8, B_v=1.3)
 
@@ -17,23 +19,27 @@ def _sources(rng, n, lo=0.05):
     return np.concatenate([pos, neg])
 
 
-def test_kind_codes_and_as_arrays():
+def test_kind_codes_and_as_transitions():
     k = TransitionKernel(**TRUE)
     rng = np.random.default_rng(0)
     tr = synthetic_transitions(k, _sources(rng, 2000), 0.3, rng)
-    xi, xa, kind, g = as_arrays(tr)
+    assert isinstance(tr, Transitions) and tr.n is None and tr.edges is None
+    assert np.isnan(tr.max_displacement) and np.isnan(tr.phi_j)
+    assert as_transitions(tr) is tr
+    xi, xa, kind, g = tr.xi, tr.xi_after, tr.kind, tr.gamma
     assert g == 0.3
     np.testing.assert_array_equal(kind == CC, (xi > 0) & (xa > 0))
     np.testing.assert_array_equal(kind == VV, (xi <= 0) & (xa <= 0))
     np.testing.assert_array_equal(kind == CV, (xi > 0) & (xa <= 0))
     np.testing.assert_array_equal(kind == VC, (xi <= 0) & (xa > 0))
-    xi2, _, kind2, g2 = as_arrays((xi, xa, None))
-    np.testing.assert_array_equal(kind2, kind)
-    assert np.isnan(g2)
-    with pytest.raises(TypeError, match="Transitions-like"):
-        as_arrays(np.zeros(3))
+    t2 = as_transitions((xi, xa, None))
+    np.testing.assert_array_equal(t2.kind, kind)
+    assert np.isnan(t2.gamma)
+    assert as_transitions((xi, xa, kind, 0.3)).gamma == 0.3
+    with pytest.raises(TypeError, match="Transitions record"):
+        as_transitions(np.zeros(3))
     with pytest.raises(ValueError, match="equal length"):
-        as_arrays((xi, xa[:-1], None))
+        as_transitions((xi, xa[:-1], None))
 
 
 def test_mean_lines_recovered_with_calibrated_errors():
@@ -64,7 +70,10 @@ def test_seed_region_truncation_bias_has_expected_sign():
     g = 0.5   # width comparable with xi so the truncation matters
     rng = np.random.default_rng(2)
     tr = synthetic_transitions(k, rng.uniform(0.01, 0.6, 40000), g, rng)
-    seed = fit_mean_lines(tr, region="seed")
+    seed = fit_mean_lines(tr, region="paper")
+    old = fit_mean_lines(tr, region="seed")          # the old name of the paper's region
+    assert (old.a_c, old.b_c, old.v_c, old.n_c) == (seed.a_c, seed.b_c, seed.v_c, seed.n_c)
+    assert old.region == "paper"
     src = fit_mean_lines(tr, region="source")
     assert seed.b_c > src.b_c + 5 * src.errors["b_c"]
     assert seed.v_c < src.v_c
@@ -90,7 +99,7 @@ def test_mean_line_fit_too_few_edges_raises(data):
         fit_mean_lines(data)
 
 
-def test_as_arrays_rejects_bad_kind_and_nan_naming_index():
+def test_as_transitions_rejects_bad_kind_and_nan_naming_index():
     xi = np.array([1.0, 2.0, 3.0, -1.0])
     with pytest.raises(ValueError, match=r"kind codes.*got 7 at index 2"):
         fit_mean_lines((xi, xi, np.array([0, 0, 7, 1], dtype=np.int8)))
@@ -192,7 +201,10 @@ def test_cpd_residuals_collapse_and_kernel_fit():
     assert np.max(np.std(dens, axis=0)) < 0.2 * dens.max()        # collapse onto one curve
     cpd = fit_cpd(trs, "v", region="source", n_boot=0)
     assert len(cpd.per_step) == 4 and cpd.pooled.n == sum(p.n for p in cpd.per_step)
-    kf, rep = TransitionKernel.fit(trs, region="source", return_report=True)
+    fit = TransitionKernel.fit(trs, region="source")
+    assert isinstance(fit, KernelFit)
+    kf, rep = fit
+    assert kf is fit.kernel and rep is fit.report
     assert kf.q_c == pytest.approx(1.2, abs=0.05)
     assert kf.q_v == pytest.approx(1.4, abs=0.05)
     assert kf.V_c == pytest.approx(0.3, rel=0.05)
@@ -200,3 +212,32 @@ def test_cpd_residuals_collapse_and_kernel_fit():
     for A, v in (("A_c", 0.4), ("B_c", 0.8), ("B_v", 1.3)):
         assert abs(getattr(kf, A) - v) < 4 * rep.scaling.errors[A], A
     assert abs(kf.a_v) < 4 * rep.scaling.errors["A_v"]
+
+
+def test_pooling_over_different_scales_inflates_q_but_per_step_and_shape_pool_do_not():
+    """Steps of ONE q whose widths per gamma differ 4x (the collapse of Eq. 7 fails): the
+    per-step fits (median over steps) and the shape pool recover q within their intervals,
+    the paper's Xi/gamma pool is a scale mixture whose q is visibly inflated."""
+    q_true = 1.3
+    rng = np.random.default_rng(11)
+    scales = (0.25, 0.5, 1.0) * 4                            # 12 steps, scales 1x, 2x, 4x
+    trs = []
+    for k, V in enumerate(scales):
+        kern = TransitionKernel(**{**TRUE, "q_c": q_true, "V_c": V})
+        trs.append(synthetic_transitions(kern, _sources(rng, 3000), 0.01 * (1 + k), rng))
+    cpd = fit_cpd(trs, "c", region="source", n_boot=10, rng=1)
+    assert len(cpd.per_step) == len(scales) and cpd.gammas.shape == (len(scales),)
+    q = cpd.per_step_q()
+    # the per-step scales are recovered, so the steps really differ 4x
+    np.testing.assert_allclose(cpd.per_step_V(), scales, rtol=0.1)
+    # (a) per-step fits: the median with a 95 % interval from the spread between steps
+    half = 1.96 * 1.2533 * q.std(ddof=1) / np.sqrt(q.size)
+    assert abs(np.median(q) - q_true) < half + 0.01, (np.median(q), half)
+    # (b) shape pool: V ~ 1 by construction, q inside its bootstrap interval
+    sp = cpd.shape_pooled
+    assert sp.V == pytest.approx(1.0, abs=0.05)
+    assert sp.ci["q"][0] - 0.01 <= q_true <= sp.ci["q"][1] + 0.01, sp.ci
+    # (c) the paper's Xi/gamma pool: q inflated far outside its own interval
+    pooled = cpd.pooled
+    assert pooled.ci["q"][0] > q_true + 0.05, pooled.ci
+    assert pooled.q > np.max(q) and pooled.q > sp.ci["q"][1] + 0.05

@@ -214,7 +214,7 @@ def test_hdf5_roundtrip(tmp_path, phi_j):
         g = fh.create_group("other")
         tr.save(g)
         assert g.attrs["schema"] == "granstoch.transitions"
-        assert int(g.attrs["schema_version"]) == 1
+        assert int(g.attrs["schema_version"]) == 2
     for back in (Transitions.load(path, group="/steps/0"),):
         with h5py.File(path, "r") as fh:
             for t2 in (back, Transitions.load(fh["other"])):
@@ -222,8 +222,9 @@ def test_hdf5_roundtrip(tmp_path, phi_j):
                              "xi_after", "kind", "flipped", "lengths", "overlaps"):
                     assert np.array_equal(getattr(t2, name), getattr(tr, name)), name
                 assert t2.kind.dtype == np.int8
-                assert (t2.x_bar, t2.dphi, t2.phi, t2.phi_j, t2.gamma, t2.n) == \
-                    (tr.x_bar, tr.dphi, tr.phi, tr.phi_j, tr.gamma, tr.n)
+                np.testing.assert_equal(
+                    (t2.x_bar, t2.dphi, t2.phi, t2.phi_j, t2.gamma, t2.n, t2.max_displacement),
+                    (tr.x_bar, tr.dphi, tr.phi, tr.phi_j, tr.gamma, tr.n, tr.max_displacement))
 
 
 def test_load_rejects_foreign_and_truncated_groups(tmp_path):
@@ -256,6 +257,7 @@ def test_load_rejects_foreign_and_truncated_groups(tmp_path):
 def _kw(tr):
     from granstoch.geometry.transitions import _ARRAYS, _SCALARS
     kw = {name: np.array(getattr(tr, name)) for name in _ARRAYS}
+    kw.pop("max_displacement", None)
     kw.update({name: getattr(tr, name) for name in _SCALARS})
     return kw
 
@@ -270,9 +272,13 @@ def test_constructor_validates_arrays_and_scalars():
     tr = make_transitions()
     kw = _kw(tr)
     assert Transitions(**kw).n_edges == tr.n_edges          # the unmodified record is fine
-    for name in ("xi", "xi_affine", "xi_after", "overlaps", "overlaps_after", "lengths"):
+    for name in ("xi", "xi_after", "overlaps", "overlaps_after", "lengths"):
         with pytest.raises(ValueError, match=rf"{name} must be finite, got nan at index 4"):
             Transitions(**_corrupt(kw, name, 4, np.nan))
+    # xi_affine may be unknown (NaN), never infinite
+    Transitions(**_corrupt(kw, "xi_affine", 4, np.nan))
+    with pytest.raises(ValueError, match=r"xi_affine must be finite, got inf at index 4"):
+        Transitions(**_corrupt(kw, "xi_affine", 4, np.inf))
     with pytest.raises(ValueError, match=r"kind codes .*got 9 at index 2"):
         Transitions(**_corrupt(kw, "kind", 2, 9))
     with pytest.raises(ValueError, match=rf"edges must hold particle ids in \[0, n={tr.n}\)"):
@@ -316,3 +322,73 @@ def test_load_rejects_corrupt_content(tmp_path, what):
             g.attrs["gamma"] = "x"
     with pytest.raises(FileFormatError, match="corrupt transitions group"):
         Transitions.load(path, group="g")
+
+
+# ---- the one edge-data record: EdgeKind, from_arrays, trees, phi_j, displacement ---------
+def test_edge_kind_is_one_enum():
+    from granstoch.geometry import EdgeKind, KIND_NAMES
+    from granstoch.model import statistics
+    assert [int(k) for k in (CC, VV, CV, VC)] == [0, 1, 2, 3]
+    assert CC is EdgeKind.CC and statistics.CV is EdgeKind.CV
+    assert KIND_NAMES == ("CC", "VV", "CV", "VC")
+
+
+def test_from_arrays_derives_kind_and_gamma():
+    xi = np.array([1.0, 0.5, -0.2, -1.0, 0.3])
+    xa = np.array([1.1, -0.1, 0.2, -0.9, 0.4])
+    tr = Transitions.from_arrays(xi, xa, dphi=1e-3, phi=0.86, phi_j=0.84)
+    assert tr.kind.tolist() == [0, 2, 3, 1, 0] and tr.kind.dtype == np.int8
+    assert tr.gamma == pytest.approx(1e-3 / 0.02, rel=1e-12)
+    assert tr.counts() == {"CC": 2, "VV": 1, "CV": 1, "VC": 1}
+    assert tr.n is None and tr.edges is None and not tr.flipped.any()
+    assert np.isnan(tr.xi_affine).all() and np.isnan(tr.max_displacement)
+    assert Transitions.from_arrays(xi, xa, gamma=0.25, phi_j=0.84, phi=0.86).gamma == 0.25
+    assert np.isnan(Transitions.from_arrays(xi, xa).gamma)
+    with pytest.raises(ValueError, match="phi_j must be finite and < phi"):
+        Transitions.from_arrays(xi, xa, dphi=1e-3, phi=0.8, phi_j=0.84)
+    with pytest.raises(ValueError, match=r"xi must be finite, got inf at index 1"):
+        Transitions.from_arrays([0.0, np.inf], [0.0, 1.0])
+    with pytest.raises(ValueError, match="frozen|cannot assign|read-only"):
+        tr.xi[0] = 3.0
+    with pytest.raises(AttributeError):
+        tr.gamma = 1.0
+
+
+def test_tree_roundtrip_is_exact_and_with_phi_j_recomputes_gamma():
+    tr = make_transitions(phi_j=None)
+    assert np.isnan(tr.gamma) and np.isnan(tr.phi_j)
+    tree = tr.to_tree()
+    assert all(isinstance(v, (np.ndarray, int, float)) for v in tree.values())
+    back = Transitions.from_tree(tree)
+    for name, v in tree.items():
+        np.testing.assert_array_equal(getattr(back, name), v)
+        assert type(getattr(back, name)) is type(v)
+    with pytest.raises(ValueError, match="unknown Transitions fields"):
+        Transitions.from_tree({**tree, "zz": 1})
+    tj = tr.with_phi_j(0.8)
+    assert tj.gamma == tr.dphi / (tr.phi - 0.8) and tj.phi_j == 0.8
+    assert tj.xi is tr.xi                     # same (read-only) edge arrays
+    syn = Transitions.from_arrays([1.0, -1.0], [1.0, -1.0], gamma=0.1)
+    np.testing.assert_equal(Transitions.from_tree(syn.to_tree()).to_tree(), syn.to_tree())
+
+
+def test_max_displacement_is_the_largest_non_affine_move():
+    pos, r, box = dense_config(4, n=80)
+    s = 1.002
+    after_pos = pos * s
+    after_pos[7] += [0.03, -0.04]            # one particle moves 0.05 off the affine map
+    after_pos[11, 0] = after_pos[11, 0] + 0.01 - box * s   # re-wrapped across the boundary
+    after = state(np.mod(after_pos, box * s), r * s, box * s)
+    tr = Transitions.from_compression(state(pos, r, box), after)
+    assert tr.max_displacement == pytest.approx(0.05, rel=1e-9)
+    affine = Transitions.from_compression(state(pos, r, box), state(pos * s, r * s, box * s))
+    assert affine.max_displacement < 1e-12
+
+
+def test_records_from_arrays_save_and_load(tmp_path):
+    syn = Transitions.from_arrays([1.0, -1.0, 0.5], [1.2, -0.8, -0.1], gamma=0.1, x_bar=2.0,
+                                  max_displacement=0.3)
+    syn.save(tmp_path / "s.h5", group="/")
+    back = Transitions.load(tmp_path / "s.h5", group="/")
+    np.testing.assert_equal(back.to_tree(), syn.to_tree())
+    assert back.edges is None and back.max_displacement == 0.3

@@ -2,6 +2,7 @@
 the edge transitions (CC, VV, CV, VC) of a compression step."""
 
 from .triangulation import Triangulation
-from .transitions import CC, CV, KIND_NAMES, VC, VV, Transitions
+from .transitions import CC, CV, KIND_NAMES, VC, VV, EdgeKind, Transitions, kind_codes
 
-__all__ = ["Triangulation", "CC", "CV", "KIND_NAMES", "VC", "VV", "Transitions"]
+__all__ = ["Triangulation", "CC", "CV", "KIND_NAMES", "VC", "VV", "EdgeKind", "Transitions",
+           "kind_codes"]

@@ -59,7 +59,7 @@ from typing import Optional
 import numpy as np
 from scipy.spatial import ConvexHull
 
-from .._core import _power_tri
+from .._core._power_tri import lower_hull_triangles
 from ..errors import TriangulationError
 
 __all__ = ["Triangulation", "edge_codes"]
@@ -337,7 +337,7 @@ class Triangulation:
         vsh = np.empty((nf, 3, 2), dtype=np.int64)
         count = np.zeros(1, dtype=np.int64)
         need = np.zeros(1, dtype=np.float64)
-        status = _power_tri.lower_hull_triangles(
+        status = lower_hull_triangles(
             simp, np.ascontiguousarray(hull.equations), ids, shifts, xy, rad, n, box, rmax,
             h, vid, vsh, count, need)
         if status != 0:

@@ -1,21 +1,30 @@
 """Stochastic-model layer: q-Gaussians, the fits of the mean lines, the gamma scaling and
 the CPDs, the TransitionKernel, and the Chapman-Kolmogorov and master-equation
-propagators."""
+propagators.
 
-from .kernel import TransitionKernel, nu_from_q, q_from_nu, q_gaussian
-from .statistics import (CPDFit, KernelFitReport, MeanLineFit, QFit, ScalingFit, collapse,
-                         fit_cpd, fit_kernel, fit_mean_lines, fit_q_gaussian, fit_scaling,
-                         scaled_residuals, synthetic_transitions)
+Modules, each importing only those before it: ``qgaussian`` (Eq. 11 and its fit),
+``statistics`` (fits of one or several steps), ``kernel`` (TransitionKernel, fit_kernel),
+``propagators`` (grid propagators), ``paths`` (predictions along compression paths).
+"""
+
+from .qgaussian import (NU_GAUSS, QFit, fit_q_gaussian, nu_from_q, q_from_nu, q_gaussian,
+                        std_cdf, std_int_cdf0, std_logpdf, std_partial_mean,
+                        std_positive_part_mean, std_ppf)
+from .statistics import (CPDFit, MeanLineFit, ScalingFit, as_transitions, collapse, fit_cpd,
+                         fit_mean_lines, fit_scaling, scaled_residuals, synthetic_transitions)
+from .kernel import Branch, KernelFit, KernelFitReport, TransitionKernel, fit_kernel
 from .propagators import (ChapmanKolmogorov, MasterEquation, PathPrediction, PdfComparison,
                           Propagated, compare_pdfs, histogram_masses, mass_above,
                           monte_carlo_path, positive_moment, predict_step,
                           pressure_from_moment, propagate_path, to_density, uniform_grid)
 
-__all__ = ["TransitionKernel", "nu_from_q", "q_from_nu", "q_gaussian", "CPDFit",
-           "KernelFitReport", "MeanLineFit", "QFit", "ScalingFit", "collapse", "fit_cpd",
-           "fit_kernel", "fit_mean_lines", "fit_q_gaussian", "fit_scaling",
-           "scaled_residuals", "synthetic_transitions", "ChapmanKolmogorov", "MasterEquation",
-           "PathPrediction", "PdfComparison", "Propagated", "compare_pdfs",
-           "histogram_masses", "mass_above", "monte_carlo_path", "positive_moment",
-           "predict_step", "pressure_from_moment", "propagate_path", "to_density",
-           "uniform_grid"]
+__all__ = ["NU_GAUSS", "QFit", "fit_q_gaussian", "nu_from_q", "q_from_nu", "q_gaussian",
+           "std_cdf", "std_int_cdf0", "std_logpdf", "std_partial_mean",
+           "std_positive_part_mean", "std_ppf",
+           "CPDFit", "MeanLineFit", "ScalingFit", "as_transitions", "collapse", "fit_cpd",
+           "fit_mean_lines", "fit_scaling", "scaled_residuals", "synthetic_transitions",
+           "Branch", "KernelFit", "KernelFitReport", "TransitionKernel", "fit_kernel",
+           "ChapmanKolmogorov", "MasterEquation", "PathPrediction", "PdfComparison",
+           "Propagated", "compare_pdfs", "histogram_masses", "mass_above",
+           "monte_carlo_path", "positive_moment", "predict_step", "pressure_from_moment",
+           "propagate_path", "to_density", "uniform_grid"]

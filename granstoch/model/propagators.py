@@ -15,7 +15,7 @@ Chapman-Kolmogorov matrix (seed Eq. 9)
 ``W[j, i]`` = probability that mass spread uniformly over source bin i ends in target bin j,
 ``(1/h_i) int_{bin i} [F(e_{j+1}|x) - F(e_j|x)] dx``.  Because the mean line is linear in
 x within a branch and the width does not depend on x, the source average has a closed form
-through the integrated t cdf (``granstoch.kernel._std_int_cdf0``): no quadrature and no
+through the integrated t cdf (``granstoch.kernel.std_int_cdf0``): no quadrature and no
 smearing.  Consequences: columns sum to exactly 1 minus what leaves the grid; all entries are
 >= 0; for a width far below the bin width (gamma -> 0) the step tends to the exact shift of
 the piecewise-uniform density (linear splitting between two bins), and at gamma = 0 it is the
@@ -59,7 +59,9 @@ from scipy import integrate, sparse
 from scipy.sparse.linalg import expm_multiply
 
 from ..errors import GranstochError
-from .kernel import TransitionKernel, _std_int_cdf0, _std_positive_part_mean
+from .kernel import TransitionKernel, fit_kernel
+from .qgaussian import check_gamma, std_int_cdf0, std_positive_part_mean
+from .statistics import as_transitions
 
 __all__ = [
     "Propagated", "PathPrediction", "PdfComparison",
@@ -235,7 +237,7 @@ def _transfer(edges, br_c, br_v, chunk_elems=4_000_000):
             else:
                 ua = (e - br.s * a - br.b) / br.w
                 ub = (e - br.s * b - br.b) / br.w
-                piece = (br.w / br.s) * (_std_int_cdf0(ua, br.nu) - _std_int_cdf0(ub, br.nu))
+                piece = (br.w / br.s) * (std_int_cdf0(ua, br.nu) - std_int_cdf0(ub, br.nu))
                 piece = np.clip(piece, 0.0, ln)
             C[:, cols] += piece / hb[sl][has]
         # cdf of each column must be monotone and within [0, 1]; enforce against rounding
@@ -322,7 +324,7 @@ class ChapmanKolmogorov(_GridPropagator):
 
     def matrix(self, gamma):
         """(W (M, M), lost_low (M,), lost_high (M,)) for step gamma >= 0; W[j, i]: bin i -> bin j."""
-        g = _cache_key(TransitionKernel._check_gamma(gamma, allow_zero=True))
+        g = _cache_key(check_gamma(gamma, allow_zero=True))
         if g in self._cache:
             return self._cache[g]
         if g == 0.0:
@@ -416,7 +418,7 @@ class MasterEquation(_GridPropagator):
             raise ValueError(
                 f"q_{branch}={getattr(k, 'q_' + branch)!r} >= 2: the rate lim W/dphi of the self-similar kernel "
                 "is infinite on the grid (E|Z| diverges); pass h=<reference step> to MasterEquation")
-        return V * _std_positive_part_mean(v / V, nu), V * _std_positive_part_mean(-v / V, nu)
+        return V * std_positive_part_mean(v / V, nu), V * std_positive_part_mean(-v / V, nu)
 
     def _derivative_generator(self):
         e, M = self.grid, self.M
@@ -452,7 +454,7 @@ class MasterEquation(_GridPropagator):
         loose ivp tolerance shows up here), 'nfev' for ivp, 'wall_time'.
         """
         P = _check_P(P, self.M)
-        g = float(TransitionKernel._check_gamma(gamma_total, allow_zero=True))
+        g = float(check_gamma(gamma_total, allow_zero=True))
         n_steps = _check_int("n_steps", n_steps, 1)
         max_loss = _check_max_loss(max_loss)
         t0 = time.perf_counter()
@@ -683,8 +685,6 @@ def predict_step(transitions_list, index, grid, **fit_kw):
     -------
     (PdfComparison, Propagated, TransitionKernel)
     """
-    from .statistics import as_arrays, fit_kernel
-
     trs = list(transitions_list)
     if not 0 <= index < len(trs):
         raise ValueError(f"index must be in [0, {len(trs)}), got {index}")
@@ -692,7 +692,8 @@ def predict_step(transitions_list, index, grid, **fit_kw):
     if not others:
         raise ValueError("need at least two steps for a leave-one-out prediction")
     kernel, _ = fit_kernel(others, **fit_kw)
-    xi, xa, _, gamma = as_arrays(trs[index])
+    test = as_transitions(trs[index])
+    xi, xa, gamma = test.xi, test.xi_after, test.gamma
     P0, lo, hi = histogram_masses(xi, grid)
     if lo + hi > 0:
         warnings.warn(f"{lo + hi:.3g} of the measured xi lie outside the grid and are not propagated",
