@@ -85,7 +85,23 @@ def test_event_seen_in_the_width_without_displacements():
     sel = select_steps(steps)
     (key, reason), = sel.excluded
     assert key == steps[2].key and "v_c / gamma" in reason
-    assert select_steps(steps, AnalysisConfig(max_width_ratio=6.0)).excluded == ()
+    loose = AnalysisConfig(max_width_ratio=6.0, max_sample_width_ratio=6.0)
+    assert select_steps(steps, loose).excluded == ()
+
+
+def test_packing_with_the_same_event_at_every_dphi_is_an_outlier_among_samples():
+    """Every step of one packing carries the event (4x the width, 10x the displacement):
+    comparing its own dphi values sees nothing; the other samples at that distance do."""
+    rng = np.random.default_rng(6)
+    steps = [synthetic_step(rng, sample=s, dphi=d, n=1000,
+                            V_c=1.2 if s == 0 else 0.3,
+                            displacement_per_dphi=500.0 if s == 0 else 50.0)
+             for s in range(4) for d in (4e-4, 4e-5, 4e-6)]
+    sel = select_steps(steps)
+    excluded = dict(sel.excluded)
+    assert set(excluded) == {s.key for s in steps if s.key.sample == 0}
+    assert all(r.startswith("outlier among samples: v_c / gamma") for r in excluded.values())
+    assert select_steps(steps, AnalysisConfig(max_sample_width_ratio=5.0)).excluded == ()
 
 
 def test_synthetic_pool_keeps_exactly_the_linear_steps():
