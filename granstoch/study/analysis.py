@@ -181,9 +181,8 @@ def _measurement_checks(steps: List[StepRecord], selection: Selection) -> dict:
 
 # ------------------------------------------------------------------------- estimates
 def estimate_scene(selection: Selection, config: AnalysisConfig
-                   ) -> Tuple[Dict[str, BranchEstimates], Dict[str, CollapseDiagnostic],
-                              Dict[str, Any]]:
-    """q estimates of one scene from its step selection.
+                   ) -> Tuple[Dict[str, BranchEstimates], Dict[str, CollapseDiagnostic]]:
+    """q estimates of one scene from its step selection (each step fitted once).
 
     Parameters
     ----------
@@ -193,26 +192,25 @@ def estimate_scene(selection: Selection, config: AnalysisConfig
 
     Returns
     -------
-    (estimates, per_distance, wide)
+    (estimates, per_distance)
         ``estimates``: branch -> BranchEstimates over the kept steps in
         ``config.q_gamma_range``; ``per_distance``: branch -> CollapseDiagnostic over every
-        kept step with gamma <= ``config.wide_gamma_max``; ``wide``: the paper's pool over
-        those (``q_<s>_wide``, ``n_<s>_wide``).
+        kept step with gamma <= ``config.wide_gamma_max``.
     """
-    wide_steps = [s for s in selection.kept if s.gamma <= config.wide_gamma_max]
     q_steps = list(selection.in_gamma_range(config.q_gamma_range))
-    estimates, per_distance, wide = {}, {}, {}
+    in_q = {s.key for s in q_steps}
+    others = [s for s in selection.kept if s.gamma <= config.wide_gamma_max
+              and s.key not in in_q]
+    wide_steps = [s for s in selection.kept if s.gamma <= config.wide_gamma_max
+                  or s.key in in_q]
+    estimates, per_distance = {}, {}
     for b in BRANCHES:
-        cpd = fit_steps(wide_steps, b, config)
-        fits = {s.key: (cpd.per_step[i] if cpd else None) for i, s in enumerate(wide_steps)}
-        missing = [s for s in q_steps if s.key not in fits]
-        fits.update(per_step_fits(missing, b, config) if missing else {})
+        cpd = fit_steps(q_steps, b, config)
+        fits = per_step_fits(others, b, config)
+        fits.update({s.key: (cpd.per_step[i] if cpd else None) for i, s in enumerate(q_steps)})
         per_distance[b] = collapse_diagnostic(wide_steps, fits, config)
-        estimates[b] = estimate_branch(q_steps, b, config,
-                                       fits={s.key: fits[s.key] for s in q_steps})
-        wide["q_%s_wide" % b] = cpd.pooled.q if cpd else _NAN
-        wide["n_%s_wide" % b] = cpd.pooled.n if cpd else 0
-    return estimates, per_distance, wide
+        estimates[b] = estimate_branch(q_steps, b, config, cpd=cpd)
+    return estimates, per_distance
 
 
 # -------------------------------------------------------------------- result objects
@@ -240,8 +238,6 @@ class SceneAnalysis:
     per_distance : mapping branch -> CollapseDiagnostic
         Per-step scales and q per distance over every kept step with gamma <=
         ``config.wide_gamma_max``.
-    wide : dict
-        The paper's pool over those steps.
     checks : dict
         Consistency checks of the measurement.
     """
@@ -257,7 +253,6 @@ class SceneAnalysis:
     scaling_per_sample: tuple
     estimates: Mapping[str, BranchEstimates]
     per_distance: Mapping[str, CollapseDiagnostic]
-    wide: dict
     checks: dict
 
     @property
@@ -268,7 +263,7 @@ class SceneAnalysis:
         ``q_<s>_paper_ci``, ``V_<s>_paper``, ``n_<s>``, ``fit_<s>``: the paper's pool;
         ``q_<s>_shape``, ``q_<s>_shape_ci``: the shape pool; ``collapse_p_<s>``.
         """
-        out: Dict[str, Any] = dict(self.wide)
+        out: Dict[str, Any] = {}
         for b, e in self.estimates.items():
             pp, sp = e.paper_pool, e.shape_pool
             out.update({
@@ -406,13 +401,13 @@ def _analyse_scene(scene: Any, preps: list, comps: list, config: AnalysisConfig
     steps = _build_steps(comps, jam_fits)
     selection = select_steps(steps, config)
     scaling, per_s = fit_eq7(list(selection.kept), config)
-    estimates, per_distance, wide = estimate_scene(selection, config)
+    estimates, per_distance = estimate_scene(selection, config)
     return SceneAnalysis(
         name=scene.name, scene=scene.to_dict(), jamming=jamming,
         jamming_per_sample=tuple(jam_rows), packings=tuple(packs), steps=selection.steps,
         selection=selection, scaling=scaling, scaling_per_sample=tuple(per_s),
         estimates=types.MappingProxyType(estimates),
-        per_distance=types.MappingProxyType(per_distance), wide=wide,
+        per_distance=types.MappingProxyType(per_distance),
         checks=_measurement_checks(list(selection.steps), selection))
 
 

@@ -27,7 +27,7 @@ from typing import Dict, Iterable, List, Optional, Sequence, Tuple
 import numpy as np
 from scipy import stats
 
-from ..model.statistics import CPDFit, QFit, fit_cpd
+from ..model.statistics import CPDFit, QFit, fit_cpd, fit_q_gaussian, scaled_residuals
 from .config import AnalysisConfig
 from .steps import StepKey, StepRecord
 
@@ -270,8 +270,26 @@ class BranchEstimates:
     n_edges: int
 
 
+def _sample_pools(steps: Sequence[StepRecord], fits: PerStep, branch: str,
+                  config: AnalysisConfig) -> Tuple[SampleSummary, SampleSummary]:
+    """q of the paper's pool and of the shape pool fitted per sample (their intervals).
+
+    The pools are built exactly as :func:`granstoch.model.fit_cpd` builds ``pooled`` and
+    ``shape_pooled``, reusing the per-step fits instead of repeating them.
+    """
+    paper, shape = [], []
+    for k in sorted({s.key.sample for s in steps}):
+        sel = [s for s in steps if s.key.sample == k]
+        res = [scaled_residuals(s.transitions, branch, mean_fit=s.mean_fit) for s in sel]
+        scaled = [r / fits[s.key].V for s, r in zip(sel, res) if fits.get(s.key) is not None]
+        for out, parts in ((paper, res), (shape, scaled)):
+            r = np.concatenate(parts) if parts else np.empty(0)
+            out.append(fit_q_gaussian(r, n_boot=0).q if r.size >= config.min_edges else _NAN)
+    return (summarise_samples(paper, config.level), summarise_samples(shape, config.level))
+
+
 def estimate_branch(steps: Sequence[StepRecord], branch: str, config: AnalysisConfig,
-                    fits: Optional[PerStep] = None) -> BranchEstimates:
+                    cpd: Optional[CPDFit] = None) -> BranchEstimates:
     """Headline, shape pool, the paper's pool and the collapse diagnostic of one branch.
 
     Parameters
@@ -280,31 +298,28 @@ def estimate_branch(steps: Sequence[StepRecord], branch: str, config: AnalysisCo
         The kept steps of one scene in the q gamma range (several samples).
     branch : {'c', 'v'}
     config : AnalysisConfig
-    fits : dict StepKey -> QFit or None, optional
-        Per-step fits already made (default: fitted here).
+    cpd : CPDFit, optional
+        ``fit_cpd`` of exactly these steps and branch, if already made (default: fitted
+        here with :func:`fit_steps`).
 
     Returns
     -------
     BranchEstimates
     """
     steps = list(steps)
-    allp = fit_steps(steps, branch, config)
-    if fits is None:
-        fits = ({s.key: f for s, f in zip(steps, allp.per_step)} if allp else
-                {s.key: None for s in steps})
-    samples = sorted({s.key.sample for s in steps})
-    pools = {k: fit_steps([s for s in steps if s.key.sample == k], branch, config) for k in samples}
+    cpd = fit_steps(steps, branch, config) if cpd is None else cpd
+    if cpd is not None and len(cpd.per_step) != len(steps):
+        raise ValueError(f"cpd has {len(cpd.per_step)} per-step fits for {len(steps)} steps")
+    fits = {s.key: (cpd.per_step[i] if cpd else None) for i, s in enumerate(steps)}
+    paper_s, shape_s = _sample_pools(steps, fits, branch, config)
     lvl = config.level
     return BranchEstimates(
         branch=branch,
         headline=summarise_samples(_per_sample(steps, fits, "q").values(), lvl),
         headline_V=summarise_samples(_per_sample(steps, fits, "V").values(), lvl),
-        shape_pool=allp.shape_pooled if allp else None,
-        paper_pool=allp.pooled if allp else None,
-        shape_pool_samples=summarise_samples(
-            [p.shape_pooled.q if p else _NAN for p in pools.values()], lvl),
-        paper_pool_samples=summarise_samples(
-            [p.pooled.q if p else _NAN for p in pools.values()], lvl),
+        shape_pool=cpd.shape_pooled if cpd else None,
+        paper_pool=cpd.pooled if cpd else None,
+        shape_pool_samples=shape_s, paper_pool_samples=paper_s,
         collapse=collapse_diagnostic(steps, fits, config),
-        n_steps=sum(1 for s in steps if fits.get(s.key) is not None),
-        n_edges=int(allp.pooled.n) if allp else 0)
+        n_steps=sum(1 for f in fits.values() if f is not None),
+        n_edges=int(cpd.pooled.n) if cpd else 0)
