@@ -144,6 +144,9 @@ def test_summarise_samples_t_interval():
     assert s.n == 3 and s.mean == 2.0 and s.median == 2.0
     assert s.ci[1] - 2.0 == pytest.approx(4.302653 * 1.0 / math.sqrt(3), rel=1e-6)
     assert math.isnan(summarise_samples([1.0]).ci[0])
+    g = summarise_samples([0.1, 1.0, 10.0], log=True)  # a scale: geometric, never < 0
+    assert g.mean == pytest.approx(1.0) and g.ci[0] > 0
+    assert g.ci[0] * g.ci[1] == pytest.approx(1.0)
 
 
 def _pool(rng, scales, q=1.3, samples=5):

@@ -67,27 +67,35 @@ class SampleSummary:
         return bool(np.all(np.isfinite(self.ci)) and self.ci[0] <= x <= self.ci[1])
 
 
-def summarise_samples(values: Iterable[float], level: float = 0.95) -> SampleSummary:
+def summarise_samples(values: Iterable[float], level: float = 0.95, *,
+                      log: bool = False) -> SampleSummary:
     """Mean, t interval and median of independent per-sample values (NaNs dropped).
 
     Parameters
     ----------
     values : iterable of float
     level : float in (0, 1)
+    log : bool
+        For a positive scale: summarise ln(value) and map back, i.e. the geometric mean
+        with a multiplicative t interval (never below zero).
 
     Returns
     -------
     SampleSummary
     """
     raw = tuple(float(v) for v in values)
-    v = np.array([x for x in raw if math.isfinite(x)], float)
+    v = np.array([x for x in raw if math.isfinite(x) and (x > 0 or not log)], float)
     if v.size == 0:
         return SampleSummary(_NAN, (_NAN, _NAN), _NAN, 0, raw)
+    med = float(np.median(v))
+    v = np.log(v) if log else v
+    back = np.exp if log else (lambda x: x)
     m = float(v.mean())
     if v.size < 2:
-        return SampleSummary(m, (_NAN, _NAN), m, 1, raw)
+        return SampleSummary(float(back(m)), (_NAN, _NAN), med, 1, raw)
     h = float(stats.t.ppf(0.5 + level / 2, v.size - 1) * v.std(ddof=1) / math.sqrt(v.size))
-    return SampleSummary(m, (m - h, m + h), float(np.median(v)), int(v.size), raw)
+    return SampleSummary(float(back(m)), (float(back(m - h)), float(back(m + h))), med,
+                         int(v.size), raw)
 
 
 def fit_steps(steps: Sequence[StepRecord], branch: str, config: AnalysisConfig
@@ -155,7 +163,8 @@ class CollapseRow:
         The gammas of the steps (rounded to 3 digits).
     n_steps : int
     V : SampleSummary
-        Per-sample median of the per-step scales V_s (Xi_s / gamma units).
+        Per-sample median of the per-step scales V_s (Xi_s / gamma units), summarised as
+        a geometric mean with a multiplicative interval (``log=True``).
     q : SampleSummary
         Per-sample median of the per-step q_s.
     """
@@ -183,7 +192,7 @@ class CollapseDiagnostic:
     anova_log_p : float
         p-value of a one-way ANOVA of ln V (NaN unless every distance has >= 2 samples).
     ratio : float
-        Largest over smallest mean scale among the distances.
+        Largest over smallest (geometric) mean scale among the distances.
     """
 
     rows: Tuple[CollapseRow, ...]
@@ -217,7 +226,7 @@ def collapse_diagnostic(steps: Sequence[StepRecord], fits: PerStep,
     rows, groups = [], []
     for d in sorted({s.key.delta for s in steps}):
         sel = [s for s in steps if s.key.delta == d]
-        V = summarise_samples(_per_sample(sel, fits, "V").values(), config.level)
+        V = summarise_samples(_per_sample(sel, fits, "V").values(), config.level, log=True)
         q = summarise_samples(_per_sample(sel, fits, "q").values(), config.level)
         rows.append(CollapseRow(
             delta=d, delta_measured=float(np.mean([s.delta_measured for s in sel])),
@@ -247,7 +256,7 @@ class BranchEstimates:
     headline : SampleSummary
         q_s: per-sample median of per-step q, summarised over samples.
     headline_V : SampleSummary
-        The same for the per-step scale V_s.
+        The same for the per-step scale V_s (geometric mean over samples).
     shape_pool, paper_pool : QFit or None
         ``fitfit_steps(...).shape_pooled`` and ``.pooled`` over all samples' steps.
     shape_pool_samples, paper_pool_samples : SampleSummary
@@ -316,7 +325,7 @@ def estimate_branch(steps: Sequence[StepRecord], branch: str, config: AnalysisCo
     return BranchEstimates(
         branch=branch,
         headline=summarise_samples(_per_sample(steps, fits, "q").values(), lvl),
-        headline_V=summarise_samples(_per_sample(steps, fits, "V").values(), lvl),
+        headline_V=summarise_samples(_per_sample(steps, fits, "V").values(), lvl, log=True),
         shape_pool=cpd.shape_pooled if cpd else None,
         paper_pool=cpd.pooled if cpd else None,
         shape_pool_samples=shape_s, paper_pool_samples=paper_s,

@@ -147,8 +147,9 @@ def _collapse(analysis: Any) -> List[str]:
     lines = ["## Collapse diagnostic: per-step scales against phi - phi_J", "",
              f"Over the kept steps with {cfg.q_gamma_range[0]:g} <= gamma <= "
              f"{cfg.q_gamma_range[1]:g} (the steps the pools mix).  V_s and q_s: each "
-             "sample's median over its steps at that distance, mean over samples [95 % t "
-             "interval].  Eq. 7 assumes V_s is the same at every distance.", "", *head]
+             "sample's median over its steps at that distance; over samples V_s is a "
+             "geometric mean [95 % t interval of ln V_s], q_s a mean [95 % t interval].  "
+             "Eq. 7 assumes V_s is the same at every distance.", "", *head]
     tests = []
     for n in _names(analysis):
         for b in ("c", "v"):
