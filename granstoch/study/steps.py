@@ -177,12 +177,24 @@ class StepRecord:
             return getattr(self, name)
         raise KeyError(name)
 
+    def __getattr__(self, name: str) -> Any:
+        """Attribute access to the same names (``step.sample``, ``step.xi``, ...)."""
+        if name.startswith("__") or name in _FIELDS:
+            raise AttributeError(name)
+        try:
+            return self[name]
+        except KeyError:
+            raise AttributeError(f"StepRecord has no attribute {name!r}") from None
+
     def get(self, name: str, default: Any = None) -> Any:
         """Dict-like ``get`` over the names of :meth:`__getitem__`."""
         try:
             return self[name]
         except KeyError:
             return default
+
+
+_FIELDS = frozenset(f.name for f in dataclasses.fields(StepRecord))
 
 
 def transitions_from_record(rec: Mapping[str, Any], dphi: float,
