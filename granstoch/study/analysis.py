@@ -42,6 +42,11 @@ __all__ = ["SceneAnalysis", "StudyAnalysis", "analyse_store", "fit_jamming",
            "fit_eq7", "estimate_scene"]
 
 _NAN = float("nan")
+#: Old module constants, kept as aliases of the defaults of :class:`AnalysisConfig` (the
+#: analysis itself reads only the config it is given).
+WIDE_Q_GAMMA_MAX = AnalysisConfig.wide_gamma_max
+REARRANGE_FLIP_FRACTION = AnalysisConfig.max_flip_fraction
+REARRANGE_CROSS_FRACTION = AnalysisConfig.max_cross_fraction
 EQ7 = ("A_c", "B_c", "B_v", "V_c", "V_v", "A_v")
 BRANCHES = ("c", "v")
 
