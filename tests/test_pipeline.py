@@ -212,3 +212,22 @@ def test_tolerance_table(tiny_run):
     assert res[1e-6]["PL"]["relax_steps"] < res[1e-10]["PL"]["relax_steps"]
     md = open(out / "tolerance.md").read()
     assert "TINY" in md and "| PL | 1e-06 |" in md and "| PL | 1e-10 |" in md
+
+
+def test_config_and_completeness_reach_the_table(tiny_run, tmp_path):
+    """An explicit AnalysisConfig is used and recorded; an incomplete run says so."""
+    out, store, an, design = tiny_run
+    strict = gs.AnalysisConfig.for_design(design, max_sample_width_ratio=1.0)
+    an2 = gs.analyse_store(store, config=strict)
+    sa, sa2 = an["scenes"]["PL"], an2["scenes"]["PL"]
+    assert an2["config"] is strict and len(sa2.selection.excluded) > len(sa.selection.excluded)
+    assert {k for k, _ in sa.selection.excluded} <= {k for k, _ in sa2.selection.excluded}
+    files = gs.write_table2(an2, tmp_path, completeness={"complete": False, "expected": 18,
+                                                         "present": 12,
+                                                         "missing": {"compress": 6}})
+    md = open(files.md).read()
+    assert "INCOMPLETE: 12 of 18 tasks" in md and "compress 6" in md
+    assert "outlier among samples" in md
+    js = json.load(open(files["json"]))
+    assert js["analysis_config"]["max_sample_width_ratio"] == 1.0
+    assert js["completeness"]["complete"] is False
