@@ -125,6 +125,7 @@ def test_results_are_frozen_and_unpack(packing):
     out = Compressor(4e-4).compress(packing)
     after, info = out
     assert after is out.packing and info is out and out.relax.packing is after
+    assert out[0] is after and out[1] is out and len(out) == 2      # the former tuple
     assert out.relax_result is out.relax
     with pytest.raises(dataclasses.FrozenInstanceError):
         out.dphi = 1.0

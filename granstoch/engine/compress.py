@@ -95,6 +95,13 @@ class CompressionResult:
     def __iter__(self) -> Iterator:
         return iter((self.packing, self))
 
+    def __len__(self) -> int:
+        return 2
+
+    def __getitem__(self, k):
+        """``result[0]``, ``result[1]``: the items of the former tuple."""
+        return (self.packing, self)[k]
+
 
 class Compressor:
     """Isotropic compression by ``dphi`` followed by relaxation.

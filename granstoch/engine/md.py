@@ -46,6 +46,13 @@ class NVEResult:
     def __iter__(self) -> Iterator:
         return iter((self.packing, self.energies))
 
+    def __len__(self) -> int:
+        return 2
+
+    def __getitem__(self, k):
+        """``result[0]``, ``result[1]``: the items of the former tuple."""
+        return (self.packing, self.energies)[k]
+
 
 def run_nve(packing: Packing, n_steps: int, dt: Optional[float] = None, threads: int = 1,
             sample_every: Optional[int] = None, skin: Optional[float] = None) -> NVEResult:
