@@ -58,6 +58,7 @@ from typing import Optional, Tuple
 import numpy as np
 
 from ..errors import UnstableTimeStepError
+from ..validation import RandomLike, as_rng
 from ..validation import check_positive as _positive
 
 __all__ = ["Scene", "PRESETS"]
@@ -272,11 +273,14 @@ class Scene:
             return self
         kn, m = self.k_n, self.mass
         visc = math.sqrt(kn * m)
-        return self.replace(
+        red = self.replace(
             k_n=1.0, mass=1.0, k_t=None if self.k_t is None else self.k_t / kn,
             eta_n=None if self.eta_n is None else self.eta_n / visc,
-            eta_t=None if self.eta_t is None else self.eta_t / visc,
-            dt=None if self.dt is None else self.dt / self.time_scale)
+            eta_t=None if self.eta_t is None else self.eta_t / visc, dt=None)
+        if self.dt is None:
+            return red
+        # a dt at the limit may land one ulp above it after the division
+        return red.replace(dt=min(self.dt / self.time_scale, red.dt_max))
 
     @property
     def reduced_mass(self) -> float:
@@ -354,13 +358,13 @@ class Scene:
         return "damped" if self.frictional else "fire"
 
     # ------------------------------------------------------------------ sampling
-    def sample_radii(self, rng: np.random.Generator) -> np.ndarray:
-        """Radii of the ``n`` particles, shape (n,), mean diameter exactly 1.
+    def sample_radii(self, rng: RandomLike = None) -> np.ndarray:
+        """Radii of the ``n`` particles, shape (n,), mean diameter exactly 1 [sigma_bar].
 
-        Species are assigned to ids in a random order drawn from ``rng``.
+        Species are assigned to ids in a random order drawn from ``rng`` (None, an int
+        seed or a numpy Generator).
         """
-        if not isinstance(rng, np.random.Generator):
-            raise TypeError(f"rng must be a numpy.random.Generator, got {rng!r}")
+        rng = as_rng(rng)
         species = np.repeat(np.arange(len(self.diameters)), self.counts)
         rng.shuffle(species)
         d = np.asarray(self.diameters)[species]
