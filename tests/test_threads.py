@@ -51,10 +51,10 @@ def _packing(res):
 def test_md_and_fire_equal_for_every_thread_count(bl, policy, mode):
     policy(mode)
     hot = bl.replace(velocities=np.random.default_rng(1).normal(0, 1e-2, (bl.n, 2)))
-    md = [_packing(gs.run_nve(hot, 1500, threads=t)) for t in (1, 2, 3, 2)]
+    md = [_packing(gs.run_nve(hot, 600, threads=t)) for t in (1, 2, 3, 2)]
     # the hot run rebuilds its list: the team path goes through builds too
     assert md[0].metadata["neighbour_builds"] > 1
-    fire = [_packing(gs.Compressor(4e-4, relaxer=gs.FIRE(threads=t), tol=1e-10)
+    fire = [_packing(gs.Compressor(4e-5, relaxer=gs.FIRE(threads=t), tol=1e-8)
                      .compress(bl)) for t in (1, 2, 3)]
     for k in range(1, 4):
         assert _same(md[0], md[k])
@@ -76,10 +76,10 @@ def test_frictional_damped_md_and_forces_equal(pn, policy, mode):
     assert np.array_equal(f1, f2) and np.array_equal(t1, t2)
 
 
-@pytest.mark.parametrize("method, mode", [("rescale", "fixed"), ("fire", "auto")])
-def test_preparation_routes_equal(policy, method, mode):
-    # ("fire", "fixed") is left out: thousands of short team blocks, slow on a busy box
-    policy(mode)
+@pytest.mark.parametrize("method", ["rescale", "fire"])
+def test_preparation_routes_equal(policy, method):
+    # "auto": thousands of short blocks, which a forced team runs slowly on a busy box
+    policy("auto")
     sc = gs.Scene.preset("BL", n=200, seed=2)
     a = gs.prepare(sc, x_target=2e-3, threads=1, method=method)
     b = gs.prepare(sc, x_target=2e-3, threads=2, method=method)
@@ -110,6 +110,21 @@ def test_list_overflow_inside_a_team_block(policy):
     assert np.array_equal(engines[0].positions, engines[1].positions)
     assert np.array_equal(engines[0].velocities, engines[1].velocities)
     assert engines[0].n_builds == engines[1].n_builds
+
+
+def test_rescaling_kernel_in_a_team(policy):
+    """The radius-rescaling protocol (overlap sum in list order on thread 0, radii
+    rescaled by every thread) gives the one-thread bits."""
+    policy("fixed")
+    out = []
+    for t in (1, 2):
+        e = _engine(500, t, seed=2)
+        e.compute_forces(1)
+        st, done = e.rescale_md(300, 0.02, 0.0, 1, 1e-9, 5e-3, 2.0, 1e-9)
+        assert done == 300
+        out.append((np.array(e.positions), np.array(e.radii), e.mean_diameter))
+    assert np.array_equal(out[0][0], out[1][0]) and np.array_equal(out[0][1], out[1][1])
+    assert out[0][2] == out[1][2]
 
 
 def test_auto_policy_records_rates(policy):

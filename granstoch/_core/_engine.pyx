@@ -223,9 +223,10 @@ cdef extern from "gs_threads.h":
     void gs_forces_par(Sys* s, int mode, double dt) noexcept nogil
     int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int conv,
                         double tol, double vtol, int prep, double xt, double lam,
-                        double rtol, long* done, int resume, gs_build_fn build) noexcept nogil
+                        double rtol, long* done, int resume, gs_build_fn build,
+                        int bail) noexcept nogil
     int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
-                          gs_build_fn build) noexcept nogil
+                          gs_build_fn build, int bail) noexcept nogil
     ctypedef int (*gs_md_fn)(Sys*, long, double, double, int, int, double, double, int,
                              double, double, double, long*, int) noexcept nogil
     ctypedef int (*gs_fire_fn)(Sys*, long, double, FireCtl*, int) noexcept nogil
@@ -844,7 +845,7 @@ cdef int run_md(Sys* s, long nsteps, double dt, double gam, int mode, int conv,
     thread or the team (gs_threads.h)."""
     if s.nthr > 1 and _fixed_policy:
         return gs_md_block_par(s, nsteps, dt, gam, mode, conv, tol, vtol, prep, xt, lam,
-                               rtol, done, resume, build)
+                               rtol, done, resume, build, 0)
     if s.nthr > 1:
         return gs_md_adaptive(s, nsteps, dt, gam, mode, conv, tol, vtol, prep, xt, lam,
                               rtol, done, resume, _md_serial, build)
@@ -855,7 +856,7 @@ cdef int run_md(Sys* s, long nsteps, double dt, double gam, int mode, int conv,
 cdef int run_fire(Sys* s, long until, double tol, FireCtl* f, int resume) noexcept nogil:
     """fire_block with one thread, or in timed chunks with one thread or the team."""
     if s.nthr > 1 and _fixed_policy:
-        return gs_fire_block_par(s, until, tol, f, resume, build)
+        return gs_fire_block_par(s, until, tol, f, resume, build, 0)
     if s.nthr > 1:
         return gs_fire_adaptive(s, until, tol, f, resume, fire_block, build)
     return fire_block(s, until, tol, f, resume)

@@ -19,7 +19,8 @@
    * FIRE's sums over particles use 8 fixed lanes (particle q in lane q % 8, one
      serial chain per lane, lanes added in a fixed tree): the lanes are shared out
      among the threads (thread t owns whole lanes), so the chains and the sums are the
-     one-thread ones.  Maxima are exact in any order; contact counts are integers.
+     one-thread ones (the forces are gathered over contiguous ranges first, one more
+     barrier).  Maxima are exact in any order; contact counts are integers.
    * Hence every result of the engine is the same, bit for bit, for every thread count.
      The only serial pieces left inside a block are the neighbour-list build (thread 0,
      rare in MD and relaxations) and, in the radius-rescaling preparation, the overlap
@@ -168,6 +169,30 @@ static inline void gs_bar_wait(gs_bar* b, int* lsense)
             }
         }
     }
+}
+
+static inline double gs_now(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+/* a barrier whose waiting time is added to *waited */
+static inline void gs_bar_timed(gs_bar* b, int* lsense, double* waited)
+{
+    double t0 = gs_now();
+    gs_bar_wait(b, lsense);
+    *waited += gs_now() - t0;
+}
+
+/* a thread that waited at the barriers of a step more than it worked, and more than
+   GS_SLOW_S, flags the step: the team's threads do not all get a core (a busy
+   machine), and a timed block (bail = 1) ends its chunk there */
+#define GS_SLOW_S 5e-5
+static inline double gs_slow(double waited, double t_step)
+{
+    return (waited > GS_SLOW_S && waited > 0.5 * (gs_now() - t_step)) ? 1.0 : 0.0;
 }
 
 /* per-thread slots of partial results, one cache line each */
@@ -415,7 +440,7 @@ static void gs_pair_sums(Sys* s, int mode)
 /* md_block of _engine.pyx with the team: same arguments, same results */
 int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int conv,
                     double tol, double vtol, int prep, double xt, double lam, double rtol,
-                    long* done, int resume, gs_build_fn build)
+                    long* done, int resume, gs_build_fn build, int bail)
 {
     gs_team tm;
     memset(&tm, 0, sizeof tm);
@@ -430,6 +455,7 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
         double vtol2 = vtol * vtol, dmean = s->dmean, m2, am2, vm2, mx[2];
         __atomic_store_n(&tm.bar.n, nt, __ATOMIC_RELAXED);
         while (dn < nsteps) {
+            double waited = 0.0, t_step = gs_now();
             m2 = 0.0;
             if (!res) {
                 m2 = gs_kick_drift(np, h, dt, gam, s->vel + 2 * p0, s->frc + 2 * p0,
@@ -442,7 +468,7 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
             else if (s->frictional && dn == *done)
                 memset(s->trq + p0, 0, np * sizeof(double));
             tm.slot[t].v[0] = m2;
-            gs_bar_wait(&tm.bar, &ls);
+            gs_bar_timed(&tm.bar, &ls, &waited);
             m2 = gs_max_slots(&tm, nt, 0);
             if (res || gs_need_rebuild(s, m2)) {
                 if (t == 0)
@@ -459,7 +485,7 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
                 k1 = m * (t + 1) / nt;
             }
             tm.slot[t].v[1] = gs_pairs_mode(s, mode, dt, k0, k1);
-            gs_bar_wait(&tm.bar, &ls);
+            gs_bar_timed(&tm.bar, &ls, &waited);
             if (prep && t == 0)
                 gs_pair_sums(s, mode);
             gs_gather_range(s, p0, p1, fr);
@@ -469,6 +495,7 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
                               s->rad + p0, mx);
             tm.slot[t].v[2] = mx[0];
             tm.slot[t].v[3] = mx[1];
+            tm.slot[t].v[4] = gs_slow(waited, t_step);
             gs_bar_wait(&tm.bar, &ls);
             am2 = gs_max_slots(&tm, nt, 2);
             vm2 = gs_max_slots(&tm, nt, 3);
@@ -506,6 +533,8 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
                 st = GS_ST_CONVERGED;
                 break;
             }
+            if (bail && gs_max_slots(&tm, nt, 4) > 0.0)
+                break;      /* the step is complete: end the chunk here */
         }
         if (t == 0) {
             tm.done = dn;
@@ -555,27 +584,21 @@ static void gs_fire_kick_lanes(const Sys* s, int la, int lb, double dt, double* 
         sv[l] = acc[l];
 }
 
-/* gather the forces of the lanes' particles, then FIRE's terms (as gs_fire_terms) */
-static double gs_fire_gather_terms(const Sys* s, int la, int lb, double* sp, double* sf)
+/* FIRE's terms of the lanes' particles (as gs_fire_terms), forces already gathered */
+static double gs_fire_terms_lanes(const Sys* s, int la, int lb, double* sp, double* sf)
 {
     long n = s->n, g, q;
     int l;
-    double am2 = 0.0;
+    double am2 = 0.0, ap[8] = {0.0}, af[8] = {0.0};
     const double* restrict vel = s->vel;
+    const double* restrict frc = s->frc;
     const double* restrict invm = s->invm;
-    double ap[8] = {0.0}, af[8] = {0.0};
     for (g = 0; g < n; g += 8) {
         for (l = la; l < lb; l++) {
             q = g + l;
             if (q >= n)
                 break;
-            gs_gather_nf(q, s, s->frc + 2 * q);
-        }
-        for (l = la; l < lb; l++) {
-            q = g + l;
-            if (q >= n)
-                break;
-            double fx = s->frc[2 * q], fy = s->frc[2 * q + 1];
+            double fx = frc[2 * q], fy = frc[2 * q + 1];
             double f2 = fx * fx + fy * fy;
             double a2 = f2 * invm[q] * invm[q];
             am2 = a2 > am2 ? a2 : am2;
@@ -650,7 +673,7 @@ static double gs_lanes_sum(const double* a)
 
 /* fire_block of _engine.pyx with the team: same arguments, same results */
 int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
-                      gs_build_fn build)
+                      gs_build_fn build, int bail)
 {
     gs_team tm;
     FireCtl out = *f;
@@ -686,6 +709,7 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
             fn2 = gs_lanes_sum(tm.lanes[2]);
         }
         while (c.iteration < until) {
+            double waited = 0.0, t_step = gs_now();
             m2 = 0.0;
             if (!res) {
                 if (P > 0.0) {
@@ -714,7 +738,7 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
                 }
                 /* lanes[0] is free here: the last P, fn2 came from lanes[1], lanes[2] */
                 gs_fire_kick_lanes(s, la, lb, dt, tm.lanes[0]);
-                gs_bar_wait(&tm.bar, &ls);
+                gs_bar_timed(&tm.bar, &ls, &waited);
                 vn2 = gs_lanes_sum(tm.lanes[0]);
                 if (fn2 > 0.0) {
                     c1 = 1.0 - alpha;
@@ -726,7 +750,7 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
                 tm.slot[t].v[0] = gs_fire_move_lanes(s, la, lb, c1, c2, dt);
                 if (dt > c.dt_largest)
                     c.dt_largest = dt;
-                gs_bar_wait(&tm.bar, &ls);
+                gs_bar_timed(&tm.bar, &ls, &waited);
                 m2 = gs_max_slots(&tm, nt, 0);
             }
             if (res || gs_need_rebuild(s, m2)) {
@@ -744,8 +768,12 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
                 k1 = m * (t + 1) / nt;
             }
             tm.slot[t].v[1] = gs_pairs_mode(s, 0, 0.0, k0, k1);
-            gs_bar_wait(&tm.bar, &ls);
-            tm.slot[t].v[2] = gs_fire_gather_terms(s, la, lb, tm.lanes[1], tm.lanes[2]);
+            gs_bar_timed(&tm.bar, &ls, &waited);
+            /* gather contiguous ranges (as in MD), then the lane sums */
+            gs_gather_range(s, s->n * t / nt, s->n * (t + 1) / nt, 0);
+            gs_bar_timed(&tm.bar, &ls, &waited);
+            tm.slot[t].v[2] = gs_fire_terms_lanes(s, la, lb, tm.lanes[1], tm.lanes[2]);
+            tm.slot[t].v[3] = gs_slow(waited, t_step);
             gs_bar_wait(&tm.bar, &ls);
             c.iteration += 1;
             P = gs_lanes_sum(tm.lanes[1]);
@@ -762,6 +790,8 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
                 st = GS_ST_CONVERGED;
                 break;
             }
+            if (bail && gs_max_slots(&tm, nt, 3) > 0.0)
+                break;      /* the iteration is complete: end the chunk here */
         }
         if (t == 0) {
             tm.out_st = st;
@@ -790,12 +820,6 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
 /* seconds per particle-step assumed before anything is measured */
 #define GS_GUESS_S 1.5e-8
 
-static inline double gs_now(void)
-{
-    struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
-    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
-}
 
 /* 1: run the next chunk with the team, 0: with one thread */
 static int gs_pick(const Sys* s, int w)
@@ -867,7 +891,7 @@ int gs_md_adaptive(Sys* s, long nsteps, double dt, double gam, int mode, int con
         /* a first team chunk (thread start-up): not timed */
         end = *done + 2 < nsteps ? *done + 2 : nsteps;
         st = gs_md_block_par(s, end, dt, gam, mode, conv, tol, vtol, prep, xt, lam, rtol,
-                             done, resume, build);
+                             done, resume, build, 1);
         resume = 0;
         if (st != GS_ST_OK)
             return st;
@@ -881,7 +905,7 @@ int gs_md_adaptive(Sys* s, long nsteps, double dt, double gam, int mode, int con
         t0 = gs_now();
         if (team)
             st = gs_md_block_par(s, end, dt, gam, mode, conv, tol, vtol, prep, xt, lam,
-                                 rtol, done, resume, build);
+                                 rtol, done, resume, build, 1);
         else
             st = serial(s, end, dt, gam, mode, conv, tol, vtol, prep, xt, lam, rtol, done,
                         resume);
@@ -903,7 +927,7 @@ int gs_fire_adaptive(Sys* s, long until, double tol, FireCtl* f, int resume,
     if (s->estT[1] <= 0.0 && f->iteration < until) {
         /* a first team chunk (thread start-up): not timed */
         end = f->iteration + 2 < until ? f->iteration + 2 : until;
-        st = gs_fire_block_par(s, end, tol, f, resume, build);
+        st = gs_fire_block_par(s, end, tol, f, resume, build, 1);
         resume = 0;
         if (st != GS_ST_OK)
             return st;
@@ -916,7 +940,7 @@ int gs_fire_adaptive(Sys* s, long until, double tol, FireCtl* f, int resume,
         d0 = f->iteration;
         t0 = gs_now();
         if (team)
-            st = gs_fire_block_par(s, end, tol, f, resume, build);
+            st = gs_fire_block_par(s, end, tol, f, resume, build, 1);
         else
             st = serial(s, end, tol, f, resume);
         gs_record(s, 1, team, gs_now() - t0, f->iteration - d0);
