@@ -245,7 +245,76 @@ def print_table(res, gs_threads):
           f"relaxation wall time)")
 
 
+# ---------------------------------------------------- two cores: 2 threads vs 2 ranks
+def mpi_worker(kind, n, steps):
+    """Run inside ``mpiexec -n R``: LAMMPS MD on every rank; rank 0 prints JSON."""
+    import json
+    import bench_threads as BT
+    b, k = BT.base_for(n)
+    pos, r, box = BT.tile(*C.base_arrays(n=b, verbose=False), k)
+    vel = C.thermal_velocities(n) if kind == "frictionless" else None
+    scene = C.gs_scene(kind, n)
+    model = dict(frictionless="harmonic", damped="hooke", frictional="gran")[kind]
+    run = LS.LammpsRun(pos, r, box, model=model, k_n=scene.k_n, k_t=scene.k_t_eff,
+                       eta_n=scene.eta_n_eff, eta_t=scene.eta_t_eff, mu=scene.mu,
+                       dt=scene.dt_eff, velocities=vel, skin=SKIN,
+                       omegas=None if kind == "frictionless" else np.zeros(n))
+    res = run.run_md(steps, warmup=min(100, steps))
+    ranks = run.lmp.extract_setting("world_size")
+    if run.lmp.extract_setting("world_rank") == 0:
+        print("RESULT " + json.dumps(dict(res, ranks=ranks)), flush=True)
+    run.close()
+
+
+def lammps_mpi_md(kind, n, steps, ranks):
+    """ns per particle-step of LAMMPS with ``ranks`` MPI ranks (the mpich wheel's
+    mpiexec), in a subprocess."""
+    import json
+    import subprocess
+    exe = os.path.join(os.path.dirname(sys.executable), "mpiexec")
+    cmd = [exe, "-n", str(ranks), sys.executable, os.path.abspath(__file__),
+           "--mpi-worker", kind, str(n), str(steps)]
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=1800)
+    for line in out.stdout.splitlines():
+        if line.startswith("RESULT "):
+            return json.loads(line[7:])
+    raise RuntimeError(f"mpiexec failed ({out.returncode}): {out.stderr[-400:]}")
+
+
+def run_two_cores(sizes, repeats, quick, out, ranks=2):
+    """granstoch with ``ranks`` threads vs LAMMPS with ``ranks`` MPI ranks, MD."""
+    import bench_threads as BT
+    for n in sizes:
+        b, k = BT.base_for(n)
+        pos, r, box = BT.tile(*C.base_arrays(n=b), k)
+        steps = max(20, int((2e6 if quick else 8e6) / n))
+        for kind in ("frictionless", "damped", "frictional"):
+            vel = C.thermal_velocities(n) if kind == "frictionless" else None
+            gs, lm = [], []
+            C.log(f"two cores: md {kind}, N = {n}, {steps} steps")
+            try:
+                for _ in range(repeats):
+                    gs.append(C.gs_md(pos, r, box, kind, steps, ranks, vel))
+                    lm.append(lammps_mpi_md(kind, n, steps, ranks))
+            except Exception as exc:
+                out[f"md{ranks}_{kind}_n{n}"] = dict(error=f"{type(exc).__name__}: {exc}")
+                C.log(f"  FAILED: {exc}")
+                continue
+            key = "ns_per_particle_step"
+            out[f"md{ranks}_{kind}_n{n}"] = dict(
+                n=n, steps=steps, granstoch_threads=ranks, lammps_ranks=ranks,
+                granstoch=C.summarize(gs, [key]), lammps=C.summarize(lm, [key]),
+                speedup=_ratio_block(gs, lm, key))
+            e = out[f"md{ranks}_{kind}_n{n}"]
+            C.log(f"  granstoch {e['granstoch'][key]:.1f} ns, LAMMPS "
+                  f"{e['lammps'][key]:.1f} ns")
+
+
 def main(argv=None):
+    if argv is None and len(sys.argv) > 1 and sys.argv[1] == "--mpi-worker":
+        mpi_worker(sys.argv[2], int(sys.argv[3]), int(sys.argv[4]))
+        return 0
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--n", type=int, default=C.N_DEFAULT)
@@ -257,6 +326,9 @@ def main(argv=None):
                     help="also time LAMMPS with the OPENMP package, 2 threads")
     ap.add_argument("--skip-md", action="store_true")
     ap.add_argument("--skip-relax", action="store_true")
+    ap.add_argument("--two-cores", type=int, nargs="*", default=None, metavar="N",
+                    help="also granstoch with 2 threads vs LAMMPS with 2 MPI ranks (MD) at "
+                         "these N (default 8192 131072)")
     args = ap.parse_args(argv)
     try:
         LS.import_lammps()
@@ -279,6 +351,9 @@ def main(argv=None):
         run_md(pos, r, box, steps, repeats, args.threads, args.lammps_omp, res["workloads"])
     if not args.skip_relax:
         run_relax(pos, r, box, repeats, args.quick, res["workloads"])
+    if args.two_cores is not None:
+        run_two_cores(args.two_cores or [8192, 131072], max(1, min(repeats, 3)),
+                      args.quick, res["workloads"])
     res["loadavg_at_end"] = os.getloadavg()
     res["total_wall"] = time.perf_counter() - t0
     print_table(res, args.threads)

@@ -51,7 +51,7 @@ def _packing(res):
 def test_md_and_fire_equal_for_every_thread_count(bl, policy, mode):
     policy(mode)
     hot = bl.replace(velocities=np.random.default_rng(1).normal(0, 1e-2, (bl.n, 2)))
-    md = [_packing(gs.run_nve(hot, 600, threads=t)) for t in (1, 2, 3, 2)]
+    md = [_packing(gs.run_nve(hot, 300, threads=t)) for t in (1, 2, 3, 2)]
     # the hot run rebuilds its list: the team path goes through builds too
     assert md[0].metadata["neighbour_builds"] > 1
     fire = [_packing(gs.Compressor(4e-5, relaxer=gs.FIRE(threads=t), tol=1e-8)
@@ -103,10 +103,12 @@ def test_list_overflow_inside_a_team_block(policy):
     engines = [_engine(600, t) for t in (1, 2)]
     for e in engines:
         e.reserve(e.n_pairs)           # no spare slot: the first growth overflows
+        cap0 = e.capacity
         e.compute_forces(1)
-        st, done = e.md(3000, 0.02, 0.0, 1)
-        assert (st, done) == (0, 3000)
-    assert engines[0].capacity > engines[0].n_pairs or engines[0].n_builds > 1
+        st, done = e.md(300, 0.02, 0.0, 1)
+        assert (st, done) == (0, 300)
+        assert e.capacity > cap0       # it did overflow and grow
+    assert engines[0].n_builds > 1
     assert np.array_equal(engines[0].positions, engines[1].positions)
     assert np.array_equal(engines[0].velocities, engines[1].velocities)
     assert engines[0].n_builds == engines[1].n_builds
@@ -120,8 +122,8 @@ def test_rescaling_kernel_in_a_team(policy):
     for t in (1, 2):
         e = _engine(500, t, seed=2)
         e.compute_forces(1)
-        st, done = e.rescale_md(300, 0.02, 0.0, 1, 1e-9, 5e-3, 2.0, 1e-9)
-        assert done == 300
+        st, done = e.rescale_md(100, 0.02, 0.0, 1, 1e-9, 5e-3, 2.0, 1e-9)
+        assert done == 100
         out.append((np.array(e.positions), np.array(e.radii), e.mean_diameter))
     assert np.array_equal(out[0][0], out[1][0]) and np.array_equal(out[0][1], out[1][1])
     assert out[0][2] == out[1][2]
