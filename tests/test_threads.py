@@ -86,12 +86,12 @@ def test_preparation_routes_equal(policy, method):
     assert _same(a, b), method
 
 
-def _engine(n, threads, seed=0):
+def _engine(n, threads, seed=0, v=0.05):
     rng = np.random.default_rng(seed)
     r = np.where(rng.random(n) < 0.5, 0.5, 0.7) / 1.2
     box = float(np.sqrt(np.pi * np.sum(r ** 2) / 0.84))
     pos = rng.uniform(0, box, (n, 2))
-    vel = rng.normal(0, 0.05, (n, 2))
+    vel = rng.normal(0, v, (n, 2))
     return Engine(pos, vel, r, np.ones(n), box, 1.0, 0.2, 0.5, 0.05, 0.0, False, 0.2,
                   threads)
 
@@ -100,7 +100,7 @@ def test_list_overflow_inside_a_team_block(policy):
     """A list that outgrows its capacity in the middle of a team block is rebuilt and
     the interrupted step finished, as with one thread."""
     policy("fixed")
-    engines = [_engine(600, t) for t in (1, 2)]
+    engines = [_engine(600, t, v=0.3) for t in (1, 2)]
     for e in engines:
         e.reserve(e.n_pairs)           # no spare slot: the first growth overflows
         cap0 = e.capacity

@@ -495,7 +495,8 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
                               s->rad + p0, mx);
             tm.slot[t].v[2] = mx[0];
             tm.slot[t].v[3] = mx[1];
-            tm.slot[t].v[4] = gs_slow(waited, t_step);
+            /* not the first step: its first barrier also waits for the team to wake */
+            tm.slot[t].v[4] = dn > *done ? gs_slow(waited, t_step) : 0.0;
             gs_bar_wait(&tm.bar, &ls);
             am2 = gs_max_slots(&tm, nt, 2);
             vm2 = gs_max_slots(&tm, nt, 3);
@@ -773,7 +774,7 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
             gs_gather_range(s, s->n * t / nt, s->n * (t + 1) / nt, 0);
             gs_bar_timed(&tm.bar, &ls, &waited);
             tm.slot[t].v[2] = gs_fire_terms_lanes(s, la, lb, tm.lanes[1], tm.lanes[2]);
-            tm.slot[t].v[3] = gs_slow(waited, t_step);
+            tm.slot[t].v[3] = c.iteration > f->iteration ? gs_slow(waited, t_step) : 0.0;
             gs_bar_wait(&tm.bar, &ls);
             c.iteration += 1;
             P = gs_lanes_sum(tm.lanes[1]);
