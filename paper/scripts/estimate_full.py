@@ -44,9 +44,13 @@ def main(argv=None):
     for rec in st.records():
         t = json.loads(rec["_meta"]["task"])
         name = t["scene"]["name"]
-        kind = "scratch" if t["kind"] == "prepare" and not t["requires"] else t["kind"]
+        kind = t["kind"]
+        if kind == "prepare" and not t["requires"]:
+            kind = "scratch"
+        elif kind == "prepare" and t["params"].get("source") == "frictionless":
+            kind = "shared"
         d = per.setdefault(name, {"scratch": 0.0, "prepare": 0.0, "compress": 0.0,
-                                  "n": 0, "steps": []})
+                                  "shared": 0.0, "n": 0, "steps": []})
         d[kind] += float(rec["_meta"]["wall_s"])
         d["n"] += 1
         if t["kind"] == "compress":
@@ -59,18 +63,19 @@ def main(argv=None):
              f"{wall:.0f} s this call); each scene's summed task wall time x "
              f"{full.samples} samples / {args.workers} workers.", "",
              "| scene | N | tasks | from-scratch prepare [s] | prepare rungs [s] | "
-             "compress steps [s] | mean relax steps | per sample [s] | scene total (est.) "
-             "[h] |", "|---|---|---|---|---|---|---|---|---|"]
+             "shared from the frictionless twin [s] | compress steps [s] | mean relax steps "
+             "| per sample [s] | scene total (est.) [h] |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     tot = 0.0
     for sc in full.scenes:
         d = per.get(sc.name)
         if d is None:
             continue
-        ps = d["scratch"] + d["prepare"] + d["compress"]
+        ps = d["scratch"] + d["prepare"] + d["shared"] + d["compress"]
         est = full.samples * ps / args.workers
         tot += est
         lines.append(f"| {sc.name} | {sc.n} | {d['n']} | {d['scratch']:.1f} | "
-                     f"{d['prepare']:.1f} | {d['compress']:.1f} | "
+                     f"{d['prepare']:.1f} | {d['shared']:.1f} | {d['compress']:.1f} | "
                      f"{np.nanmean(d['steps']):.0f} | {ps:.0f} | {est / 3600:.2f} |")
     lines += ["", f"Estimated total: {tot / 3600:.2f} h of wall time ({args.workers} workers) "
               f"for the sweep, plus the fits and figures (minutes).  Samples differ (the "
