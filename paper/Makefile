@@ -1,4 +1,4 @@
-# Reproduce the seed's Table 2 and Figs. 1-8 (Saitoh, Magnanimo & Luding) with granstoch.
+# Reproduce Table 2 and Figs. 1-8 of Saitoh, Magnanimo & Luding with granstoch.
 #
 #   make -C paper quick     reduced N and samples, labelled QUICK (measured 80-140 s on 2
 #                           cores, depending on the load)
@@ -11,6 +11,13 @@
 #   make -C paper tolerance q_s, V_s, B_s and run time at tol 1e-6 vs 1e-10 (QUICK)
 #   make -C paper estimate  time one FULL-N sample path per scene, extrapolate
 #   make -C paper figures   figures of the full run from the same store
+#   make -C paper table2-original        the paper's own protocol (Sec. 2: every phi
+#                           prepared by radius rescaling, contact-law MD relaxation to
+#                           |a| < 1e-6, pooled q's) at the paper's scale
+#   make -C paper table2-original-quick  the same at N = 512 / 468, 4 samples (minutes)
+#   make -C paper attribution-quick      one factor at a time from the paper's protocol to
+#                           granstoch's (QUICK scale; paper/README.md "Attribution")
+#   make -C paper attribution            the same at full scale for BL and PN (hours)
 #
 # Every target resumes: rerun it after an interruption and finished tasks are skipped.
 PYTHON ?= python
@@ -21,7 +28,8 @@ SCENES ?= BL,BN,PL,PN
 # OpenBLAS slows down by ~1.5x on a loaded 2-core machine
 RUN = PYTHONPATH=$(CURDIR)/..:$$PYTHONPATH OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(PYTHON)
 
-.PHONY: quick table2 figures tiny tolerance estimate clean-quick
+.PHONY: quick table2 figures tiny tolerance estimate clean-quick table2-original \
+	table2-original-quick attribution attribution-quick
 
 quick:
 	@start=$$(date +%s); \
@@ -29,9 +37,31 @@ quick:
 	$(RUN) scripts/table2.py --store $(OUT)/quick/store --out $(OUT)/quick --figures $(OUT)/quick/figures && \
 	echo "QUICK run finished in $$(( $$(date +%s) - start )) s; outputs in paper/$(OUT)/quick"
 
+# FRICTIONLESS_PREP=all: BN / PN take every packing of BL / PL (frictionless-prepared, as
+# the paper prepares all packings) instead of compressing their own paths with friction
+FRICTIONLESS_PREP ?=
+FP_ARG = $(if $(FRICTIONLESS_PREP),--frictionless-preparation $(FRICTIONLESS_PREP),)
+
 table2:
-	$(RUN) scripts/run.py --mode full --scenes $(SCENES) --store $(OUT)/store --workers $(WORKERS)
+	$(RUN) scripts/run.py --mode full --scenes $(SCENES) --store $(OUT)/store --workers $(WORKERS) $(FP_ARG)
 	$(RUN) scripts/table2.py --store $(OUT)/store --out $(OUT)
+
+table2-original:
+	$(RUN) scripts/run.py --mode paper --scenes $(SCENES) --store $(OUT)/original/store --workers $(WORKERS)
+	$(RUN) scripts/table2.py --store $(OUT)/original/store --out $(OUT)/original
+
+table2-original-quick:
+	@start=$$(date +%s); \
+	$(RUN) scripts/run.py --mode paper-quick --scenes $(SCENES) --store $(OUT)/original-quick/store --workers $(WORKERS) -q && \
+	$(RUN) scripts/table2.py --store $(OUT)/original-quick/store --out $(OUT)/original-quick && \
+	echo "paper's protocol (QUICK) finished in $$(( $$(date +%s) - start )) s; outputs in paper/$(OUT)/original-quick"
+
+attribution-quick:
+	$(RUN) scripts/attribution.py --scale quick --scenes $(SCENES) --out $(OUT)/attribution-quick --workers $(WORKERS)
+
+ATTRIBUTION_SCENES ?= BL,PN
+attribution:
+	$(RUN) scripts/attribution.py --scale full --scenes $(ATTRIBUTION_SCENES) --out $(OUT)/attribution --workers $(WORKERS)
 
 figures:
 	$(RUN) scripts/figures.py --store $(OUT)/store --out $(OUT)/figures

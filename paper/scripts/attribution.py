@@ -1,0 +1,303 @@
+"""Attribution of the differences from Saitoh, Magnanimo and Luding: start from the paper's
+protocol and change one factor at a time to granstoch's choice.
+
+    python paper/scripts/attribution.py --scale quick --out paper/out/attribution
+    python paper/scripts/attribution.py --scale full --scenes BL,PN --out ...   (hours)
+
+Factors (each row changes exactly one of them; "paper" changes none):
+
+======== =============================== ==============================================
+name     the paper (Sec. 2)              granstoch
+======== =============================== ==============================================
+tol      |a| < 1e-6 k_n sigma_bar / m    1e-10
+pool     q of Xi/gamma pooled over steps per-step fits: median per sample, mean over
+                                         samples (the headline estimate)
+path     every phi prepared afresh       one compression path per sample (from-scratch
+                                         packing nearest jamming, larger phi by
+                                         compression; frictional rungs with friction)
+prep     radius-rescaling protocol       FIRE search on phi (prepare(method="fire"))
+relax    MD of the contact law, no       FIRE (frictionless), damped MD with background
+         background damping              damping 0.1 (frictional)
+phi_j    one phi_J per scene (Fig. 2a)   one phi_J per sample path
+N        the paper's N                   4 x N
+======== =============================== ==============================================
+
+"pool" and "phi_j" are choices of the analysis (same store as "paper"); the others are
+separate runs.  Intervals: 95 % t intervals over independent samples.  For each run the
+script also reports phi_J, A, p/x_bar (p/k_n from the virial, x_bar in sigma_bar) and the
+summed task time (the cost).  Writes ``<out>/attribution.md`` and ``attribution.json``;
+stores go to ``<out>/<factor>/store`` (every run resumes).  Uses the public granstoch API.
+"""
+import argparse
+import json
+import math
+import os
+import sys
+import time
+
+import numpy as np
+from scipy import stats
+
+import granstoch as gs  # public names only (tests/test_pipeline.py checks)
+
+#: factor -> (what the paper does, what granstoch does)
+FACTORS = {
+    "paper": ("the paper's protocol", ""),
+    "tol": ("tolerance 1e-6", "1e-10"),
+    "pool": ("Xi/gamma pooled over steps", "per-step headline"),
+    "path": ("fresh preparation at each phi", "compression path"),
+    "prep": ("radius-rescaling preparation", "FIRE search"),
+    "relax": ("contact-law MD relaxation", "FIRE / damped MD (0.1)"),
+    "phi_j": ("phi_J per scene", "phi_J per sample path"),
+    "N": ("the paper's N", "4 x N"),
+}
+#: factors that need their own run (the others re-analyse the "paper" store)
+RUNS = ("paper", "tol", "path", "prep", "relax", "N")
+
+
+def _scenes(design, **changes):
+    return tuple(s.replace(**changes) for s in design.scenes)
+
+
+def variant(base, factor):
+    """The design of ``factor`` (one change from ``base``, the paper's protocol)."""
+    if factor in ("paper", "pool", "phi_j"):
+        return base
+    if factor == "tol":
+        return base.replace(scenes=_scenes(base, tol=1e-10))
+    if factor == "path":
+        return base.replace(path="compress", frictionless_preparation="scratch")
+    if factor == "prep":
+        return base.replace(prepare_kw={k: v for k, v in base.prepare_kw if k != "method"})
+    if factor == "relax":
+        kw = {k: v for k, v in base.compress_kw if k not in ("relaxer", "relaxer_kw")}
+        return base.replace(scenes=_scenes(base, relaxer="auto", background_damping=None),
+                            compress_kw=kw)
+    if factor == "N":
+        return base.replace(scenes=tuple(s.replace(n=4 * s.n) for s in base.scenes),
+                            label=f"{base.label} 4xN")
+    raise ValueError(f"unknown factor {factor!r}")
+
+
+# ------------------------------------------------------------------------- measuring
+def t_summary(values):
+    """(mean, (lo, hi), n) of independent-sample values, 95 % t interval."""
+    v = np.asarray([x for x in values if np.isfinite(x)], float)
+    if v.size == 0:
+        return float("nan"), (float("nan"), float("nan")), 0
+    m = float(v.mean())
+    if v.size < 2:
+        return m, (float("nan"), float("nan")), 1
+    h = float(stats.t.ppf(0.975, v.size - 1) * v.std(ddof=1) / math.sqrt(v.size))
+    return m, (m - h, m + h), int(v.size)
+
+
+def _steps_with_gamma(sa, phi_j_mode):
+    """(step, gamma) of every step: gamma from its path's phi_J or from the scene's."""
+    pj = sa.jamming.get("pooled_phi_j", float("nan"))
+    out = []
+    for s in sa.steps:
+        if phi_j_mode == "scene":
+            dist = s["phi"] - pj
+            g = s["dphi"] / dist if dist > 0 else float("nan")
+        else:
+            g = s["gamma"]
+        out.append((s, g))
+    return out
+
+
+def _q_fit(residuals):
+    r = np.concatenate([x for x in residuals if x.size]) if residuals else np.empty(0)
+    if r.size < 30:
+        return float("nan")
+    return gs.fit_q_gaussian(r, n_boot=0, rng=0).q
+
+
+def _residuals(step, gamma, branch):
+    return gs.scaled_residuals((step["xi"], step["xi_after"], step["kind"], gamma), branch)
+
+
+def q_estimates(sa, design, estimator, phi_j_mode):
+    """branch -> (value, (lo, hi), n_samples, n_steps) for one scene."""
+    lo, hi = design.q_gamma_range
+    sel = [(s, g) for s, g in _steps_with_gamma(sa, phi_j_mode)
+           if np.isfinite(g) and lo <= g <= hi and not s["rearranging"]]
+    samples = sorted({s["sample"] for s, _ in sel})
+    out = {}
+    for b in ("c", "v"):
+        per = []
+        for k in samples:
+            mine = [(s, g) for s, g in sel if s["sample"] == k]
+            if estimator == "pooled":
+                per.append(_q_fit([_residuals(s, g, b) for s, g in mine]))
+            else:
+                qs = [_q_fit([_residuals(s, g, b)]) for s, g in mine]
+                qs = [q for q in qs if np.isfinite(q)]
+                per.append(float(np.median(qs)) if qs else float("nan"))
+        m, ci, n = t_summary(per)
+        if estimator == "pooled":
+            m = _q_fit([_residuals(s, g, b) for s, g in sel])      # the paper's number
+        out[b] = (m, ci, n, len(sel))
+    return out
+
+
+def jamming_and_pressure(sa, design, phi_j_mode):
+    """phi_J, A and p/x_bar (packings with nominal delta <= the jamming fit range)."""
+    j = sa.jamming
+    if phi_j_mode == "scene":
+        pj = (j["pooled_phi_j"], (j["pooled_phi_j"] - 1.96 * j["pooled_phi_j_err"],
+                                  j["pooled_phi_j"] + 1.96 * j["pooled_phi_j_err"]))
+        a = (j["pooled_A"], (float("nan"), float("nan")))
+    else:
+        pj = (j["phi_j"], tuple(j["phi_j_ci"]))
+        a = (j["A"], tuple(j["A_ci"]))
+    near = [r for r in sa.packings if r["delta"] <= design.jamming_fit_max_delta * (1 + 1e-9)]
+    per = [np.mean([r["pressure"] / r["x_m"] for r in near if r["sample"] == k])
+           for k in sorted({r["sample"] for r in near})]
+    m, ci, _ = t_summary(per)
+    return {"phi_j": pj, "A": a, "p_over_x": (m, ci)}
+
+
+def measure(store, factor):
+    """Rows (one per scene) of one factor."""
+    an = gs.analyse_store(store)
+    design = an["design"]
+    estimator = "headline" if factor == "pool" else "pooled"
+    phi_j_mode = "path" if factor == "phi_j" else "scene"
+    rows = {}
+    for name, sa in an["scenes"].items():
+        rows[name] = {"q": q_estimates(sa, design, estimator, phi_j_mode),
+                      **jamming_and_pressure(sa, design, phi_j_mode),
+                      "relax_steps": float(np.nanmean([s["relax_steps"] for s in sa.steps]))}
+    return rows, float(sum(an["task_wall_s"].values()))
+
+
+# ------------------------------------------------------------ p / x_bar conventions
+def conventions(packing):
+    """p/k_n over x_bar/sigma_bar of one static packing under several conventions.
+
+    ``virial``: granstoch's p = sum_c f_c d_c / (2 L^2) (half the trace of the 2D virial
+    stress, box area), x_bar = mean overlap of the contacts in units of the mean diameter;
+    ``identity``: Z phi <d>_x / (4 pi <R^2>) (the same number from the packing's
+    coordination, area fraction and sizes: an exact identity for linear springs, with
+    <d>_x the overlap-weighted mean contact distance); ``trace``: p = full trace;
+    ``particle_area``: stress per area of the disks; ``x_in_sigma_max``: x_bar in units of
+    the largest diameter (Table 1's reference sigma_4); combinations of these.
+    """
+    i, j, _ = packing.contacts()
+    x = packing.overlaps
+    r = packing.radii
+    d = r[i] + r[j] - x
+    virial = float(np.sum(x * d) / (2 * packing.box ** 2))
+    xb = float(np.mean(x))
+    s_max = 2 * float(r.max()) / (2 * float(r.mean()))
+    ident = (2 * x.size / packing.n) * packing.phi * float(np.sum(x * d) / np.sum(x)) / (
+        4 * math.pi * float(np.mean(r ** 2)))
+    base = virial / xb
+    return {"virial": base, "identity": ident, "trace": 2 * base,
+            "particle_area": base / packing.phi, "x_in_sigma_max": base * s_max,
+            "trace_x_in_sigma_max": 2 * base * s_max,
+            "trace_particle_area_x_in_sigma_max": 2 * base * s_max / packing.phi,
+            "Z": 2 * x.size / packing.n, "phi": float(packing.phi), "x_bar": xb,
+            "p": virial, "sigma_max": s_max}
+
+
+def conventions_table(store):
+    """Markdown table of :func:`conventions` over the packings of a store (per scene)."""
+    st = gs.Store(store)
+    rows = {}
+    for rec in st.records("prepare"):
+        t = json.loads(rec["_meta"]["task"])
+        if t["scene"]["mu"] > 0:
+            continue
+        c = conventions(rec["packing"])
+        rows.setdefault((t["scene"]["name"], t["delta"]), []).append(c)
+    keys = ("virial", "identity", "trace", "particle_area", "x_in_sigma_max",
+            "trace_x_in_sigma_max", "trace_particle_area_x_in_sigma_max")
+    lines = ["| scene | nominal phi - phi_J | packings | Z | " + " | ".join(keys) + " |",
+             "|---|---|---|---|" + "---|" * len(keys)]
+    for (name, delta), cs in sorted(rows.items()):
+        lines.append(f"| {name} | {delta:g} | {len(cs)} | "
+                     f"{np.mean([c['Z'] for c in cs]):.2f} | "
+                     + " | ".join(f"{np.mean([c[k] for c in cs]):.2f}" for k in keys) + " |")
+    return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------- output
+def _fmt(v, ci=None, dig=3):
+    s = f"{v:.{dig}f}" if np.isfinite(v) else "nan"
+    if ci is not None and np.all(np.isfinite(ci)):
+        s += f" [{ci[0]:.{dig}f}, {ci[1]:.{dig}f}]"
+    return s
+
+
+def table(results, cost, args, base):
+    names = [s.name for s in base.scenes]
+    lines = [f"# Attribution table ({base.label}; scenes {', '.join(names)})", "",
+             f"Command: `python paper/scripts/attribution.py --scale {args.scale} --scenes "
+             f"{args.scenes} --out {args.out} --workers {args.workers}`", "",
+             "Each row changes one factor of the paper's protocol to granstoch's choice. "
+             "q: value [95 % t interval over samples]; for the pooled estimator the value is "
+             "the pool of all samples, for the headline the mean of per-sample medians of "
+             "per-step fits.  Delta: change against the paper row.  phi_J, A: the scene's "
+             "pooled fit (per-path rows: mean over paths [t interval]).  p/x_bar: p/k_n "
+             "(virial, half trace) / (x_bar/sigma_bar), packings with nominal "
+             "phi - phi_J <= 1.3e-2, per-sample means.  Cost: task wall time summed over "
+             "the run's tasks (2 workers share it).", ""]
+    for n in names:
+        p0 = results["paper"][n]["q"]
+        lines += [f"## {n} (paper: q_c = {gs.PAPER_Q[n][0]}, q_v = {gs.PAPER_Q[n][1]})", "",
+                  "| factor changed | q_c | Delta q_c | q_v | Delta q_v | steps | phi_J | A | "
+                  "p/x_bar | relax steps / step | cost [s] |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
+        for f, (paper, ours) in FACTORS.items():
+            r = results.get(f, {}).get(n)
+            if r is None:
+                continue
+            label = paper if f == "paper" else f"{paper} -> {ours}"
+            qc, qv = r["q"]["c"], r["q"]["v"]
+            dq = [qc[0] - p0["c"][0], qv[0] - p0["v"][0]]
+            lines.append(
+                f"| {label} | {_fmt(qc[0], qc[1])} | {dq[0]:+.3f} | {_fmt(qv[0], qv[1])} | "
+                f"{dq[1]:+.3f} | {qc[3]} | {_fmt(r['phi_j'][0], r['phi_j'][1], 5)} | "
+                f"{_fmt(r['A'][0], r['A'][1])} | {_fmt(*r['p_over_x'])} | "
+                f"{r['relax_steps']:.0f} | {cost.get(f, float('nan')):.0f} |")
+        lines.append("")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scale", choices=("quick", "full"), default="quick")
+    ap.add_argument("--scenes", default="BL,BN,PL,PN")
+    ap.add_argument("--factors", default=",".join(FACTORS))
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args(argv)
+    base = gs.SaitohDesign.paper_protocol(args.scale, scenes=args.scenes.split(","))
+    factors = args.factors.split(",")
+    results, cost = {}, {}
+    for f in factors:
+        store = os.path.join(args.out, (f if f in RUNS else "paper"), "store")
+        t0 = time.perf_counter()
+        rep = gs.run_design(variant(base, f), store, workers=args.workers, quiet=True)
+        print(f"{f}: {len(rep.done)} done, {len(rep.skipped)} resumed, {len(rep.failed)} "
+              f"failed in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+        results[f], cost[f] = measure(store, f)
+    text = table(results, cost, args, base)
+    if "paper" in results:
+        text += ("\n## p/x_bar under other conventions (frictionless packings of the "
+                 "paper-protocol run)\n\n" + conventions_table(
+                     os.path.join(args.out, "paper", "store")))
+    os.makedirs(args.out, exist_ok=True)
+    with open(os.path.join(args.out, "attribution.md"), "w") as fh:
+        fh.write(text)
+    with open(os.path.join(args.out, "attribution.json"), "w") as fh:
+        json.dump({"results": results, "cost_s": cost, "design": base.to_dict()}, fh,
+                  default=float, indent=1)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
