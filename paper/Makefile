@@ -2,7 +2,7 @@
 #
 #   make -C paper quick     reduced N and samples, labelled QUICK (measured 80-140 s on 2
 #                           cores, depending on the load)
-#   make -C paper table2    the seed's scale: BL, BN (N = 8192), PL, PN (N = 1872),
+#   make -C paper table2    the paper's scale: BL, BN (N = 8192), PL, PN (N = 1872),
 #                           8 samples, 6 x 3 (phi - phi_J, dphi).  Run time on 2 cores:
 #                           21 min measured with the round-3 engine (40 min with the
 #                           first, 2026-12-13); estimated beforehand 0.8 h
@@ -70,7 +70,7 @@ tiny:
 	$(RUN) scripts/run.py --mode tiny --store $(OUT)/tiny/store --workers $(WORKERS) -q
 	$(RUN) scripts/table2.py --store $(OUT)/tiny/store --out $(OUT)/tiny --figures $(OUT)/tiny/figures
 
-# q_s, V_s, B_s and run time at relaxation tolerances 1e-6 (the seed's) and 1e-10 (ours),
+# q_s, V_s, B_s and run time at relaxation tolerances 1e-6 (the paper's) and 1e-10 (ours),
 # QUICK scale; the 1e-10 sweep is the quick store (shared with `make quick`)
 tolerance:
 	$(RUN) scripts/tolerance.py --mode quick --scenes $(SCENES) --out $(OUT)/quick --workers $(WORKERS) --tols 1e-6,1e-10

@@ -158,9 +158,14 @@ def jamming_and_pressure(sa, design, phi_j_mode):
     return {"phi_j": pj, "A": a, "p_over_x": (m, ci)}
 
 
+_ANALYSES = {}
+
+
 def measure(store, factor):
-    """Rows (one per scene) of one factor."""
-    an = gs.analyse_store(store)
+    """Rows (one per scene) of one factor (one analysis per store, shared by factors)."""
+    if store not in _ANALYSES:
+        _ANALYSES[store] = gs.analyse_store(store)
+    an = _ANALYSES[store]
     design = an["design"]
     estimator = "headline" if factor == "pool" else "pooled"
     phi_j_mode = "path" if factor == "phi_j" else "scene"
@@ -182,7 +187,9 @@ def conventions(packing):
     coordination, area fraction and sizes: an exact identity for linear springs, with
     <d>_x the overlap-weighted mean contact distance); ``trace``: p = full trace;
     ``particle_area``: stress per area of the disks; ``x_in_sigma_max``: x_bar in units of
-    the largest diameter (Table 1's reference sigma_4); combinations of these.
+    the largest diameter (Table 1's reference sigma_4); ``ordered_pairs_trace``: the full
+    trace summed over ordered pairs (every contact counted from both particles, 4 x
+    ``virial``); combinations of these.
     """
     i, j, _ = packing.contacts()
     x = packing.overlaps
@@ -196,30 +203,44 @@ def conventions(packing):
     base = virial / xb
     return {"virial": base, "identity": ident, "trace": 2 * base,
             "particle_area": base / packing.phi, "x_in_sigma_max": base * s_max,
-            "trace_x_in_sigma_max": 2 * base * s_max,
-            "trace_particle_area_x_in_sigma_max": 2 * base * s_max / packing.phi,
+            "trace_x_in_sigma_max": 2 * base * s_max, "ordered_pairs_trace": 4 * base,
             "Z": 2 * x.size / packing.n, "phi": float(packing.phi), "x_bar": xb,
             "p": virial, "sigma_max": s_max}
 
 
-def conventions_table(store):
-    """Markdown table of :func:`conventions` over the packings of a store (per scene)."""
+def conventions_table(store, max_delta=1.3e-2):
+    """Markdown table of :func:`conventions` over the frictionless packings of a store.
+
+    The paper's value 5 (phi - phi_J)^0.04 (= 1.25 / 0.25, its Fig. 2 fits) is evaluated
+    at each packing's measured phi - phi_J, with the scene's phi_J fitted from the
+    packings with nominal phi - phi_J <= ``max_delta``.
+    """
     st = gs.Store(store)
-    rows = {}
+    rows, packs = {}, {}
     for rec in st.records("prepare"):
         t = json.loads(rec["_meta"]["task"])
-        if t["scene"]["mu"] > 0:
+        if float(t["scene"]["mu"]) > 0:
             continue
-        c = conventions(rec["packing"])
-        rows.setdefault((t["scene"]["name"], t["delta"]), []).append(c)
+        key = (t["scene"]["name"], float(t["delta"]))
+        rows.setdefault(key, []).append(conventions(rec["packing"]))
+        packs.setdefault(t["scene"]["name"], []).append((key[1], rec["phi"], rec["x_m"]))
+    phi_j = {}
+    for name, ps in packs.items():
+        near = [p for p in ps if p[0] <= max_delta * (1 + 1e-9)]
+        phi_j[name] = gs.estimate_phi_j(phi=[p[1] for p in near],
+                                        x_m=[p[2] for p in near]).phi_j
     keys = ("virial", "identity", "trace", "particle_area", "x_in_sigma_max",
-            "trace_x_in_sigma_max", "trace_particle_area_x_in_sigma_max")
-    lines = ["| scene | nominal phi - phi_J | packings | Z | " + " | ".join(keys) + " |",
-             "|---|---|---|---|" + "---|" * len(keys)]
+            "trace_x_in_sigma_max", "ordered_pairs_trace")
+    lines = ["| scene | nominal phi - phi_J | packings | Z | " + " | ".join(keys)
+             + " | the paper: 5 (phi - phi_J)^0.04 |",
+             "|---|---|---|---|" + "---|" * (len(keys) + 1)]
     for (name, delta), cs in sorted(rows.items()):
+        dist = np.mean([c["phi"] for c in cs]) - phi_j[name]
+        paper = 5 * dist ** 0.04 if dist > 0 else float("nan")
         lines.append(f"| {name} | {delta:g} | {len(cs)} | "
                      f"{np.mean([c['Z'] for c in cs]):.2f} | "
-                     + " | ".join(f"{np.mean([c[k] for c in cs]):.2f}" for k in keys) + " |")
+                     + " | ".join(f"{np.mean([c[k] for c in cs]):.2f}" for k in keys)
+                     + f" | {paper:.2f} |")
     return "\n".join(lines) + "\n"
 
 
@@ -284,6 +305,8 @@ def main(argv=None):
         rep = gs.run_design(variant(base, f), store, workers=args.workers, quiet=True)
         print(f"{f}: {len(rep.done)} done, {len(rep.skipped)} resumed, {len(rep.failed)} "
               f"failed in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+        for k, err in list(rep.failed.items())[:3]:
+            print(f"FAILED {k}: {err.strip().splitlines()[-1]}", file=sys.stderr)
         results[f], cost[f] = measure(store, f)
     text = table(results, cost, args, base)
     if "paper" in results:

@@ -24,7 +24,7 @@ MODES = {
     # N and samples reduced so that the whole chain finishes in minutes on 2 cores
     "quick": dict(n_bi=512, n_poly=468, samples=4, label="QUICK",
                   compress_kw={"max_steps": 200_000}),
-    # the seed's N (8192 bi-dispersed, 1872 poly-dispersed)
+    # the paper's N (8192 bi-dispersed, 1872 poly-dispersed)
     "full": dict(n_bi=8192, n_poly=1872, samples=8, label="FULL"),
     # an end-to-end smoke test of the pipeline (seconds; used by tests/test_pipeline.py)
     "tiny": dict(n_bi=96, n_poly=96, samples=2, label="TINY", scenes=("PL",),

@@ -4,8 +4,8 @@
 
 Runs (or resumes) the ``--mode`` sweep once per tolerance into ``<out>/store`` (the
 tolerance of ``run.py``, 1e-10, shares the main store of that mode) or
-``<out>/tol<tol>/store``, fits each, and writes ``<out>/tolerance.md`` (see
-shared/notes/cpd-sensitivity.md, point 1).  Uses the public granstoch API only.
+``<out>/tol<tol>/store``, fits each, and writes ``<out>/tolerance.md`` (paper/README.md,
+"Relaxation tolerance").  Uses the public granstoch API only.
 """
 import argparse
 import json
