@@ -295,19 +295,24 @@ def main(argv=None):
     ap.add_argument("--factors", default=",".join(FACTORS))
     ap.add_argument("--out", required=True)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--no-run", action="store_true",
+                    help="only analyse the stores already there (failed tasks not retried)")
     args = ap.parse_args(argv)
     base = gs.SaitohDesign.paper_protocol(args.scale, scenes=args.scenes.split(","))
     factors = args.factors.split(",")
     results, cost = {}, {}
     for f in factors:
         store = os.path.join(args.out, (f if f in RUNS else "paper"), "store")
-        t0 = time.perf_counter()
-        rep = gs.run_design(variant(base, f), store, workers=args.workers, quiet=True)
-        print(f"{f}: {len(rep.done)} done, {len(rep.skipped)} resumed, {len(rep.failed)} "
-              f"failed in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
-        for k, err in list(rep.failed.items())[:3]:
-            print(f"FAILED {k}: {err.strip().splitlines()[-1]}", file=sys.stderr)
-        results[f], cost[f] = measure(store, f)
+        if store not in _ANALYSES and not args.no_run:
+            t0 = time.perf_counter()
+            rep = gs.run_design(variant(base, f), store, workers=args.workers, quiet=True)
+            print(f"{f}: {len(rep.done)} done, {len(rep.skipped)} resumed, "
+                  f"{len(rep.failed)} failed in {time.perf_counter() - t0:.0f} s",
+                  file=sys.stderr)
+            for k, err in list(rep.failed.items())[:3]:
+                print(f"FAILED {k}: {err.strip().splitlines()[-1]}", file=sys.stderr)
+        if os.path.exists(store):
+            results[f], cost[f] = measure(store, f)
     text = table(results, cost, args, base)
     if "paper" in results:
         text += ("\n## p/x_bar under other conventions (frictionless packings of the "
