@@ -7,7 +7,10 @@ from .relax import DampedMD, FIRE, RelaxResult, default_relaxer, evaluate_forces
 from .prepare import prepare, random_placement
 from .compress import CompressionResult, Compressor
 from .jamming import JammingFit, estimate_phi_j, jamming_point
+from .formats import (read_gsd, read_lammps_data, read_lammps_dump, write_gsd,
+                      write_lammps_data)
 
 __all__ = ["PRESETS", "Scene", "Contacts", "Packing", "DampedMD", "FIRE", "RelaxResult",
            "default_relaxer", "evaluate_forces", "run_nve", "prepare", "random_placement",
-           "CompressionResult", "Compressor", "JammingFit", "estimate_phi_j", "jamming_point"]
+           "CompressionResult", "Compressor", "JammingFit", "estimate_phi_j", "jamming_point",
+           "write_gsd", "read_gsd", "write_lammps_data", "read_lammps_data", "read_lammps_dump"]
