@@ -422,7 +422,7 @@ def _dump_positions(cols, data, lo, L):
 
 def read_lammps_dump(path: PathLike, frame: int = -1,
                      scene: Scene | None = None) -> Packing:
-    """Read one frame of a LAMMPS text dump (``dump custom ... id x y radius ...``).
+    """Read one frame of a LAMMPS text dump written by ``dump custom`` (id, x, y, radius).
 
     Parameters
     ----------
