@@ -65,7 +65,7 @@ def fig1(an, store, out, label, index):
     axes[1].add_collection(LineCollection(segs[~c], colors="#0072B2", linewidths=0.35))
     if c.any():
         w = 0.3 + 2.5 * tri.overlaps[c] / tri.overlaps[c].max()
-        axes[1].add_collection(LineCollection(segs[c], colors="#D55E00", linewidths=w))
+        axes[1].add_collection(LineCollection(segs[c], colors="#CC2222", linewidths=w))
     for ax, letter in zip(axes, "ab"):
         ax.set_xlim(0, p.box)
         ax.set_ylim(0, p.box)
@@ -73,9 +73,9 @@ def fig1(an, store, out, label, index):
         ax.set_xticks([])
         ax.set_yticks([])
         style.panel(ax, letter)
-    axes[0].set_title(rf"{sa.name}, $N = {p.n}$, $\bar{{x}} = {p.mean_overlap:.1e}\,\bar\sigma$")
-    axes[1].set_title("weighted Delaunay: contacts (red, width $\\propto$ force), "
-                      "virtual contacts (blue)")
+    axes[0].set_title(rf"{sa.name}, $N = {p.n}$, "
+                      rf"$\bar{{x}} = {style.sci(p.mean_overlap)}\,\bar\sigma$")
+    axes[1].set_title("weighted Delaunay: contacts (red, width $\\propto$ force), virtual (blue)")
     save(fig, out, "fig1_packing", label, index)
 
 
@@ -198,29 +198,33 @@ def _typical_step(sa):
 
 
 def fig3(an, out, label, index):
+    """xi' - xi and xi_aff - xi against xi for one step: the change is what carries the
+    information (xi' against xi lies on the diagonal to the eye)."""
     sa = pick_scene(an)
     s = _typical_step(sa)
     xi, xa, xf = F(s, "xi"), F(s, "xi_after"), F(s, "xi_affine")
     col = style.SCENES.get(sa.name, {}).get("color", "k")
-    fig, ax = plt.subplots(figsize=(3.6, 3.5))
-    ax.plot(xi, xf, ".", ms=1.2, color="0.6", label=SYM["xi_affine"] + " (affine)")
-    ax.plot(xi, xa, ".", ms=1.5, color=col, label=SYM["xi_after"] + " (relaxed)")
-    lim = np.quantile(np.abs(np.concatenate([xi, xa])), 0.995)
+    lo_, hi_ = np.quantile(np.concatenate([xi, xa]), [0.005, 0.9995])
+    lo_ = max(lo_, -4.0)
+    win = (xi >= lo_) & (xi <= hi_)
+    fig, ax = plt.subplots(figsize=(4.2, 3.4))
+    ax.plot(xi[win], (xf - xi)[win], ".", ms=1.2, color="0.6",
+            label=SYM["xi_affine"] + r"$\,-\,\xi$ (affine)")
+    ax.plot(xi[win], (xa - xi)[win], ".", ms=1.5, color=col,
+            label=SYM["xi_after"] + r"$\,-\,\xi$ (relaxed)")
     ax.axhline(0, color="k", lw=0.5)
     ax.axvline(0, color="k", lw=0.5)
-    ax.plot([-lim, lim], [-lim, lim], **style.REFERENCE_LINE, label=r"$\xi' = \xi$")
-    ax.set_xlim(-lim, lim)
-    ax.set_ylim(-lim, lim)
+    ax.set_xlim(lo_, hi_)
     ax.set_xlabel(SYM["xi"])
-    ax.set_ylabel(SYM["xi_after"] + ", " + SYM["xi_affine"])
-    ax.set_title(rf"{sa.name}: $\phi-\phi_J = {F(s, 'delta_measured'):.1e}$, "
+    ax.set_ylabel(r"change in the step, $\xi' - \xi$")
+    ax.set_title(rf"{sa.name}: $\phi-\phi_J = {style.sci(F(s, 'delta_measured'))}$, "
                  rf"$\gamma = {style.sci(F(s, 'gamma'))}$")
-    style.legend(ax, loc="upper left", markerscale=5)
+    style.legend(ax, loc="upper right", markerscale=5)
     save(fig, out, "fig3c_scatter", label, index)
-    _fig5(sa, s, lim, out, label, index)
+    _fig5(sa, s, out, label, index)
 
 
-def _fig5(sa, s, lim, out, label, index):
+def _fig5(sa, s, out, label, index):
     """PDFs before, affine and after: (a) all edges on a log axis (the virtual-contact
     tail), (b) the contact peak on a linear axis, where the step moves the PDF."""
     xi, xa, xf = F(s, "xi"), F(s, "xi_after"), F(s, "xi_affine")

@@ -122,7 +122,8 @@ def legend(ax, **kw):
 def panel(ax, letter):
     """Panel letter (a), (b), ... in the upper left corner, inside the axes."""
     ax.text(0.03, 0.96, f"({letter})", transform=ax.transAxes, va="top", ha="left",
-            fontsize=9, fontweight="bold")
+            fontsize=9, fontweight="bold", zorder=10,
+            bbox={"boxstyle": "square,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8})
 
 
 def save(fig, out, name, label, index, title=""):
