@@ -49,12 +49,13 @@ print(f"relaxed ({result.steps} FIRE steps): max |a| = {packing.max_acceleration
 tri = gs.Triangulation(packing)
 xi = tri.overlaps / packing.mean_overlap
 fig, ax = plt.subplots(figsize=(5, 3.5))
-ax.hist(xi, bins=80, density=True, color="C0")
+ax.hist(xi, bins=np.linspace(-12, 4, 81), density=True, color="C0")
 ax.axvline(0, color="k", lw=0.8)
 ax.set_yscale("log")
 ax.set_xlabel(r"$\xi = x / \bar{x}$ (Delaunay edges)")
 ax.set_ylabel("PDF")
-ax.set_title(f"{tri.n_contacts} contacts of {tri.n_edges} edges")
+ax.set_title(f"{tri.n_contacts} contacts of {tri.n_edges} Delaunay edges "
+             f"({np.mean(xi < -12):.0%} of the edges have xi < -12)")
 plt.show()
 
 # %%

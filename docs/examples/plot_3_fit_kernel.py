@@ -7,8 +7,9 @@ branch (contacts ``c``, ``xi > 0``; virtual contacts ``v``, ``xi <= 0``) the new
 a linear mean line plus a q-Gaussian fluctuation whose width grows in proportion to the
 scaled strain increment ``gamma = dphi / (phi - phi_J)`` (self-similarity).
 
-Here the truth is known: transitions are drawn from a chosen
-:class:`~granstoch.TransitionKernel` at several ``gamma`` with
+Here the truth is known: transitions are drawn from a
+:class:`~granstoch.TransitionKernel` with the paper's values for the PN system at several
+``gamma`` with
 :func:`~granstoch.synthetic_transitions`, and :func:`~granstoch.fit_kernel` recovers
 its parameters (the same call fits measured :class:`~granstoch.Transitions`).
 """
@@ -18,7 +19,9 @@ import numpy as np
 
 import granstoch as gs
 
-truth = gs.TransitionKernel(q_c=1.3, q_v=1.5, V_c=0.3, V_v=2.0, A_c=-0.8, B_c=0.3, B_v=3.0)
+# the paper's kernel of PN (poly-dispersed, frictional)
+truth = gs.TransitionKernel(q_c=1.19, q_v=1.09, V_c=0.30, V_v=1.22, A_c=0.39, B_c=0.81,
+                            B_v=1.32)
 rng = np.random.default_rng(0)
 # source overlaps: contacts xi > 0 with mean 1 (x / x_bar), gaps xi < 0
 xi = np.concatenate([rng.gamma(2.0, 0.5, 4000), -rng.exponential(2.0, 2000)])
