@@ -175,6 +175,19 @@ def write_gsd(packings: Packing | Iterable[Packing], path: PathLike, *,
     See the module docstring for the layout (centred positions, HOOMD's 2D box, float64
     copies and the scene in ``granstoch/`` log chunks).  ``configuration.step`` is the
     frame's index in the file.
+
+    Examples
+    --------
+    >>> import os, tempfile
+    >>> import numpy as np
+    >>> import granstoch as gs
+    >>> p = gs.Packing(np.random.default_rng(0).uniform(0, 10, (20, 2)), np.full(20, 0.5), 10.0)
+    >>> path = os.path.join(tempfile.mkdtemp(), "packing.gsd")
+    >>> gs.write_gsd([p, p], path)
+    2
+    >>> q = gs.read_gsd(path, frame=-1)
+    >>> bool(np.array_equal(q.positions, p.positions)), q.box
+    (True, 10.0)
     """
     hoomd = _import_gsd()
     items = [packings] if isinstance(packings, Packing) else list(packings)
@@ -287,6 +300,21 @@ def write_lammps_data(packing: Packing, path: PathLike, *,
     The file is read by LAMMPS with ``units lj``, ``dimension 2``, ``boundary p p p``,
     ``atom_style sphere`` and ``read_data``; LAMMPS' virial pressure of the frictionless
     contacts then equals :attr:`Packing.pressure` (times k_n).
+
+    Examples
+    --------
+    >>> import os, tempfile
+    >>> import numpy as np
+    >>> import granstoch as gs
+    >>> radii = np.where(np.arange(20) % 2, 0.5, 0.7)
+    >>> p = gs.Packing(np.random.default_rng(1).uniform(0, 8, (20, 2)), radii, 8.0)
+    >>> path = os.path.join(tempfile.mkdtemp(), "packing.data")
+    >>> gs.write_lammps_data(p, path, pair_style="harmonic/cut")
+    >>> print(open(path).read().splitlines()[2:4])
+    ['20 atoms', '2 atom types']
+    >>> q = gs.read_lammps_data(path)
+    >>> bool(np.allclose(q.masses, 1.0)), bool(np.isclose(q.pressure, p.pressure))
+    (True, True)
     """
     p = _check_packing(packing)
     if pair_style not in (None, "harmonic/cut"):
