@@ -115,7 +115,10 @@ _LITERAL = re.compile(r"(``.*?``|:[a-z:]+:`[^`]*`|`[^`]*`)")
 
 def _escape_bars(app, what, name, obj, options, lines):
     for k, line in enumerate(lines):
-        if "|" not in line or line.lstrip().startswith(("|", "+")):
+        bare = line.strip()
+        # grid-table rows ("| a | b |", "+---+") stay; "|x| < tol" at a line start does not
+        if "|" not in line or bare.startswith("+") or (bare.startswith("|")
+                                                       and bare.endswith("|")):
             continue
         parts = _LITERAL.split(line)
         lines[k] = "".join(p if i % 2 else p.replace("|", r"\|") for i, p in enumerate(parts))

@@ -26,6 +26,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import style  # noqa: E402
+from measures import G1_BIN, first_peak_g1, power_fit  # noqa: E402,F401
 from view import (F, amplitude_A, gamma_ranges, kept_steps, packings,  # noqa: E402
                   paper_amplitudes, paper_jamming, paper_q, phi_j_per_sample, pick_scene,
                   q_fit, run_label, scaling_amplitude, scenes, steps, store_packing,
@@ -80,35 +81,6 @@ def fig1(an, store, out, label, index):
 
 
 # ------------------------------------------------------------------------- Fig. 2
-#: bin width of the scaled-distance histogram whose first peak is g1 (the peak height
-#: depends on it: contacts sit at r = 1 - x / (R_i + R_j), a sharp peak near jamming)
-G1_BIN = 2e-3
-
-
-def first_peak_g1(p, r_max=1.5, dr=G1_BIN):
-    """First peak height g1 of g(r), r = d_ij / (R_i + R_j), of one periodic packing.
-
-    Pair counts in bins of r divided by the ideal-gas expectation
-    (2 pi r dr / L^2) sum_{i<j} (R_i + R_j)^2.
-    """
-    from scipy.spatial import cKDTree
-
-    x, R, L = np.asarray(p.positions), np.asarray(p.radii), float(p.box)
-    tree = cKDTree(np.mod(x, L), boxsize=L)
-    pairs = tree.query_pairs(r_max * 2 * R.max(), output_type="ndarray")
-    d = x[pairs[:, 1]] - x[pairs[:, 0]]
-    d -= L * np.round(d / L)
-    r = np.hypot(d[:, 0], d[:, 1]) / (R[pairs[:, 0]] + R[pairs[:, 1]])
-    edges = np.arange(0.8, r_max + dr / 2, dr)
-    h, _ = np.histogram(r, edges)
-    rc = 0.5 * (edges[1:] + edges[:-1])
-    s1, s2, n = R.sum(), (R * R).sum(), R.size
-    ideal = 2 * np.pi * rc * dr / L ** 2 * (n * s2 + s1 * s1 - 2 * s2)
-    g = h / ideal
-    k = int(np.argmax(g))
-    return float(g[k]), float(rc[k])
-
-
 def _g1_rows(an, store):
     """{scene: [(phi - phi_J of its path, g1, r1), ...]} over the prepared packings."""
     rows = {}
@@ -126,11 +98,6 @@ def _g1_rows(an, store):
     return rows
 
 
-def _power_fit(x, y):
-    k = np.polyfit(np.log(x), np.log(y), 1)
-    return float(np.exp(k[1])), float(k[0])
-
-
 def _fig2_scene(axes, name, sa, g1_rows, shown):
     """One scene's points in the three panels, labelled with its fitted law."""
     d = np.array([F(r, "delta_measured") for r in packings(sa)])
@@ -145,11 +112,11 @@ def _fig2_scene(axes, name, sa, g1_rows, shown):
         A = amplitude_A(sa)
         axes[0].loglog(dd, A * dd, **style.fit_kw(name, label="_nolegend_"))
         labels[0] = f"{name}: $A = {A:.3f}$"
-        c, e = _power_fit(d, pr)
+        c, e = power_fit(d, pr)
         axes[1].loglog(dd, c * dd ** e, **style.fit_kw(name, label="_nolegend_"))
         labels[1] = rf"{name}: ${c:.2f}\,(\phi-\phi_J)^{{{e:.2f}}}$"
     if rows.shape[0] >= 2:
-        c, e = _power_fit(rows[:, 0], rows[:, 1])
+        c, e = power_fit(rows[:, 0], rows[:, 1])
         dd = np.geomspace(rows[:, 0].min(), rows[:, 0].max(), 20)
         axes[2].loglog(dd, c * dd ** e, **style.fit_kw(name, label="_nolegend_"))
         labels[2] = rf"{name}: $\propto(\phi-\phi_J)^{{{e:.2f}}}$"
@@ -201,6 +168,9 @@ def fig3(an, out, label, index):
     """xi' - xi and xi_aff - xi against xi for one step: the change is what carries the
     information (xi' against xi lies on the diagonal to the eye)."""
     sa = pick_scene(an)
+    if not steps(sa):
+        print(f"fig3/fig5: no steps of {sa.name}")
+        return
     s = _typical_step(sa)
     xi, xa, xf = F(s, "xi"), F(s, "xi_after"), F(s, "xi_affine")
     col = style.SCENES.get(sa.name, {}).get("color", "k")
@@ -259,6 +229,9 @@ COEFS = (("a_c", "A_c"), ("b_c", "B_c"), ("v_c", "V_c"), ("a_v", "A_v"), ("b_v",
 
 def fig4(an, out, label, index):
     sa = pick_scene(an)
+    if not steps(sa):
+        print(f"fig4: no steps of {sa.name}")
+        return
     (lo, hi), _ = gamma_ranges(an)
     paper = paper_amplitudes(sa.name)
     fig, axes = plt.subplots(2, 3, figsize=(9, 5.4))
