@@ -10,30 +10,49 @@ from __future__ import annotations
 import functools
 import json
 import math
-from typing import Optional
+import os
+from typing import Optional, Tuple, Union
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.spatial import cKDTree
 
 from .. import fileio
+from ..errors import FileFormatError
+from ..validation import freeze, readonly
+from .core import Engine
 from .scene import Scene
 
-__all__ = ["Packing", "Contacts"]
+__all__ = ["Packing", "Contacts", "rattler_mask"]
 
 SCHEMA = "granstoch.packing"
 SCHEMA_VERSION = 1
 
 
-def _readonly(a):
-    a = np.array(a, copy=True)
-    a.setflags(write=False)
-    return a
+def rattler_mask(i: np.ndarray, j: np.ndarray, n: int) -> np.ndarray:
+    """Rattlers of a contact graph: fewer than 3 contacts, removed iteratively.
 
+    Parameters
+    ----------
+    i, j : (K,) int arrays
+        The two particles of every contact.
+    n : int
+        Number of particles.
 
-def _freeze(a):
-    """Make a private array read-only (no copy: ``a`` must not be shared)."""
-    a.setflags(write=False)
-    return a
+    Returns
+    -------
+    (N,) bool array
+        True for rattlers; the others form the backbone (the 3-core of the graph).
+    """
+    alive = np.ones(n, dtype=bool)
+    while True:
+        keep = alive[i] & alive[j]
+        z = np.bincount(i[keep], minlength=n) + np.bincount(j[keep], minlength=n)
+        drop = alive & (z < 3)
+        if not drop.any():
+            break
+        alive &= ~drop
+    return ~alive
 
 
 def _float_array(name, value, shape):
@@ -57,7 +76,7 @@ class Contacts(tuple):
 
     __slots__ = ()
 
-    def __new__(cls, i, j, shift):
+    def __new__(cls, i: np.ndarray, j: np.ndarray, shift: np.ndarray) -> "Contacts":
         return super().__new__(cls, (i, j, shift))
 
     i = property(lambda self: self[0])
@@ -97,16 +116,23 @@ class Packing:
         or an area fraction phi >= 1.
     """
 
-    def __init__(self, positions, radii, box, *, masses=None, velocities=None, omegas=None,
-                 history=None, scene: Optional[Scene] = None, metadata=None):
+    def __init__(self, positions: ArrayLike, radii: ArrayLike, box: float, *,
+                 masses: Optional[ArrayLike] = None, velocities: Optional[ArrayLike] = None,
+                 omegas: Optional[ArrayLike] = None,
+                 history: Optional[Tuple[ArrayLike, ArrayLike]] = None,
+                 scene: Optional[Scene] = None, metadata: Optional[dict] = None,
+                 _trusted: frozenset = frozenset()):
+        # _trusted (used by replace() only): names of arguments that are the validated,
+        # read-only arrays of another Packing; immutable, so they are shared, not copied
         radii = np.asarray(radii)
         if radii.ndim != 1:
             raise ValueError(f"radii must have shape (N,), got {radii.shape}")
         n = radii.shape[0]
         if n < 2:
             raise ValueError(f"a packing needs N >= 2 particles, got N = {n}")
-        radii = _float_array("radii", radii, (n,))
-        if (radii <= 0).any():
+        if "radii" not in _trusted:
+            radii = _float_array("radii", radii, (n,))
+        if "radii" not in _trusted and (radii <= 0).any():
             k = int(np.argmax(radii <= 0))
             raise ValueError(f"radii must be > 0, got {float(radii[k])!r} at index {k}")
         try:
@@ -119,9 +145,13 @@ class Packing:
             raise ValueError(
                 f"box = {box!r} is too small: the largest diameter is {float(2 * radii.max())!r} "
                 f"(a disk would overlap its own periodic image)")
-        positions = _float_array("positions", positions, (n, 2))
-        positions = np.mod(positions, box)
-        positions[positions >= box] = 0.0  # np.mod can round up to exactly box
+        if "positions" not in _trusted:
+            positions = _float_array("positions", positions, (n, 2))
+            # np.mod is slow (~0.5 ms for N = 8192) and returns positions in [0, L)
+            # unchanged (bit for bit; -0.0 becomes +0.0), so wrap only if needed
+            if np.signbit(positions).any() or not positions.max() < box:
+                positions = np.mod(positions, box)
+                positions[positions >= box] = 0.0  # np.mod can round up to exactly box
         phi = float(np.pi * np.sum(radii ** 2) / box ** 2)
         if phi >= 1:
             raise ValueError(f"area fraction phi = {phi!r} is impossible (must be < 1)")
@@ -131,28 +161,30 @@ class Packing:
             raise TypeError(f"scene must be a granstoch.Scene, got {type(scene).__name__}")
         if masses is None:
             masses = np.full(n, scene.mass)
-        masses = _float_array("masses", masses, (n,))
-        if (masses <= 0).any():
+        if "masses" not in _trusted:
+            masses = _float_array("masses", masses, (n,))
+        if "masses" not in _trusted and (masses <= 0).any():
             k = int(np.argmax(masses <= 0))
             raise ValueError(f"masses must be > 0, got {float(masses[k])!r} at index {k}")
-        velocities = (np.zeros((n, 2)) if velocities is None
-                      else _float_array("velocities", velocities, (n, 2)))
-        if omegas is not None:
-            omegas = _freeze(_float_array("omegas", omegas, (n,)))
-        if history is not None:
+        if "velocities" not in _trusted:
+            velocities = (np.zeros((n, 2)) if velocities is None
+                          else _float_array("velocities", velocities, (n, 2)))
+        if omegas is not None and "omegas" not in _trusted:
+            omegas = freeze(_float_array("omegas", omegas, (n,)))
+        if history is not None and "history" not in _trusted:
             pairs, springs = history
             pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
             springs = _float_array("history springs", springs, (pairs.shape[0], 2))
             if pairs.size and (pairs.min() < 0 or pairs.max() >= n
                                or (pairs[:, 0] >= pairs[:, 1]).any()):
                 raise ValueError("history pairs must be particle ids with i < j < N")
-            history = (_readonly(pairs), _freeze(springs))
+            history = (readonly(pairs), freeze(springs))
         # every array below is a private copy made by _float_array (or np.mod)
-        self._positions = _freeze(positions)
-        self._radii = _freeze(radii)
+        self._positions = freeze(positions)
+        self._radii = freeze(radii)
         self._box = box
-        self._masses = _freeze(masses)
-        self._velocities = _freeze(velocities)
+        self._masses = freeze(masses)
+        self._velocities = freeze(velocities)
         self._omegas = omegas
         self._history = history
         self._scene = scene
@@ -181,10 +213,10 @@ class Packing:
     def n(self) -> int:
         return self._radii.shape[0]
 
-    def __len__(self):
+    def __len__(self) -> int:
         return self.n
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         return (f"Packing(n={self.n}, box={self.box:.6g}, phi={self.phi:.6f}, "
                 f"scene={self.scene.name!r}, frictional={self.history is not None})")
 
@@ -193,16 +225,28 @@ class Packing:
         kw = dict(positions=self._positions, radii=self._radii, box=self._box,
                   masses=self._masses, velocities=self._velocities, omegas=self._omegas,
                   history=self._history, scene=self._scene, metadata=self._metadata)
+        unknown = set(changes) - set(kw)
+        if unknown:
+            raise TypeError(f"replace() got unexpected arguments {sorted(unknown)}")
+        # unchanged arrays are shared (they are read-only and validated); positions only
+        # if the box is unchanged (else they are wrapped again), and only when N is kept
+        same_n = "radii" not in changes or np.shape(changes["radii"]) == self._radii.shape
+        trusted = {k for k in ("radii", "masses", "velocities", "omegas", "history")
+                   if k not in changes and same_n}
+        if "positions" not in changes and "box" not in changes and same_n:
+            trusted.add("positions")
         kw.update(changes)
-        return Packing(**kw)
+        return Packing(**kw, _trusted=frozenset(trusted))
 
     @classmethod
-    def from_arrays(cls, positions, radii, box, masses=None, **kw) -> "Packing":
+    def from_arrays(cls, positions: ArrayLike, radii: ArrayLike, box: float,
+                    masses: Optional[ArrayLike] = None, **kw) -> "Packing":
         """Build a packing from plain arrays made elsewhere (validated)."""
         return cls(positions, radii, box, masses=masses, **kw)
 
     @classmethod
-    def from_npz(cls, path, scene: Optional[Scene] = None) -> "Packing":
+    def from_npz(cls, path: Union[str, os.PathLike],
+                 scene: Optional[Scene] = None) -> "Packing":
         """Read ``positions``, ``radii``, ``box`` (and optional ``masses``) from an npz."""
         with np.load(path) as z:
             missing = {"positions", "radii", "box"} - set(z.files)
@@ -213,7 +257,7 @@ class Packing:
                        scene=scene)
 
     @classmethod
-    def from_lammps_data(cls, path, scene: Optional[Scene] = None,
+    def from_lammps_data(cls, path: Union[str, os.PathLike], scene: Optional[Scene] = None,
                          masses="lammps") -> "Packing":
         """Read a LAMMPS data file written with ``atom_style sphere`` (2D, square box).
 
@@ -290,7 +334,7 @@ class Packing:
         keep = x > 0
         order = np.lexsort((j[keep], i[keep]))
         out = [a[keep][order] for a in (i, j, shift, x, dist, d)]
-        return tuple(_readonly(a) for a in out)
+        return tuple(readonly(a) for a in out)
 
     def contacts(self) -> Contacts:
         """Pairs in contact (overlap > 0 at the minimum-image distance).
@@ -338,18 +382,7 @@ class Packing:
     def rattlers(self) -> np.ndarray:
         """Boolean (N,) mask of rattlers: fewer than 3 contacts, removed iteratively."""
         i, j = self._contact_data[0], self._contact_data[1]
-        alive = np.ones(self.n, dtype=bool)
-        while True:
-            keep = alive[i] & alive[j]
-            z = (np.bincount(i[keep], minlength=self.n)
-                 + np.bincount(j[keep], minlength=self.n))
-            drop = alive & (z < 3)
-            if not drop.any():
-                break
-            alive &= ~drop
-        r = ~alive
-        r.setflags(write=False)
-        return r
+        return freeze(rattler_mask(i, j, self.n))
 
     @property
     def coordination(self) -> float:
@@ -362,25 +395,33 @@ class Packing:
         return 2.0 * int((alive[i] & alive[j]).sum()) / n_alive
 
     # ----------------------------------------------------------- dynamics
-    def forces(self):
-        """Forces (N, 2) and torques (N,) or None, evaluated by the compiled core."""
-        from .relax import evaluate_forces
+    def forces(self, threads: int = 1) -> Tuple[np.ndarray, Optional[np.ndarray]]:
+        """Contact forces and torques of the packing as it stands.
 
-        return evaluate_forces(self)
+        Returns
+        -------
+        (forces, torques)
+            (N, 2) forces [k_n sigma_bar] and (N,) torques [k_n sigma_bar^2] (None for
+            frictionless packings), read-only; the scene's full contact law at the
+            packing's velocities, tangential springs projected but not advanced.
+        """
+        return Engine(self, threads).contact_forces()
 
     @functools.cached_property
     def max_acceleration(self) -> float:
-        """max_i |F_i| / m_i (and R_i |torque_i| / I_i for frictional packings)."""
+        """max_i |F_i| / m_i (and R_i |torque_i| / I_i for frictional packings), in units
+        of the scene's k_n sigma_bar / m (the units of ``scene.tol``)."""
         f, torque = self.forces()
         a = np.sqrt(np.einsum("ij,ij->i", f, f)) / self._masses
         amax = float(a.max())
         if torque is not None:
             inertia = 0.5 * self._masses * self._radii ** 2
             amax = max(amax, float(np.max(self._radii * np.abs(torque) / inertia)))
-        return amax
+        return amax / self._scene.acceleration_scale
 
     # --------------------------------------------------------------- HDF5
-    def save(self, path, group: str = "/", overwrite: bool = True) -> None:
+    def save(self, path: Union[str, os.PathLike], group: str = "/",
+             overwrite: bool = True) -> None:
         """Write the whole state to HDF5, atomically (see :mod:`granstoch.fileio`).
 
         Parameters
@@ -407,7 +448,7 @@ class Packing:
             g.create_dataset("history_springs", data=self._history[1])
 
     @classmethod
-    def load(cls, path, group: str = "/") -> "Packing":
+    def load(cls, path: Union[str, os.PathLike], group: str = "/") -> "Packing":
         """Read a packing written by :meth:`save`.
 
         Raises
@@ -420,8 +461,6 @@ class Packing:
 
     @classmethod
     def _read(cls, g) -> "Packing":
-        from ..errors import FileFormatError
-
         fileio.check_schema(g, SCHEMA, SCHEMA_VERSION)
         try:
             history = None
