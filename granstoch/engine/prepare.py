@@ -39,9 +39,10 @@ different thread count the OpenMP force sums run in another order, so positions 
 differ in the last bits (measured 1.3e-11 sigma_bar, N = 32, x_target = 1e-3, threads 1
 vs 2); for the "fire" route such a difference can occasionally change the search path.
 
-In both routes the relaxation tolerance is ``min(tol, 1e-2 k_n x_target)`` so that the
-residual forces are at most 1 % of a typical contact force; the tolerance used is
-stored in the metadata.  Finally lengths are rescaled so the mean diameter is exactly 1
+In both routes the relaxation tolerance is ``min(tol, 1e-2 x_target)`` [k_n sigma_bar / m]
+so that the residual forces are at most 1 % of a typical contact force k_n x_target; the
+tolerance used is stored in the metadata.  Every threshold is in the scene's units, so a
+scene with k_n (and the mass) rescaled gives the same packing, up to rounding.  Finally lengths are rescaled so the mean diameter is exactly 1
 and velocities are set to zero.
 """
 
@@ -49,14 +50,17 @@ from __future__ import annotations
 
 import math
 import time
+from typing import Optional
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from ..errors import ConvergenceError, NotJammedError
+from ..validation import RandomLike, as_rng, check_int, check_positive, check_threads
+from .core import Engine, Mode, Status, time_step
+from .forces import is_jammed
+from .minimize import FIRE, Relaxer
 from .packing import Packing
-from .relax import (FIRE, _check_int, _check_positive, _check_threads, _engine, _time_step,
-                    engine_array, is_jammed, make_engine)
 from .scene import Scene
 
 __all__ = ["prepare", "random_placement", "PHI_J_GUESS", "A_GUESS"]
@@ -67,7 +71,8 @@ PHI_MAX = 0.995
 A_GUESS = 0.25
 
 
-def random_placement(radii, box, rng, max_tries=100000):
+def random_placement(radii: np.ndarray, box: float, rng: RandomLike = None,
+                     max_tries: int = 100000) -> np.ndarray:
     """Random sequential placement without overlaps (largest disks first).
 
     Parameters
@@ -76,7 +81,8 @@ def random_placement(radii, box, rng, max_tries=100000):
         Finite radii > 0 [length].
     box : float
         Side of the periodic square box [length], larger than the largest diameter.
-    rng : numpy.random.Generator
+    rng : None, int or numpy.random.Generator
+        Random source (``numpy.random.default_rng`` convention).
     max_tries : int
         Attempts per disk.
 
@@ -101,13 +107,12 @@ def random_placement(radii, box, rng, max_tries=100000):
     if bad.any():
         k = int(np.argmax(bad))
         raise ValueError(f"radii must be finite and > 0, got {float(radii[k])!r} at index {k}")
-    box = _check_positive("box", box)
+    box = check_positive("box", box)
     if not box > 2.0 * float(radii.max()):
         raise ValueError(f"box must exceed the largest diameter {2.0 * float(radii.max())!r}, "
                          f"got {box!r}")
-    if not isinstance(rng, np.random.Generator):
-        raise TypeError(f"rng must be a numpy.random.Generator, got {rng!r}")
-    max_tries = _check_int("max_tries", max_tries)
+    rng = as_rng(rng)
+    max_tries = check_int("max_tries", max_tries, 1)
     n = len(radii)
     cs = 2.0 * float(np.max(radii))
     nc = max(1, int(box // cs))
@@ -161,9 +166,45 @@ def _unit_diameter(packing):
                            box=packing.box / d, velocities=np.zeros((packing.n, 2)))
 
 
-def prepare(scene, x_target=None, *, method="fire", tol=None, rtol=1e-2, max_iter=60,
-            max_steps=5_000_000, threads=1, phi_start=None, relaxer=None,
-            verbose=False) -> Packing:
+def _run_tolerance(scene, tol, x_target):
+    """The relaxations' tolerance [k_n sigma_bar / m]: residual forces at most 1 % of the
+    typical contact force k_n x_target (an acceleration x_target in the scene's units)."""
+    return min(tol, 1e-2 * x_target)
+
+
+def _checked_args(scene, x_target, method, tol, rtol, max_iter, max_steps, threads,
+                  phi_start, relaxer):
+    """The arguments of :func:`prepare`, validated (errors name the argument)."""
+    if not isinstance(scene, Scene):
+        raise TypeError(f"scene must be a granstoch.Scene, got {type(scene).__name__}")
+    if x_target is None:
+        raise TypeError("prepare() needs x_target (the target mean overlap)")
+    x_target = check_positive("x_target", x_target)
+    if x_target > 0.2:
+        raise ValueError(f"x_target must be <= 0.2 sigma_bar, got {x_target!r}")
+    rtol = check_positive("rtol", rtol)
+    tol = scene.tol if tol is None else check_positive("tol", tol)
+    threads = check_threads(threads)
+    max_steps = check_int("max_steps", max_steps, 1)
+    max_iter = check_int("max_iter", max_iter, 1)
+    if method not in ("fire", "rescale"):
+        raise ValueError(f"method must be 'fire' or 'rescale', got {method!r}")
+    if relaxer is not None and not isinstance(relaxer, Relaxer):
+        raise TypeError(f"relaxer must be a relaxer (e.g. granstoch.FIRE) or None, got "
+                        f"{relaxer!r}")
+    if phi_start is not None:
+        phi_start = check_positive("phi_start", phi_start)
+        top = PHI_MAX if method == "fire" else 0.6
+        if not phi_start < top:
+            raise ValueError(f"phi_start must be in (0, {top}) for method={method!r}, "
+                             f"got {phi_start!r}")
+    return x_target, tol, rtol, max_iter, max_steps, threads, phi_start
+
+
+def prepare(scene: Scene, x_target: Optional[float] = None, *, method: str = "fire",
+            tol: Optional[float] = None, rtol: float = 1e-2, max_iter: int = 60,
+            max_steps: int = 5_000_000, threads: int = 1, phi_start: Optional[float] = None,
+            relaxer: Optional[Relaxer] = None, verbose: bool = False) -> Packing:
     """A static packing of ``scene`` with mean overlap x_m = x_target (within rtol).
 
     Parameters
@@ -174,8 +215,8 @@ def prepare(scene, x_target=None, *, method="fire", tol=None, rtol=1e-2, max_ite
     method : {"fire", "rescale"}
         See the module docstring.  "fire" is the default.
     tol : float, optional
-        Acceleration tolerance (default ``scene.tol``); the relaxations use
-        ``min(tol, 1e-2 k_n x_target)``.
+        Acceleration tolerance [k_n sigma_bar / m] (default ``scene.tol``); the
+        relaxations use ``min(tol, 1e-2 x_target)``.
     rtol : float
         Relative tolerance on x_m (default 1e-2).
     max_iter : int
@@ -207,29 +248,9 @@ def prepare(scene, x_target=None, *, method="fire", tol=None, rtol=1e-2, max_ite
     ConvergenceError
         The target was not reached within the budgets.
     """
-    if not isinstance(scene, Scene):
-        raise TypeError(f"scene must be a granstoch.Scene, got {type(scene).__name__}")
-    if x_target is None:
-        raise TypeError("prepare() needs x_target (the target mean overlap)")
-    x_target = _check_positive("x_target", x_target)
-    if x_target > 0.2:
-        raise ValueError(f"x_target must be <= 0.2 sigma_bar, got {x_target!r}")
-    rtol = _check_positive("rtol", rtol)
-    tol = scene.tol if tol is None else _check_positive("tol", tol)
-    tol_run = min(tol, 1e-2 * scene.k_n * x_target)
-    threads = _check_threads(threads)
-    max_steps = _check_int("max_steps", max_steps)
-    max_iter = _check_int("max_iter", max_iter)
-    if method not in ("fire", "rescale"):
-        raise ValueError(f"method must be 'fire' or 'rescale', got {method!r}")
-    if relaxer is not None and not isinstance(relaxer, FIRE):
-        raise TypeError(f"relaxer must be a granstoch.FIRE instance or None, got {relaxer!r}")
-    if phi_start is not None:
-        phi_start = _check_positive("phi_start", phi_start)
-        top = PHI_MAX if method == "fire" else 0.6
-        if not phi_start < top:
-            raise ValueError(f"phi_start must be in (0, {top}) for method={method!r}, "
-                             f"got {phi_start!r}")
+    x_target, tol, rtol, max_iter, max_steps, threads, phi_start = _checked_args(
+        scene, x_target, method, tol, rtol, max_iter, max_steps, threads, phi_start, relaxer)
+    tol_run = _run_tolerance(scene, tol, x_target)
     fl_scene = scene.replace(mu=0.0) if scene.frictional else scene
     t0 = time.perf_counter()
     if method == "fire":
@@ -257,7 +278,7 @@ def _prepare_fire(scene, x_target, tol, rtol, max_iter, max_steps, threads, phi_
     radii = scene.sample_radii(rng)
     fire = relaxer if relaxer is not None else FIRE(threads=threads)
     phi0 = (min(0.98, PHI_J_GUESS + max(2 * x_target / A_GUESS, 0.015)) if phi_start is None
-            else _check_positive("phi_start", phi_start))
+            else check_positive("phi_start", phi_start))
     box = _box_for(radii, phi0)
     pk = Packing(rng.uniform(0.0, box, (scene.n, 2)), radii, box, scene=scene)
     jammed = []        # (phi, x_m, packing) of jammed relaxed states
@@ -269,8 +290,9 @@ def _prepare_fire(scene, x_target, tol, rtol, max_iter, max_steps, threads, phi_
     start = pk
     for it in range(max_iter):
         cand = start if it == 0 else _affine(start, phi)
-        new, res = fire.relax(cand, tol=tol, max_steps=max_steps, raise_on_failure=False,
-                              require_jammed=True)
+        res = fire.relax(cand, tol=tol, max_steps=max_steps, raise_on_failure=False,
+                         require_jammed=True)
+        new = res.packing
         steps += res.steps
         evals += res.force_evals
         if not res.converged:
@@ -297,62 +319,70 @@ def _prepare_fire(scene, x_target, tol, rtol, max_iter, max_steps, threads, phi_
             continue
         else:
             phi_lo = phi if phi_lo is None else max(phi_lo, phi)
-        # next phi from the secant of the two jammed points closest to the target
-        pts = sorted(jammed, key=lambda t: abs(math.log(t[1] / x_target)))[:2]
-        if len(pts) == 2 and pts[0][0] != pts[1][0]:
-            a = (pts[0][1] - pts[1][1]) / (pts[0][0] - pts[1][0])
-            if not a > 0:
-                a = A_GUESS
-        else:
-            a = A_GUESS
-        ref_phi, ref_x, ref_pk = min(jammed, key=lambda t: abs(math.log(t[1] / x_target)))
-        # continue from the jammed state closest to the target
-        start = ref_pk
-        nxt = ref_phi + (x_target - ref_x) / a
-        # Safeguard the secant with the bracket [highest phi below target, lowest phi
-        # above target]: x_m(phi) of small packings jumps at rearrangements, where the
-        # secant slope is huge and the step vanishes; bisect then, and stop with a clear
-        # error once the bracket has collapsed around a jump.
-        below = [t[0] for t in jammed if t[1] < x_target]
-        if phi_lo is not None:
-            below.append(phi_lo)
-        above = [t[0] for t in jammed if t[1] > x_target]
-        lo = max(below) if below else None
-        top = min(above) if above else None
-        if lo is not None and top is not None:
-            if top - lo < 1e-12 * top:
-                x_below = max([t[1] for t in jammed if t[1] < x_target], default=0.0)
-                x_above = min(t[1] for t in jammed if t[1] > x_target)
-                raise ConvergenceError(
-                    f"prepare(method='fire') cannot reach x_target = {x_target:g}: x_m jumps "
-                    f"across it at phi = {top:.12f} (a rearrangement; x_m = {x_below:.4g} "
-                    f"below, {x_above:.4g} above). Use another seed, a larger N or a larger "
-                    f"rtol.", packing=ref_pk)
-            width = top - lo
-            if not (lo + 0.05 * width < nxt < top - 0.05 * width):
-                nxt = 0.5 * (lo + top)
-        elif lo is not None and nxt <= lo:
-            nxt = lo + abs(x_target - ref_x) / A_GUESS
-        elif any(abs(nxt - t[0]) <= 1e-14 * nxt for t in jammed):
-            # a repeated phi would repeat the same relaxation: take the model step instead
-            nxt = ref_phi + (x_target - ref_x) / A_GUESS
-        if nxt >= PHI_MAX:
-            if any(t[0] >= PHI_MAX * (1 - 1e-12) for t in jammed):
-                raise ValueError(
-                    f"x_target = {x_target!r} needs an area fraction (sum of disk areas / "
-                    f"L^2) >= {PHI_MAX}, which a Packing does not accept (x_m = "
-                    f"{max(t[1] for t in jammed):.4g} at phi = {PHI_MAX})")
-            nxt = PHI_MAX
-        phi = nxt
+        phi, start = _next_phi(jammed, phi_lo, x_target)
     raise ConvergenceError(f"prepare(method='fire') did not reach x_target = {x_target:g} "
                            f"within rtol = {rtol:g} in {max_iter} relaxations "
                            f"(search: {history[-5:]})")
 
 
+def _next_phi(jammed, phi_lo, x_target):
+    """The next area fraction of the FIRE search and the state to start it from.
+
+    ``jammed``: (phi, x_m, packing) of the jammed relaxed states so far; ``phi_lo``: the
+    highest phi found unjammed (or None).
+    """
+    # next phi from the secant of the two jammed points closest to the target
+    pts = sorted(jammed, key=lambda t: abs(math.log(t[1] / x_target)))[:2]
+    if len(pts) == 2 and pts[0][0] != pts[1][0]:
+        a = (pts[0][1] - pts[1][1]) / (pts[0][0] - pts[1][0])
+        if not a > 0:
+            a = A_GUESS
+    else:
+        a = A_GUESS
+    ref_phi, ref_x, ref_pk = min(jammed, key=lambda t: abs(math.log(t[1] / x_target)))
+    # continue from the jammed state closest to the target
+    nxt = ref_phi + (x_target - ref_x) / a
+    # Safeguard the secant with the bracket [highest phi below target, lowest phi
+    # above target]: x_m(phi) of small packings jumps at rearrangements, where the
+    # secant slope is huge and the step vanishes; bisect then, and stop with a clear
+    # error once the bracket has collapsed around a jump.
+    below = [t[0] for t in jammed if t[1] < x_target]
+    if phi_lo is not None:
+        below.append(phi_lo)
+    above = [t[0] for t in jammed if t[1] > x_target]
+    lo = max(below) if below else None
+    top = min(above) if above else None
+    if lo is not None and top is not None:
+        if top - lo < 1e-12 * top:
+            x_below = max([t[1] for t in jammed if t[1] < x_target], default=0.0)
+            x_above = min(t[1] for t in jammed if t[1] > x_target)
+            raise ConvergenceError(
+                f"prepare(method='fire') cannot reach x_target = {x_target:g}: x_m jumps "
+                f"across it at phi = {top:.12f} (a rearrangement; x_m = {x_below:.4g} "
+                f"below, {x_above:.4g} above). Use another seed, a larger N or a larger "
+                f"rtol.", packing=ref_pk)
+        width = top - lo
+        if not (lo + 0.05 * width < nxt < top - 0.05 * width):
+            nxt = 0.5 * (lo + top)
+    elif lo is not None and nxt <= lo:
+        nxt = lo + abs(x_target - ref_x) / A_GUESS
+    elif any(abs(nxt - t[0]) <= 1e-14 * nxt for t in jammed):
+        # a repeated phi would repeat the same relaxation: take the model step instead
+        nxt = ref_phi + (x_target - ref_x) / A_GUESS
+    if nxt >= PHI_MAX:
+        if any(t[0] >= PHI_MAX * (1 - 1e-12) for t in jammed):
+            raise ValueError(
+                f"x_target = {x_target!r} needs an area fraction (sum of disk areas / "
+                f"L^2) >= {PHI_MAX}, which a Packing does not accept (x_m = "
+                f"{max(t[1] for t in jammed):.4g} at phi = {PHI_MAX})")
+        nxt = PHI_MAX
+    return nxt, ref_pk
+
+
 def _prepare_rescale(scene, x_target, tol, rtol, max_steps, threads, phi_start, verbose):
     rng = np.random.default_rng(scene.seed)
     radii = scene.sample_radii(rng)
-    phi_s = 0.4 if phi_start is None else _check_positive("phi_start", phi_start)
+    phi_s = 0.4 if phi_start is None else check_positive("phi_start", phi_start)
     if phi_s >= 0.6:
         raise ValueError(f"phi_start must be < 0.6 for random sequential placement, "
                          f"got {phi_s!r}")
@@ -368,34 +398,30 @@ def _prepare_rescale(scene, x_target, tol, rtol, max_steps, threads, phi_start, 
     s = float(ratio.min()) if ratio.size else 1.5
     radii = radii * min(s, 1.5)
     pk = Packing(pos, radii, box, scene=scene)
-    dt = _time_step(scene, None, pk.masses)
-    eng = make_engine(pk, threads, skin=0.2 * 2 * float(np.mean(radii)), frictional=False,
-                      sort=True)
-    mode = 1 if scene.eta_n_eff > 0 else 0
-    eng.forces(mode, 0.0)
+    dt = time_step(scene, None, pk.masses)
+    eng = Engine(pk, threads, skin=0.2 * 2 * float(np.mean(radii)), frictional=False)
+    mode = Mode.of(scene)
+    eng.compute_forces(mode)
     steps = 0
     status = None
     block = 5000
-    eng.dmean = 2.0 * float(np.mean(eng.rad))
     while steps < max_steps:
         # x_target, lambda and tol are given in units of the current mean diameter,
         # which the kernel tracks exactly (every radius gets the same factor)
-        st, done = eng.md(min(block, max_steps - steps), dt, 0.0, mode, True, tol,
-                          0.0, True, x_target, scene.rescale_length, rtol)
+        st, done = eng.run_rescale(min(block, max_steps - steps), dt, mode, tol, x_target,
+                                   scene.rescale_length, rtol)
         steps += done
-        if st == _engine.CONVERGED:
+        if st == Status.CONVERGED:
             status = "converged"
             break
-        if st == _engine.NONFINITE or not (np.isfinite(eng.pos).all()
-                                           and np.isfinite(eng.vel).all()):
+        if st == Status.NONFINITE or not eng.is_finite():
             raise ConvergenceError(f"non-finite state in the rescaling run by step {steps} "
                                    f"with dt = {dt!r} (status nonfinite)")
         if verbose:
             xm = eng.overlap_sum / max(1, eng.n_contacts)
-            print(f"prepare[rescale] steps {steps}: x_m/d = {xm / eng.dmean:.4e} "
-                  f"phi = {np.pi * np.sum(eng.rad ** 2) / box ** 2:.6f}")
-    new = pk.replace(positions=engine_array(eng, eng.pos), radii=engine_array(eng, eng.rad),
-                     velocities=engine_array(eng, eng.vel))
+            print(f"prepare[rescale] steps {steps}: x_m/d = {xm / eng.mean_diameter:.4e} "
+                  f"phi = {np.pi * np.sum(eng.radii ** 2) / box ** 2:.6f}")
+    new = pk.replace(positions=eng.positions, radii=eng.radii, velocities=eng.velocities)
     if status != "converged":
         raise ConvergenceError(f"prepare(method='rescale') did not converge in {steps} "
                                f"steps", packing=new)
@@ -405,12 +431,13 @@ def _prepare_rescale(scene, x_target, tol, rtol, max_steps, threads, phi_start, 
     unit = _unit_diameter(new)
     polish = 0
     if unit.max_acceleration >= tol:
-        unit, res = FIRE(threads=threads).relax(unit, tol=tol, require_jammed=False)
-        polish = res.steps
+        res = FIRE(threads=threads).relax(unit, tol=tol, require_jammed=False)
+        unit, polish = res.packing, res.steps
     if not is_jammed(unit, tol):
         raise NotJammedError("the rescaling run ended below jamming", packing=unit)
     return unit, dict(steps=steps, force_evals=steps + 1, relaxer="rescale-md",
                       polish_steps=polish,
-                     relaxer_params=dict(rescale_length=scene.rescale_length, dt=dt,
-                                         restitution=scene.restitution,
-                                         background_damping=0.0, phi_start=phi_s))
+                      relaxer_params=dict(rescale_length=scene.rescale_length,
+                                          dt=dt * scene.time_scale,
+                                          restitution=scene.restitution,
+                                          background_damping=0.0, phi_start=phi_s))

@@ -13,8 +13,14 @@ PL    poly-dispersed  1872    807:434:414:217 at sigma/sigma_4 = .3/.6/.8/1  0
 PN    poly-dispersed  1872    as PL                                        0.5
 ====  ==============  ======  ===========================================  ====
 
-Units: lengths in the mean diameter of the packing (sigma_bar = 1), mass in m, stiffness
-in k_n.  Defaults of the contact law:
+Units: lengths in the mean diameter of the packing (sigma_bar = 1), mass in m (the field
+``mass``), stiffness in k_n.  Every threshold is dimensionless in these units, so that
+rescaling k_n and m rescales time and forces only: ``tol`` is an acceleration in units of
+:attr:`Scene.acceleration_scale` = k_n sigma_bar / m (the relaxers stop when every
+|F_i| / m_i < tol k_n / m), ``background_damping`` a rate in units of sqrt(k_n / m), and a
+contact carries force for the rigidity test when its overlap exceeds ``tol`` sigma_bar
+(elastic force k_n x above tol k_n sigma_bar, i.e. m times the tolerance acceleration).
+Defaults of the contact law:
 
 * ``k_t = k_n / 2`` and ``eta_t = eta_n / 4`` (the paper's choice);
 * ``eta_n`` from a normal restitution coefficient ``e = 0.3`` for a pair with reduced
@@ -51,6 +57,10 @@ from typing import Optional, Tuple
 
 import numpy as np
 
+from ..errors import UnstableTimeStepError
+from ..validation import RandomLike, as_rng
+from ..validation import check_positive as _positive
+
 __all__ = ["Scene", "PRESETS"]
 
 #: Largest number of contacts per particle assumed by the stability bound (see module doc).
@@ -70,17 +80,6 @@ PRESETS = {
     "PL": dict(name="PL", n=1872, mu=0.0, **_POLYDISPERSE),
     "PN": dict(name="PN", n=1872, mu=0.5, **_POLYDISPERSE),
 }
-
-
-def _positive(name, value, allow_zero=False):
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise TypeError(f"{name} must be a real number, got {value!r}") from None
-    if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
-        bound = ">= 0" if allow_zero else "> 0"
-        raise ValueError(f"{name} must be finite and {bound}, got {value!r}")
-    return v
 
 
 @dataclasses.dataclass(frozen=True)
@@ -111,7 +110,8 @@ class Scene:
     mass : float
         Mass of every particle.
     tol : float
-        Relaxation tolerance on every |acceleration| [k_n sigma_bar / m].
+        Relaxation tolerance on every |acceleration| [k_n sigma_bar / m] (dimensionless:
+        the absolute tolerance is ``tol * acceleration_scale``).
     dt : float, optional
         Time step; default ``min(t_c / 50, dt_max / 2)``.  Must not exceed :attr:`dt_max`.
     seed : int
@@ -119,7 +119,8 @@ class Scene:
     rescale_length : float
         The length lambda of the paper's radius-rescaling protocol [sigma_bar].
     background_damping : float, optional
-        Viscous damping rate [1/time] of the frictional relaxer; None -> relaxer default.
+        Viscous damping rate of the damped-MD relaxer [sqrt(k_n / m)]; None -> relaxer
+        default.
     relaxer : {"auto", "fire", "damped"}
         "auto" is FIRE for frictionless and damped MD for frictional scenes.
     """
@@ -198,8 +199,6 @@ class Scene:
         if self.dt is not None:
             dt = _positive("dt", self.dt)
             if dt > self.dt_max:
-                from ..errors import UnstableTimeStepError
-
                 raise UnstableTimeStepError(
                     f"dt = {dt!r} exceeds the stability limit dt_max = {self.dt_max:.6g} "
                     f"(k_n = {self.k_n}, m = {self.mass}, frictional = {self.frictional})")
@@ -246,6 +245,42 @@ class Scene:
     @property
     def k_t_eff(self) -> float:
         return self.k_n / 2 if self.k_t is None else self.k_t
+
+    @property
+    def acceleration_scale(self) -> float:
+        """The unit of every acceleration tolerance, k_n sigma_bar / m (sigma_bar = 1)."""
+        return self.k_n / self.mass
+
+    @property
+    def rate_scale(self) -> float:
+        """The unit of rates and velocities, sqrt(k_n / m) [1 / time] (sigma_bar = 1)."""
+        return math.sqrt(self.k_n / self.mass)
+
+    @property
+    def time_scale(self) -> float:
+        """The unit of time, sqrt(m / k_n)."""
+        return math.sqrt(self.mass / self.k_n)
+
+    def reduced(self) -> "Scene":
+        """The same system in its own units: k_n = 1 and mass = 1.
+
+        Stiffnesses are divided by k_n, viscosities by sqrt(k_n m), the time step by
+        sqrt(m / k_n); everything dimensionless (restitution, mu, tol, background
+        damping, lengths) is kept.  The engine integrates this scene, so that rescaling
+        k_n and m changes time, velocities and forces only, bit for bit.
+        """
+        if self.k_n == 1.0 and self.mass == 1.0:
+            return self
+        kn, m = self.k_n, self.mass
+        visc = math.sqrt(kn * m)
+        red = self.replace(
+            k_n=1.0, mass=1.0, k_t=None if self.k_t is None else self.k_t / kn,
+            eta_n=None if self.eta_n is None else self.eta_n / visc,
+            eta_t=None if self.eta_t is None else self.eta_t / visc, dt=None)
+        if self.dt is None:
+            return red
+        # a dt at the limit may land one ulp above it after the division
+        return red.replace(dt=min(self.dt / self.time_scale, red.dt_max))
 
     @property
     def reduced_mass(self) -> float:
@@ -323,13 +358,13 @@ class Scene:
         return "damped" if self.frictional else "fire"
 
     # ------------------------------------------------------------------ sampling
-    def sample_radii(self, rng: np.random.Generator) -> np.ndarray:
-        """Radii of the ``n`` particles, shape (n,), mean diameter exactly 1.
+    def sample_radii(self, rng: RandomLike = None) -> np.ndarray:
+        """Radii of the ``n`` particles, shape (n,), mean diameter exactly 1 [sigma_bar].
 
-        Species are assigned to ids in a random order drawn from ``rng``.
+        Species are assigned to ids in a random order drawn from ``rng`` (None, an int
+        seed or a numpy Generator).
         """
-        if not isinstance(rng, np.random.Generator):
-            raise TypeError(f"rng must be a numpy.random.Generator, got {rng!r}")
+        rng = as_rng(rng)
         species = np.repeat(np.arange(len(self.diameters)), self.counts)
         rng.shuffle(species)
         d = np.asarray(self.diameters)[species]
