@@ -219,7 +219,9 @@ class SaitohDesign:
           packings (the paper prepares them with mu = 0);
         * relaxation after each step by MD of the contact law (spring-dashpot, no
           background damping: :class:`DampedMD` with ``background_damping=0``) until every
-          |acceleration| < 1e-6 k_n sigma_bar / m (absolute); the velocity condition of
+          |acceleration| < 1e-6 k_n sigma_bar / m (absolute: ``compress_kw["tol"]``, so
+          the compressor's relative criterion does not apply and a step whose imbalance
+          is within a factor 10 of it is warned about); the velocity condition of
           DampedMD is relaxed to |v| < 1e3 tol t_c so that the paper's acceleration test
           decides (a strict |v| test never ends with free rattlers and no background
           damping);
@@ -253,7 +255,7 @@ class SaitohDesign:
             compress_kw={"relaxer": "damped",
                          "relaxer_kw": {"background_damping": 0.0,
                                         "velocity_tol_factor": 1e3},
-                         "max_steps": 5_000_000},
+                         "tol": 1e-6, "max_steps": 5_000_000},
             frictionless_preparation="all")
         if scale != "full":
             kw["label"] = "PAPER-PROTOCOL-QUICK"

@@ -64,7 +64,10 @@ def variant(base, factor):
     if factor in ("paper", "pool", "phi_j"):
         return base
     if factor == "tol":
-        return base.replace(scenes=_scenes(base, tol=1e-10))
+        kw = dict(base.compress_kw)
+        if "tol" in kw:
+            kw["tol"] = 1e-10
+        return base.replace(scenes=_scenes(base, tol=1e-10), compress_kw=kw)
     if factor == "path":
         return base.replace(path="compress", frictionless_preparation="scratch")
     if factor == "prep":
@@ -92,17 +95,30 @@ def t_summary(values):
     return m, (m - h, m + h), int(v.size)
 
 
+def _step_view(s):
+    """(sample, phi, dphi, gamma of its path, kept, Transitions) of an analysed step."""
+    tr = s.transitions
+    return s.key.sample, float(tr.phi), float(s.key.dphi), s.gamma, s.kept, tr
+
+
 def _steps_with_gamma(sa, phi_j_mode):
-    """(step, gamma) of every step: gamma from its path's phi_J or from the scene's."""
+    """(sample, Transitions with the chosen phi_J, gamma) of every step the analysis kept.
+
+    The analysis' step selection (flips, CV/VC, b_v, linear response: its
+    :class:`granstoch.AnalysisConfig`) decides which steps are kept.
+    """
     pj = sa.jamming.get("pooled_phi_j", float("nan"))
     out = []
     for s in sa.steps:
+        sample, phi, dphi, g, kept, tr = _step_view(s)
+        if not kept:
+            continue
         if phi_j_mode == "scene":
-            dist = s["phi"] - pj
-            g = s["dphi"] / dist if dist > 0 else float("nan")
-        else:
-            g = s["gamma"]
-        out.append((s, g))
+            if not phi - pj > 0:
+                continue
+            tr = tr.with_phi_j(pj)
+            g = float(tr.gamma)
+        out.append((sample, tr, g))
     return out
 
 
@@ -113,35 +129,31 @@ def _q_fit(residuals):
     return gs.fit_q_gaussian(r, n_boot=0, rng=0).q
 
 
-def _residuals(step, gamma, branch):
-    return gs.scaled_residuals((step["xi"], step["xi_after"], step["kind"], gamma), branch)
-
-
-def q_estimates(sa, design, estimator, phi_j_mode):
+def q_estimates(sa, config, estimator, phi_j_mode):
     """branch -> (value, (lo, hi), n_samples, n_steps) for one scene."""
-    lo, hi = design.q_gamma_range
-    sel = [(s, g) for s, g in _steps_with_gamma(sa, phi_j_mode)
-           if np.isfinite(g) and lo <= g <= hi and not s["rearranging"]]
-    samples = sorted({s["sample"] for s, _ in sel})
+    lo, hi = config.q_gamma_range
+    sel = [(k, tr, g) for k, tr, g in _steps_with_gamma(sa, phi_j_mode)
+           if np.isfinite(g) and lo <= g <= hi]
+    samples = sorted({k for k, _, _ in sel})
     out = {}
     for b in ("c", "v"):
+        res = {id(tr): gs.scaled_residuals(tr, b) for _, tr, _ in sel}
         per = []
         for k in samples:
-            mine = [(s, g) for s, g in sel if s["sample"] == k]
+            mine = [tr for kk, tr, _ in sel if kk == k]
             if estimator == "pooled":
-                per.append(_q_fit([_residuals(s, g, b) for s, g in mine]))
+                per.append(_q_fit([res[id(tr)] for tr in mine]))
             else:
-                qs = [_q_fit([_residuals(s, g, b)]) for s, g in mine]
-                qs = [q for q in qs if np.isfinite(q)]
+                qs = [q for q in (_q_fit([res[id(tr)]]) for tr in mine) if np.isfinite(q)]
                 per.append(float(np.median(qs)) if qs else float("nan"))
         m, ci, n = t_summary(per)
         if estimator == "pooled":
-            m = _q_fit([_residuals(s, g, b) for s, g in sel])      # the paper's number
+            m = _q_fit(list(res.values()))      # the paper's number: every sample pooled
         out[b] = (m, ci, n, len(sel))
     return out
 
 
-def jamming_and_pressure(sa, design, phi_j_mode):
+def jamming_and_pressure(sa, config, phi_j_mode):
     """phi_J, A and p/x_bar (packings with nominal delta <= the jamming fit range)."""
     j = sa.jamming
     if phi_j_mode == "scene":
@@ -151,7 +163,7 @@ def jamming_and_pressure(sa, design, phi_j_mode):
     else:
         pj = (j["phi_j"], tuple(j["phi_j_ci"]))
         a = (j["A"], tuple(j["A_ci"]))
-    near = [r for r in sa.packings if r["delta"] <= design.jamming_fit_max_delta * (1 + 1e-9)]
+    near = [r for r in sa.packings if r["delta"] <= config.jamming_fit_max_delta * (1 + 1e-9)]
     per = [np.mean([r["pressure"] / r["x_m"] for r in near if r["sample"] == k])
            for k in sorted({r["sample"] for r in near})]
     m, ci, _ = t_summary(per)
@@ -166,15 +178,16 @@ def measure(store, factor):
     if store not in _ANALYSES:
         _ANALYSES[store] = gs.analyse_store(store)
     an = _ANALYSES[store]
-    design = an["design"]
     estimator = "headline" if factor == "pool" else "pooled"
     phi_j_mode = "path" if factor == "phi_j" else "scene"
     rows = {}
-    for name, sa in an["scenes"].items():
-        rows[name] = {"q": q_estimates(sa, design, estimator, phi_j_mode),
-                      **jamming_and_pressure(sa, design, phi_j_mode),
-                      "relax_steps": float(np.nanmean([s["relax_steps"] for s in sa.steps]))}
-    return rows, float(sum(an["task_wall_s"].values()))
+    for name, sa in an.scenes.items():
+        steps = [s.info.get("relax_steps", np.nan) for s in sa.steps]
+        rows[name] = {"q": q_estimates(sa, an.config, estimator, phi_j_mode),
+                      **jamming_and_pressure(sa, an.config, phi_j_mode),
+                      "relax_steps": float(np.nanmean(steps)) if steps else float("nan"),
+                      "n_excluded": sum(not s.kept for s in sa.steps)}
+    return rows, float(sum(an.task_wall_s.values()))
 
 
 # ------------------------------------------------------------ p / x_bar conventions
