@@ -7,7 +7,10 @@
 #                           21 min measured with the round-3 engine (40 min with the
 #                           first, 2026-12-13); estimated beforehand 0.8 h
 #                           (+-50 %) from one measured FULL-N sample path per scene (`make estimate`, README.md); BN at
-#                           N = 8192 is 2/3 of it
+#                           N = 8192 is 2/3 of it.  BN / PN now take the from-scratch
+#                           packings of BL / PL (identical): -9 % CPU per sample path;
+#                           FRICTIONLESS_PREP=all shares the whole paths (-26 %, changes
+#                           BN's and PN's packings: the paper's choice)
 #   make -C paper tolerance q_s, V_s, B_s and run time at tol 1e-6 vs 1e-10 (QUICK)
 #   make -C paper estimate  time one FULL-N sample path per scene, extrapolate
 #   make -C paper figures   figures of the full run from the same store
