@@ -314,5 +314,6 @@ def test_load_rejects_corrupt_content(tmp_path, what):
             g.attrs["n"] = "many"
         else:
             g.attrs["gamma"] = "x"
+        del g.attrs["checksum"]  # unverified (pre-checksum) file: content checks still bite
     with pytest.raises(FileFormatError, match="corrupt transitions group"):
         Transitions.load(path, group="g")
