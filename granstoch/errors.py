@@ -13,6 +13,8 @@ __all__ = [
     "NotJammedError",
     "StoreLockedError",
     "SweepError",
+    "StoreMismatchError",
+    "StoreIncompleteError",
 ]
 
 
@@ -54,3 +56,11 @@ class StoreLockedError(GranstochError, RuntimeError):
 
 class SweepError(GranstochError, RuntimeError):
     """Some tasks of a sweep failed (see :attr:`SweepReport.failed`)."""
+
+
+class StoreMismatchError(GranstochError, ValueError):
+    """A store was made for a different sweep (design) than the one asked to run in it."""
+
+
+class StoreIncompleteError(GranstochError, RuntimeError):
+    """A store does not hold every task of its design (some missing or damaged)."""

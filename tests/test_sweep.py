@@ -12,7 +12,8 @@ import pytest
 
 from granstoch.engine.packing import Packing
 from granstoch.engine.scene import Scene
-from granstoch.workflow.store import Store, StoreLockedError
+from granstoch.errors import StoreLockedError
+from granstoch.workflow.store import Store
 from granstoch.workflow import Task, demo_task, demo_tasks, run_sweep, task_seed
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -118,13 +119,13 @@ def test_resume_skips_and_recomputes_only_missing(tmp_path):
     ref = run_sweep(tasks, demo_task, tmp_path / "ref", executor="serial", quiet=True)
     assert ref.ok and len(ref.done) == 9
     again = run_sweep(tasks, demo_task, tmp_path / "ref", executor="serial", quiet=True)
-    assert again.done == [] and len(again.skipped) == 9
+    assert again.done == () and len(again.skipped) == 9
     # delete the middle of one chain: only it is recomputed, from the stored parent
     victim = tasks[4].key
     os.remove(tmp_path / "ref" / "tasks" / (victim + ".h5"))
     before = _content(tmp_path / "ref")
     part = run_sweep(tasks, demo_task, tmp_path / "ref", executor="serial", quiet=True)
-    assert part.done == [victim]
+    assert part.done == (victim,)
     after = _content(tmp_path / "ref")
     after.pop(victim)
     _assert_same(before, after)
@@ -144,8 +145,8 @@ def test_failures_block_dependents(tmp_path):
     lines = []
     rep = run_sweep([good, bad, child], demo_task, tmp_path / "st", executor="serial",
                     log=lines.append, progress=False)
-    assert rep.done == [good.key] and list(rep.failed) == [bad.key]
-    assert rep.blocked == [child.key] and not rep.ok
+    assert rep.done == (good.key,) and list(rep.failed) == [bad.key]
+    assert rep.blocked == (child.key,) and not rep.ok
     assert "asked to fail" in rep.failed[bad.key]
     assert any("FAILED" in ln for ln in lines) and any(good.key in ln for ln in lines)
     assert Store(tmp_path / "st").keys() == [good.key]

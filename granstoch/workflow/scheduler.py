@@ -1,25 +1,22 @@
-"""Resumable parameter sweeps: tasks, a dependency-aware scheduler and executors.
+"""Resumable parameter sweeps: a dependency-aware scheduler over the executors.
 
 A sweep is a list of :class:`Task` objects.  Each task has a deterministic key computed
 from everything that defines it (kind, scene, nominal distance from jamming
 ``delta = phi - phi_J``, compression step ``dphi``, sample number, extra parameters and the
 keys it depends on), so the same command always produces the same keys.  Finished tasks
-are written by the calling process -- the only writer -- into a :class:`granstoch.store.Store`
-(one small HDF5 file per task, renamed into place atomically).  Rerunning a sweep skips
-every task whose result exists and recomputes only the others: a sweep killed at any
-moment, SIGKILL included, resumes with nothing lost but the tasks in flight.
+are written by the calling process -- the only writer -- into a
+:class:`granstoch.workflow.store.Store` (one small HDF5 file per task, sealed with a
+checksum and renamed into place atomically).
 
-Executors
----------
-``"process"`` (default)
-    A local :class:`concurrent.futures.ProcessPoolExecutor`; no server needed.
-``"serial"``
-    Runs tasks in the calling process (debugging, tiny sweeps, tests).
-``"dask"``
-    A ``dask.distributed`` cluster (optional extra ``pip install "dask[distributed]"``):
-    pass ``executor="dask"`` for a :class:`distributed.LocalCluster`, ``"dask://host:port"``
-    (or ``"tcp://..."``) for a running scheduler, or a ``distributed.Client``.
-Any :class:`concurrent.futures.Executor` instance works as well.
+Rerunning a sweep first verifies every stored task of the sweep (checksum, schema and
+version): damaged ones are reported by name, moved aside and recomputed with the missing
+ones; intact ones are skipped.  A sweep killed at any moment, SIGKILL included, resumes
+with nothing lost but the tasks in flight: its workers die with it
+(:mod:`granstoch.workflow.workers`) and its lock dies with it
+(:mod:`granstoch.workflow.lock`).  Ctrl-C stops the workers and raises
+:class:`KeyboardInterrupt` after the finished results are stored.
+
+Executors: see :mod:`granstoch.workflow.executors`.
 
 Task functions are module-level callables ``fn(task, inputs) -> dict`` (picklable), where
 ``inputs`` maps each required key to its stored result tree.  They must be deterministic
@@ -29,152 +26,224 @@ to an uninterrupted one.
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import dataclasses
 import json
-import os
-import socket
-import sys
 import time
-import traceback
-from typing import Any, Callable, Dict, Iterable, List, Optional, Tuple
-
-import numpy as np
+import types
+from typing import Any, Callable, Dict, Iterable, List, Mapping, Optional, Tuple
 
 from ..errors import SweepError
-from ..engine.scene import Scene
+from .demo import demo_task, demo_tasks
+from .executors import Runner, make_runner
+from .progress import Progress
 from .store import Store
 from .tasks import Task, canonical
 
 __all__ = ["SweepReport", "run_sweep", "demo_task", "demo_tasks"]
 
 
-# --------------------------------------------------------------------------- execution
-def _call(fn, task, inputs):
-    """Worker side: run one task, time it, never let an exception escape unpickled."""
-    t0 = time.perf_counter()
-    c0 = time.process_time()
-    try:
-        result = fn(task, inputs)
-        if not isinstance(result, dict):
-            raise TypeError(f"task function returned {type(result).__name__}, not dict")
-        err = None
-    except BaseException as exc:  # noqa: BLE001 -- reported to the owner
-        result, err = None, "".join(traceback.format_exception(type(exc), exc,
-                                                                exc.__traceback__))
-    info = {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
-            "host": socket.gethostname(), "pid": os.getpid()}
-    return result, err, info
+def _frozen_map(d: Mapping) -> Mapping:
+    return types.MappingProxyType(dict(d))
 
 
-class _Adapter:
-    """Uniform submit / wait over concurrent.futures and dask.distributed."""
-
-    def __init__(self, executor, workers):
-        self.own = None
-        self.cluster = None
-        self.dask = False
-        self.workers = workers or max(1, (os.cpu_count() or 1))
-        if executor is None or executor == "process":
-            self.ex = self.own = cf.ProcessPoolExecutor(max_workers=self.workers)
-        elif executor == "serial":
-            self.ex = None
-            self.workers = 1
-        elif isinstance(executor, str) and (executor == "dask" or "://" in executor):
-            try:
-                import distributed
-            except ImportError as exc:  # pragma: no cover - optional extra
-                raise ImportError('executor="dask" needs: pip install "dask[distributed]"') \
-                    from exc
-            if executor == "dask":
-                self.cluster = distributed.LocalCluster(
-                    n_workers=self.workers, threads_per_worker=1, processes=True,
-                    dashboard_address=None)
-                self.ex = self.own = distributed.Client(self.cluster)
-            else:
-                self.ex = self.own = distributed.Client(executor.replace("dask://", "tcp://"))
-            self.dask = True
-        elif hasattr(executor, "submit"):
-            self.ex = executor
-            self.dask = type(executor).__module__.startswith("distributed")
-            if self.dask:
-                self.workers = max(1, len(executor.scheduler_info().get("workers", {})))
-        else:
-            raise ValueError(
-                f"executor must be 'process', 'serial', 'dask', a dask address or an "
-                f"Executor, got {executor!r}")
-
-    def submit(self, fn, task, inputs):
-        if self.ex is None:
-            f = cf.Future()
-            f.set_result(_call(fn, task, inputs))
-            return f
-        if self.dask:
-            return self.ex.submit(_call, fn, task, inputs, pure=False)
-        return self.ex.submit(_call, fn, task, inputs)
-
-    def wait(self, futures):
-        if self.dask:
-            import distributed
-
-            done, _ = distributed.wait(list(futures), return_when="FIRST_COMPLETED")
-            return done
-        done, _ = cf.wait(list(futures), return_when=cf.FIRST_COMPLETED)
-        return done
-
-    def close(self):
-        if self.own is not None:
-            if self.dask:
-                self.own.close()
-            else:
-                self.own.shutdown(wait=True, cancel_futures=True)
-        if self.cluster is not None:
-            self.cluster.close()
-
-
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class SweepReport:
-    """What :func:`run_sweep` did.
+    """What :func:`run_sweep` did (frozen).
 
     Attributes
     ----------
-    done : list of str
+    done : tuple of str
         Keys computed in this call.
-    skipped : list of str
-        Keys already complete in the store (resumed).
-    failed : dict
+    skipped : tuple of str
+        Keys already complete and intact in the store (resumed).
+    failed : mapping of str to str
         key -> traceback text of tasks that raised.
-    blocked : list of str
+    blocked : tuple of str
         Keys not run because a task they require failed.
     wall_s : float
-        Wall time of the call.
-    task_wall_s : dict
-        key -> wall time of each task computed in this call.
+        Wall time of the call [s].
+    task_wall_s : mapping of str to float
+        key -> wall time [s] of each task computed in this call.
+    damaged : mapping of str to str
+        key -> why its stored file was rejected (it was moved aside to
+        ``<key>.h5.damaged`` and recomputed).
     """
 
-    done: List[str]
-    skipped: List[str]
-    failed: Dict[str, str]
-    blocked: List[str]
+    done: Tuple[str, ...]
+    skipped: Tuple[str, ...]
+    failed: Mapping[str, str]
+    blocked: Tuple[str, ...]
     wall_s: float
-    task_wall_s: Dict[str, float]
+    task_wall_s: Mapping[str, float]
+    damaged: Mapping[str, str] = dataclasses.field(default_factory=lambda: _frozen_map({}))
+
+    def __post_init__(self):
+        for name in ("done", "skipped", "blocked"):
+            object.__setattr__(self, name, tuple(getattr(self, name)))
+        for name in ("failed", "task_wall_s", "damaged"):
+            object.__setattr__(self, name, _frozen_map(getattr(self, name)))
 
     @property
     def ok(self) -> bool:
+        """True when no task failed or was blocked."""
         return not self.failed and not self.blocked
 
 
-def _summary_line(key, result, info):
-    s = result.get("summary", "") if isinstance(result, dict) else ""
-    return f"{key}  {info['wall_s']:7.2f} s  {s}"
+@dataclasses.dataclass
+class _Tally:
+    """Mutable accumulator of one run (private; frozen into a SweepReport at the end)."""
+
+    skipped: List[str]
+    damaged: Dict[str, str]
+    done: List[str] = dataclasses.field(default_factory=list)
+    failed: Dict[str, str] = dataclasses.field(default_factory=dict)
+    blocked: List[str] = dataclasses.field(default_factory=list)
+    task_wall_s: Dict[str, float] = dataclasses.field(default_factory=dict)
+
+    def freeze(self, t_start: float) -> SweepReport:
+        return SweepReport(self.done, self.skipped, self.failed, self.blocked,
+                           time.perf_counter() - t_start, self.task_wall_s, self.damaged)
 
 
-def run_sweep(tasks: Iterable[Task], fn: Callable, store, *, executor="process",
+@dataclasses.dataclass
+class _Plan:
+    """The sweep's tasks and what is known about them during the run."""
+
+    by_key: Dict[str, Task]
+    complete: set
+    waiting: List[str]
+    dead: set = dataclasses.field(default_factory=set)
+    in_flight: Dict[Any, str] = dataclasses.field(default_factory=dict)
+
+
+# ------------------------------------------------------------------------- set-up
+def _index(tasks: Iterable[Task]) -> Dict[str, Task]:
+    by_key: Dict[str, Task] = {}
+    for t in tasks:
+        if not isinstance(t, Task):
+            raise TypeError(f"tasks must be granstoch.workflow.Task, got {type(t).__name__}")
+        by_key.setdefault(t.key, t)
+    return by_key
+
+
+def _verify_stored(store: Store, by_key: Dict[str, Task], log: Callable[[str], None]
+                   ) -> Dict[str, str]:
+    """Check every stored task of the sweep; move damaged ones aside (recomputed later)."""
+    present = [k for k in by_key if k in store]
+    inventory = store.inventory(present)
+    for key, why in inventory.damaged.items():
+        moved = store.quarantine(key)
+        log(f"{key}  DAMAGED, recomputing (moved to {moved}): {why}")
+    return dict(inventory.damaged)
+
+
+def _check_requirements(by_key: Dict[str, Task], complete: set) -> None:
+    for k, t in by_key.items():
+        for r in t.requires:
+            if r not in by_key and r not in complete:
+                raise ValueError(f"task {k!r} requires {r!r}, which is neither in the "
+                                 f"sweep nor in the store")
+
+
+def _default_log(log: Optional[Callable], quiet: bool, progress: Progress
+                 ) -> Callable[[str], None]:
+    if log is not None:
+        return log
+    if quiet:
+        return lambda line: None
+    if progress.enabled:
+        return progress.write
+    return print
+
+
+def _kind_totals(by_key: Dict[str, Task]) -> Dict[str, int]:
+    out: Dict[str, int] = {}
+    for t in by_key.values():
+        out[t.kind] = out.get(t.kind, 0) + 1
+    return out
+
+
+# ------------------------------------------------------------------------ the loop
+def _submit_ready(plan: _Plan, runner: Runner, fn: Callable, store: Store, limit: int,
+                  tally: _Tally) -> None:
+    """Submit every task whose requirements are complete (in the caller's order)."""
+    still = []
+    for k in plan.waiting:
+        t = plan.by_key[k]
+        if any(r in plan.dead for r in t.requires):
+            plan.dead.add(k)
+            tally.blocked.append(k)
+            continue
+        if len(plan.in_flight) < limit and all(r in plan.complete for r in t.requires):
+            inputs = {r: store.read(r) for r in t.requires}
+            plan.in_flight[runner.submit(fn, t, inputs)] = k
+        else:
+            still.append(k)
+    plan.waiting = still
+
+
+def _store_result(plan: _Plan, store: Store, key: str, result: dict, info: dict,
+                  tally: _Tally, log: Callable[[str], None]) -> None:
+    meta = {"task": json.dumps(canonical(plan.by_key[key].describe())), "key": key,
+            **info, "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
+    store.write(key, result, meta)
+    plan.complete.add(key)
+    tally.done.append(key)
+    tally.task_wall_s[key] = info["wall_s"]
+    summary = result.get("summary", "")
+    log(f"{key}  {info['wall_s']:7.2f} s  {summary}")
+
+
+def _collect(plan: _Plan, runner: Runner, store: Store, tally: _Tally,
+             log: Callable[[str], None], progress: Progress) -> None:
+    """Wait for at least one task; store what finished, record what failed."""
+    for fut in runner.wait(plan.in_flight):
+        k = plan.in_flight.pop(fut)
+        try:
+            result, err, info = fut.result()
+        except Exception as exc:  # noqa: BLE001 (worker died, pickling, ...)
+            result, err, info = None, repr(exc), {"wall_s": float("nan")}
+        if err is not None:
+            tally.failed[k] = err
+            plan.dead.add(k)
+            log(f"{k}  FAILED: {err.strip().splitlines()[-1]}")
+        else:
+            _store_result(plan, store, k, result, info, tally, log)
+        progress.update(plan.by_key[k].kind)
+
+
+def _loop(plan: _Plan, runner: Runner, fn: Callable, store: Store, limit: int,
+          tally: _Tally, log: Callable[[str], None], progress: Progress) -> None:
+    while plan.waiting or plan.in_flight:
+        _submit_ready(plan, runner, fn, store, limit, tally)
+        if not plan.in_flight:
+            if plan.waiting:  # unreachable unless a dependency cycle
+                raise ValueError(f"dependency cycle among {plan.waiting[:3]} ...")
+            break
+        _collect(plan, runner, store, tally, log, progress)
+
+
+def _execute(plan: _Plan, fn: Callable, store: Store, tally: _Tally,
+             log: Callable[[str], None], progress: Progress, executor: Any,
+             workers: Optional[int], max_in_flight: Optional[int]) -> None:
+    runner = make_runner(executor, workers, store.inherited_handles())
+    limit = max_in_flight or 2 * runner.workers
+    finished = False
+    try:
+        progress.set_stage("run")
+        _loop(plan, runner, fn, store, limit, tally, log, progress)
+        finished = True
+    finally:
+        runner.close(cancel=not finished)
+
+
+# --------------------------------------------------------------------------- entry
+def run_sweep(tasks: Iterable[Task], fn: Callable, store, *, executor: Any = "process",
               workers: Optional[int] = None, progress: bool = True, quiet: bool = False,
-              raise_on_failure: bool = False, desc: str = "tasks",
-              max_in_flight: Optional[int] = None, log: Optional[Callable] = None
-              ) -> SweepReport:
-    """Run every task not yet in ``store``, writing each result as it finishes.
+              raise_on_failure: bool = False, desc: str = "sweep",
+              max_in_flight: Optional[int] = None, log: Optional[Callable] = None,
+              progress_interval: float = 15.0) -> SweepReport:
+    """Run every task not yet intact in ``store``, writing each result as it finishes.
 
     Parameters
     ----------
@@ -186,154 +255,78 @@ def run_sweep(tasks: Iterable[Task], fn: Callable, store, *, executor="process",
     store : Store or path
         Result store; a path is opened as the owner (``mode="w"``).
     executor : str or Executor or distributed.Client
-        See the module docstring.
+        See :mod:`granstoch.workflow.executors` (default ``"process"``).
     workers : int, optional
         Worker processes (default: number of CPUs).
     progress : bool
-        Show a tqdm progress bar with an ETA.
+        Show progress: a tqdm bar on a terminal, plain lines every
+        ``progress_interval`` seconds otherwise (on stderr).
     quiet : bool
-        No progress bar and no per-task lines (for scripts).
+        No progress and no per-task lines (for scripts).
     raise_on_failure : bool
         Raise :class:`SweepError` at the end if any task failed.
+    desc : str
+        Name shown in the progress report.
     max_in_flight : int, optional
         Cap on submitted-but-unfinished tasks (default ``2 * workers``).
     log : callable, optional
-        Receives each per-task summary line (default: written above the progress bar).
+        Receives each per-task line (default: written above the progress bar).
+    progress_interval : float
+        Seconds between plain progress lines when stderr is not a terminal.
 
     Returns
     -------
     SweepReport
+        Frozen; ``.ok`` is False when tasks failed or were blocked.
+
+    Raises
+    ------
+    StoreLockedError
+        Another live process owns the store.
+    KeyboardInterrupt
+        Ctrl-C: the workers are stopped first; every finished task is stored.
     """
     t_start = time.perf_counter()
-    tasks = list(tasks)
-    by_key: Dict[str, Task] = {}
-    for t in tasks:
-        if not isinstance(t, Task):
-            raise TypeError(f"tasks must be granstoch.sweep.Task, got {type(t).__name__}")
-        by_key.setdefault(t.key, t)
+    by_key = _index(tasks)
     own_store = not isinstance(store, Store)
     if own_store:
         store = Store(store, mode="w")
-    store._check_owner()
     try:
-        complete = set(store.keys())
-        for k, t in by_key.items():
-            for r in t.requires:
-                if r not in by_key and r not in complete:
-                    raise ValueError(f"task {k!r} requires {r!r}, which is neither in the "
-                                     f"sweep nor in the store")
-        skipped = [k for k in by_key if k in complete]
-        todo = [k for k in by_key if k not in complete]  # keeps the caller's order
-        report = SweepReport(done=[], skipped=skipped, failed={}, blocked=[], wall_s=0.0,
-                             task_wall_s={})
-        if not todo:
-            report.wall_s = time.perf_counter() - t_start
-            return report
-        bar = None
-        if progress and not quiet:
-            from tqdm.auto import tqdm
-
-            bar = tqdm(total=len(by_key), initial=len(skipped), desc=desc, unit="task",
-                       dynamic_ncols=True, file=sys.stderr)
-        if log is None:
-            if quiet:
-                log = lambda line: None  # noqa: E731
-            elif bar is not None:
-                log = bar.write
-            else:
-                log = print
-        adapter = _Adapter(executor, workers)
-        limit = max_in_flight or 2 * adapter.workers
-        in_flight: Dict[Any, str] = {}
-        waiting = list(todo)
-        dead = set()
-        try:
-            while waiting or in_flight:
-                # submit every ready task (dependencies complete), in order
-                still = []
-                for k in waiting:
-                    t = by_key[k]
-                    if any(r in dead for r in t.requires):
-                        dead.add(k)
-                        report.blocked.append(k)
-                        continue
-                    if len(in_flight) < limit and all(r in complete for r in t.requires):
-                        inputs = {r: store.read(r) for r in t.requires}
-                        in_flight[adapter.submit(fn, t, inputs)] = k
-                    else:
-                        still.append(k)
-                waiting = still
-                if not in_flight:
-                    if waiting:  # unreachable unless a dependency cycle
-                        raise ValueError(f"dependency cycle among {waiting[:3]} ...")
-                    break
-                for fut in adapter.wait(in_flight):
-                    k = in_flight.pop(fut)
-                    try:
-                        result, err, info = fut.result()
-                    except BaseException as exc:  # noqa: BLE001 (worker died)
-                        result, err, info = None, repr(exc), {"wall_s": float("nan")}
-                    if err is not None:
-                        report.failed[k] = err
-                        dead.add(k)
-                        log(f"{k}  FAILED: {err.strip().splitlines()[-1]}")
-                    else:
-                        meta = {"task": json.dumps(canonical(by_key[k].describe())),
-                                "key": k, **info,
-                                "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
-                        store.write(k, result, meta)
-                        complete.add(k)
-                        report.done.append(k)
-                        report.task_wall_s[k] = info["wall_s"]
-                        log(_summary_line(k, result, info))
-                    if bar is not None:
-                        bar.update(1)
-        finally:
-            adapter.close()
-            if bar is not None:
-                bar.close()
-        report.wall_s = time.perf_counter() - t_start
-        if raise_on_failure and not report.ok:
-            first = next(iter(report.failed.values()), "")
-            raise SweepError(f"{len(report.failed)} task(s) failed, {len(report.blocked)} "
-                             f"blocked; first failure:\n{first}")
-        return report
+        store.check_owner()
+        report = _run(by_key, fn, store, t_start, executor=executor, workers=workers,
+                      progress=progress and not quiet, quiet=quiet, desc=desc,
+                      max_in_flight=max_in_flight, log=log, interval=progress_interval)
     finally:
         if own_store:
             store.close()
+    if raise_on_failure and not report.ok:
+        first = next(iter(report.failed.values()), "")
+        raise SweepError(f"{len(report.failed)} task(s) failed, {len(report.blocked)} "
+                         f"blocked; first failure:\n{first}")
+    return report
 
 
-# ------------------------------------------------------------------ a cheap demo task
-def demo_task(task: Task, inputs: dict) -> dict:
-    """A cheap deterministic task (for checking executors and resumption).
-
-    Draws ``param["size"]`` normal numbers from the task's seed, sleeps
-    ``param["sleep"]`` seconds, and adds the ``values`` of every required task.
-    """
-    p = task.param
-    rng = np.random.default_rng(task.seed)
-    values = rng.standard_normal(int(p.get("size", 16))) * (1.0 + task.delta)
-    for key in task.requires:
-        values = values + inputs[key]["values"]
-    if p.get("fail", False):
-        raise RuntimeError(f"demo task {task.key} asked to fail")
-    time.sleep(float(p.get("sleep", 0.0)))
-    return {"values": values, "total": float(values.sum()),
-            "info": {"n": int(values.size), "label": f"sample {task.sample}"},
-            "summary": f"total={values.sum():+.4f}"}
-
-
-def demo_tasks(n_chains: int = 4, chain_length: int = 3, *, size: int = 16,
-               sleep: float = 0.0, scene: Optional[Scene] = None) -> List[Task]:
-    """Chains of :func:`demo_task` tasks, each link requiring the previous one."""
-    scene = scene or Scene(name="demo", n=2)
-    out = []
-    for c in range(n_chains):
-        prev: Tuple[str, ...] = ()
-        for i in range(chain_length):
-            t = Task("demo", scene, delta=0.1 * i, sample=c,
-                     params={"size": size, "sleep": sleep}, requires=prev)
-            out.append(t)
-            prev = (t.key,)
-    return out
-
+def _run(by_key: Dict[str, Task], fn: Callable, store: Store, t_start: float, *,
+         executor: Any, workers: Optional[int], progress: bool, quiet: bool, desc: str,
+         max_in_flight: Optional[int], log: Optional[Callable], interval: float
+         ) -> SweepReport:
+    bar = Progress(len(by_key), 0, desc, enabled=progress, interval=interval,
+                   kinds=_kind_totals(by_key))
+    log = _default_log(log, quiet, bar)
+    try:
+        bar.set_stage("verify stored tasks")
+        damaged = _verify_stored(store, by_key, log)
+        complete = set(k for k in by_key if k in store) | \
+            set(r for t in by_key.values() for r in t.requires if r in store)
+        _check_requirements(by_key, complete)
+        skipped = [k for k in by_key if k in complete]
+        for k in skipped:
+            bar.set_done(by_key[k].kind, 1)
+        bar.update(None, len(skipped))
+        tally = _Tally(skipped=skipped, damaged=damaged)
+        plan = _Plan(by_key, complete, [k for k in by_key if k not in complete])
+        if plan.waiting:
+            _execute(plan, fn, store, tally, log, bar, executor, workers, max_in_flight)
+    finally:
+        bar.close()
+    return tally.freeze(t_start)
