@@ -294,6 +294,15 @@ def _same_particles(pa: str, a: Packing, pb: str, b: Packing) -> None:
     if np.array_equal(a.radii, b.radii) and np.array_equal(a.positions, b.positions):
         raise ValueError(f"{pa!r} and {pb!r} hold identical packings (phi {a.phi:.6f} "
                          f"both): no compression between them")
+    d = np.asarray(b.positions) - np.asarray(a.positions)
+    d -= a.box * np.round(d / a.box)
+    moved = float(np.median(np.hypot(d[:, 0], d[:, 1]))) / (2 * float(np.mean(a.radii)))
+    if moved > 0.25:
+        raise ValueError(f"{pa!r} and {pb!r} are not the same particles (N={a.n} both, but "
+                         f"the median particle moved {moved:.3g} mean diameters)")
+    if b.phi == a.phi:
+        raise ValueError(f"{pa!r} and {pb!r} have the same phi {a.phi:.8f}: not a "
+                         f"compression step")
 
 
 def _step(args: argparse.Namespace, a: Packing, b: Packing) -> float:
@@ -470,6 +479,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return 0
     try:
         return int(_COMMANDS[args.command](args) or 0)
+    except BrokenPipeError:  # e.g. '| head': the reader left; not an error of ours
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 141
     except KeyboardInterrupt:
         print("granstoch: interrupted" + (" (finished tasks are stored; rerun the same "
                                           "command to resume)" if args.command == "sweep"
