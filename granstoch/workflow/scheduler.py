@@ -88,6 +88,10 @@ class SweepReport:
         """True when no task failed or was blocked."""
         return not self.failed and not self.blocked
 
+    def __reduce__(self):  # mapping proxies do not pickle: rebuild from plain dicts
+        return (SweepReport, (self.done, self.skipped, dict(self.failed), self.blocked,
+                              self.wall_s, dict(self.task_wall_s), dict(self.damaged)))
+
 
 @dataclasses.dataclass
 class _Tally:

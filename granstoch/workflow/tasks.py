@@ -16,8 +16,20 @@ from ..engine.scene import Scene
 __all__ = ["Task", "task_seed", "canonical"]
 
 
-def canonical(value):
-    """Canonical JSON-able form (floats as repr so keys are exact)."""
+def canonical(value: Any) -> Any:
+    """Canonical JSON-able form of a value (floats as ``repr`` so keys are exact).
+
+    Parameters
+    ----------
+    value : any
+        Nested lists, tuples, dicts, numbers (numpy scalars included) and strings.
+
+    Returns
+    -------
+    any
+        The same structure with floats as their ``repr`` strings, numpy integers as
+        ints and dicts with sorted string keys.
+    """
     if isinstance(value, float):
         return repr(float(value))
     if isinstance(value, (list, tuple)):
@@ -82,18 +94,26 @@ class Task:
 
     @property
     def param(self) -> dict:
-        """The extra parameters as a dict."""
+        """The extra parameters as a dict (``name -> value``)."""
         return dict(self.params)
 
     def describe(self) -> dict:
-        """JSON-able description (what the key hashes)."""
+        """JSON-able description of the task (what :attr:`key` hashes).
+
+        Returns
+        -------
+        dict
+            ``kind``, ``scene`` (``Scene.to_dict()``), ``delta``, ``dphi``, ``sample``,
+            ``params`` and ``requires``.
+        """
         return {"kind": self.kind, "scene": self.scene.to_dict(), "delta": self.delta,
                 "dphi": self.dphi, "sample": self.sample, "params": dict(self.params),
                 "requires": list(self.requires)}
 
     @property
     def key(self) -> str:
-        """Deterministic, file-name-safe key: readable prefix + 12 hex digits of SHA-256."""
+        """Deterministic, file-name-safe key: a readable prefix (kind, scene, N, delta,
+        dphi, sample) and 12 hex digits of the SHA-256 of :meth:`describe`."""
         blob = json.dumps(canonical(self.describe()), sort_keys=True).encode()
         digest = hashlib.sha256(blob).hexdigest()[:12]
         name = re.sub(r"[^A-Za-z0-9]+", "", self.scene.name) or "scene"
@@ -102,11 +122,26 @@ class Task:
 
     @property
     def seed(self) -> int:
+        """Random seed of this task (:func:`task_seed` of the scene's seed and sample)."""
         return task_seed(self.scene.seed, self.sample)
 
 
 def task_seed(scene_seed: int, sample: int) -> int:
-    """Seed of independent sample ``sample`` of a scene (SeedSequence-spread, < 2**31)."""
+    """Seed of independent sample ``sample`` of a scene.
+
+    Parameters
+    ----------
+    scene_seed : int
+        The scene's random seed.
+    sample : int
+        Sample number (>= 0).
+
+    Returns
+    -------
+    int
+        A seed in ``[0, 2**31)`` spread by :class:`numpy.random.SeedSequence`, so that
+        neighbouring samples get unrelated streams.
+    """
     ss = np.random.SeedSequence([int(scene_seed), int(sample), 0x67736E])
     return int(ss.generate_state(1, dtype=np.uint32)[0] >> 1)
 
