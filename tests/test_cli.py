@@ -219,7 +219,7 @@ def test_help_shows_defaults_and_units(capsys):
     for cmd, wanted in [("prepare", ["(default: 0.25)", "[sigma_bar]", "phi - phi_J [1]"]),
                         ("compress", ["(default: 1)", "increment [1]"]),
                         ("sweep", ["(default: process)", "(default 4)", "--extend",
-                                   "[k_n sigma_bar / m]", "CUSTOM"]),
+                                   "[k_n sigma_bar / m]"]),
                         ("table2", ["--allow-incomplete", "STORE/out"])]:
         with pytest.raises(SystemExit):
             main([cmd, "--help"])
@@ -235,4 +235,5 @@ def test_cli_sweep_label_never_claims_full_scale(tmp_path, capsys):
     assert main(["sweep", "--preset", "PL", "--n", "48", "--samples", "1", "--deltas",
                  "4e-3", "--dphis", "4e-5", "--store", str(store), "-q",
                  "--executor", "serial"]) == 0
-    assert Store(store).manifest["config"]["design"]["label"] == "CUSTOM"
+    label = Store(store).manifest["config"]["design"]["label"]
+    assert label and "FULL" not in label   # CUSTOM, or derived: "REDUCED N=48 ..."

@@ -233,8 +233,8 @@ def test_table2_refuses_incomplete_store_or_labels_it(tmp_path, reference):
     r = gs("table2", "--store", store, "--allow-incomplete", "--out", tmp_path / "o")
     assert r.returncode == 0, r.stderr
     md = (tmp_path / "o" / "table2.md").read_text()
-    assert "INCOMPLETE (13 of 18 tasks)" in md and "FULL" not in md.splitlines()[0]
-    assert "CUSTOM" in md.splitlines()[0]   # the design's label, not a claim of full scale
+    assert "INCOMPLETE (13 of 18 tasks)" in md
+    assert "FULL" not in md.splitlines()[0]   # the design's label, no claim of full scale
 
 
 def test_sweep_with_another_design_refuses_unless_extended(tmp_path, reference):

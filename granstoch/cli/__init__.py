@@ -49,7 +49,7 @@ from ..geometry.transitions import Transitions
 from ..model.statistics import fit_mean_lines
 from ..study import SeedDesign, analyse_store, run_design, write_table2
 from ..workflow.store import Store
-from .inputs import DEFAULT_LABEL, load_design, load_scene
+from .inputs import load_design, load_scene
 
 __all__ = ["main", "build_parser", "load_scene", "load_design"]
 
@@ -198,8 +198,9 @@ def _add_sweep_table(sub) -> None:
                    help="phi - phi_J values [1] (default: the paper's six, 4e-4 .. 0.12)")
     p.add_argument("--dphis", type=_float("dphi", True), nargs="+",
                    help="compression steps [1] (default: 4e-4 4e-5 4e-6)")
-    p.add_argument("--label", help=f"label shown in the outputs, e.g. QUICK (default: "
-                   f"the design file's, else {DEFAULT_LABEL})")
+    p.add_argument("--label", help="label shown in the outputs, e.g. QUICK (default: the "
+                   "design file's, else one derived from the design's scale: FULL only at "
+                   "the paper's N and samples)")
     p.add_argument("--store", required=True, help="store directory (created or resumed)")
     p.add_argument("--extend", action="store_true",
                    help="allow a design that differs from the store's (adds its tasks; "

@@ -15,7 +15,8 @@ from ..study import DELTAS, DPHIS, SeedDesign
 
 __all__ = ["load_scene", "load_design", "DEFAULT_LABEL"]
 
-#: Label of a CLI sweep that gives none: never one that claims the paper's full scale.
+#: Label of a CLI sweep that gives none when the design cannot derive one from its scale:
+#: never a label that claims the paper's full scale.
 DEFAULT_LABEL = "CUSTOM"
 
 
@@ -135,8 +136,8 @@ def load_design(args: argparse.Namespace) -> SeedDesign:
     Returns
     -------
     SeedDesign
-        Labelled ``--label``, the file's ``label``, or ``"CUSTOM"`` (never a label that
-        claims the paper's full scale unless the user gives it).
+        Labelled ``--label``, the file's ``label``, or by the design's scale (``"FULL"``
+        only at the paper's N and samples; ``"CUSTOM"`` where the design cannot tell).
 
     Raises
     ------
@@ -164,7 +165,15 @@ def load_design(args: argparse.Namespace) -> SeedDesign:
         kw["dphis"] = tuple(args.dphis)
     kw.setdefault("deltas", DELTAS)
     kw.setdefault("dphis", DPHIS)
-    kw.setdefault("label", DEFAULT_LABEL)
+    if "label" not in kw and _default_label_claims_full():
+        kw["label"] = DEFAULT_LABEL
     return SeedDesign(**kw)
+
+
+def _default_label_claims_full() -> bool:
+    """Whether SeedDesign's default label is a constant "FULL" (older study layers)
+    rather than one derived from the design's scale."""
+    field = {f.name: f for f in dataclasses.fields(SeedDesign)}.get("label")
+    return field is not None and field.default == "FULL"
 
 
