@@ -74,7 +74,7 @@ def _content(store):
             elif isinstance(v, np.ndarray):
                 yield f"{prefix}/{k}", (v.dtype.str, v.tobytes())
             elif k not in ("timing", "wall_time", "packing_metadata") and "_s" not in k:
-                yield f"{prefix}/{k}", v
+                yield f"{prefix}/{k}", repr(v)   # repr: nan == nan
 
     st = Store(store)
     out = {}
