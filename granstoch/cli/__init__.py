@@ -325,7 +325,7 @@ def _cmd_analyse(args: argparse.Namespace) -> int:
     tr = Transitions.from_compression(a, b, dphi=dphi, phi_j=args.phi_j)
     gamma = dphi / (a.phi - args.phi_j) if args.phi_j is not None else float("nan")
     counts = np.bincount(np.asarray(tr.kind), minlength=4)
-    f = fit_mean_lines((tr.xi, tr.xi_after, tr.kind, gamma))
+    f = fit_mean_lines(tr)
     out = {"phi": a.phi, "dphi": dphi, "gamma": gamma, "x_bar": float(tr.x_bar),
            "edges": int(len(tr.xi)), **dict(zip(("CC", "VV", "CV", "VC"), map(int, counts))),
            **{c: getattr(f, c) for c in ("a_c", "b_c", "v_c", "a_v", "b_v", "v_v")}}
