@@ -247,9 +247,10 @@ class Store:
     ----------
     path : str or os.PathLike
         The store directory (created when ``mode="w"``).
-    mode : {"r", "w"}
-        ``"w"`` makes this process the owner: it takes the lock, removes stale temporary
-        files and may :meth:`write`.  ``"r"`` only reads (any number of readers).
+    mode : {"r", "w", "a"}
+        ``"w"`` (or ``"a"``, the same: existing results are always kept) makes this
+        process the owner: it takes the lock, removes stale temporary files and may
+        :meth:`write`.  ``"r"`` only reads (any number of readers).
     config : dict, optional
         JSON-serialisable description of the sweep, kept in ``store.json`` (first writer
         wins; compare and change it with :meth:`bind` and :meth:`update_config`).
@@ -263,8 +264,9 @@ class Store:
     """
 
     def __init__(self, path, mode: str = "r", config: Optional[dict] = None):
-        if mode not in ("r", "w"):
-            raise ValueError(f"mode must be 'r' or 'w', got {mode!r}")
+        if mode not in ("r", "w", "a"):
+            raise ValueError(f"mode must be 'r' or 'w' (or its alias 'a'), got {mode!r}")
+        mode = "w" if mode == "a" else mode
         self.path = os.fspath(path)
         self.mode = mode
         self.task_dir = os.path.join(self.path, "tasks")
