@@ -144,3 +144,26 @@ def test_failed_block_leaves_no_file_and_keeps_the_old_one(tmp_path):
     with h5py.File(path, "r") as fh:
         assert fh.attrs["v"] == 1
     assert os.listdir(tmp_path) == ["x.h5"]
+
+
+def test_transitions_and_kernel_files_are_checksummed_too(tmp_path):
+    from granstoch.geometry.transitions import Transitions
+    from granstoch.model.kernel import TransitionKernel
+
+    rng = np.random.default_rng(3)
+    tr = Transitions.from_arrays(rng.normal(size=50), rng.normal(size=50), dphi=1e-4,
+                                 phi=0.85, phi_j=0.84)
+    tr.save(tmp_path / "t.h5")
+    k = TransitionKernel(q_c=1.2, q_v=1.1, V_c=0.3, V_v=1.0, A_c=0.4, B_c=0.8, B_v=1.3)
+    k.save(tmp_path / "k.h5")
+    assert np.array_equal(Transitions.load(tmp_path / "t.h5").xi, tr.xi)
+    assert TransitionKernel.load(tmp_path / "k.h5") == k
+    with h5py.File(tmp_path / "t.h5", "a") as fh:
+        g = fh["transitions"] if "transitions" in fh else fh
+        g["xi"][0] += 1e-12
+    with h5py.File(tmp_path / "k.h5", "a") as fh:
+        fh.attrs["B_c"] = 0.81
+    for load, name in ((Transitions.load, "t.h5"), (TransitionKernel.load, "k.h5")):
+        with pytest.raises(FileFormatError, match="checksum") as exc:
+            load(tmp_path / name)
+        assert name in str(exc.value)
