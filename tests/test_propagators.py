@@ -8,9 +8,9 @@ from scipy import integrate, stats
 
 from granstoch.errors import GranstochError
 from granstoch.model.kernel import TransitionKernel
-from granstoch.model.propagators import (ChapmanKolmogorov, MasterEquation, Propagated, compare_pdfs,
-                                   histogram_masses, mass_above, monte_carlo_path, positive_moment,
-                                   predict_step, propagate_path, rescale_matrix, uniform_grid)
+from granstoch.model import (ChapmanKolmogorov, MasterEquation, Propagated, compare_pdfs,
+                             histogram_masses, mass_above, monte_carlo_path, positive_moment,
+                             predict_step, propagate_path, rescale_matrix, uniform_grid)
 from granstoch.model.statistics import synthetic_transitions
 
 BL = dict(q_c=1.13, q_v=1.39, V_c=0.3, V_v=1.22, A_c=0.39, B_c=0.81, B_v=1.32)
@@ -361,8 +361,9 @@ def test_cached_matrices_and_generator_are_read_only():
     # conservation law still holds on the cached matrix after the attempted write
     out = ck.step(P0, 0.1)
     assert out.total == pytest.approx(1.0, abs=1e-12)
-    r = ck.rescale(P0, 0.9)
-    W, _, _ = ck._rescale_cache[next(iter(ck._rescale_cache))]
+    dense = ChapmanKolmogorov(k, grid, method="dense")
+    r = dense.rescale(P0, 0.9)
+    W, _, _ = dense._rescale_cache[next(iter(dense._rescale_cache))]
     with pytest.raises(ValueError, match="read-only"):
         W[0, 0] = 1.0
     assert r.total == pytest.approx(1.0, abs=1e-12)
@@ -372,7 +373,7 @@ def test_cached_matrices_and_generator_are_read_only():
         assert me.integrate(P0, 0.05).total == pytest.approx(1.0, abs=1e-9)
 
 
-@pytest.mark.parametrize("size, exc", [(0, ValueError), (-1, ValueError), (1.5, ValueError),
+@pytest.mark.parametrize("size, exc", [(0, ValueError), (-1, ValueError), (1.5, TypeError),
                                        ("a", TypeError)])
 def test_cache_size_validated(size, exc):
     k, grid, _ = _small()
@@ -382,7 +383,7 @@ def test_cache_size_validated(size, exc):
 
 def test_cache_size_one_works():
     k, grid, P0 = _small()
-    ck = ChapmanKolmogorov(k, grid, cache_size=1)
+    ck = ChapmanKolmogorov(k, grid, method="dense", cache_size=1)
     a = ck.step(P0, 0.1).P
     ck.step(P0, 0.2)
     np.testing.assert_array_equal(ck.step(P0, 0.1).P, a)
@@ -414,11 +415,11 @@ def test_max_loss_and_n_steps_validated():
             ck.step(P0, 0.1, max_loss=bad)
         with pytest.raises(ValueError, match="max_loss"):
             me.integrate(P0, 0.1, max_loss=bad)
-    for bad, exc in ((1.7, ValueError), (0, ValueError), (float("nan"), ValueError), ("2", TypeError)):
+    # one rule for integers (granstoch.validation.check_int): floats, even 2.0, are refused
+    for bad, exc in ((1.7, TypeError), (0, ValueError), (float("nan"), TypeError),
+                     ("2", TypeError), (2.0, TypeError)):
         with pytest.raises(exc, match="n_steps"):
             me.integrate(P0, 0.1, n_steps=bad)
-    # an integral float is accepted and equals the int (same sub-intervals)
-    np.testing.assert_array_equal(me.integrate(P0, 0.1, n_steps=2.0).P, me.integrate(P0, 0.1, n_steps=2).P)
 
 
 def test_compare_pdfs_rejects_bad_prediction():
