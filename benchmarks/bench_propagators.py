@@ -1,12 +1,14 @@
-"""Error against run time of the PDF propagators (issue 4).
+"""Error against run time of the PDF propagators (issues 4 and 12).
 
-Scenario: BL-like kernel (seed Sec. 3.2 amplitudes, q_c = 1.13, q_v = 1.39), an initial PDF
+Scenario: BL-like kernel (amplitudes of Sec. 3.2 of Saitoh, Magnanimo and Luding, q_c = 1.13, q_v = 1.39), an initial PDF
 with the gap at xi = 0 (contacts ~ xi e^-xi, virtual contacts ~ e^{1.5 xi}, nothing in
 |xi| < 0.2), a compression path of 5 steps of constant gamma = 0.05 (geometric phi - phi_J,
 rescaled between steps), xi grid [-4, 12].
 
 Methods (each timed R times, medians quoted):
-* CK: Chapman-Kolmogorov steps on M bins (includes building the matrix).
+* CK: Chapman-Kolmogorov steps on M bins with the O(M log M) transfer (push-forward + FFT),
+  M up to 102400 (one run for M >= 25600).
+* CK-dense: the same steps with the dense M x M matrix (includes building it), M <= 1600.
 * CK-sub: n CK sub-steps of gamma/n per step (a *different model*: with width ~ gamma the
   spread of n sub-steps shrinks ~ 1/sqrt(n); shows why the master equation degenerates).
 * ME-drv-expm: master equation with the derivative generator (h=None), expm_multiply.
@@ -15,13 +17,13 @@ Methods (each timed R times, medians quoted):
 * MC: Monte-Carlo propagation of N samples drawn uniformly within the initial bins.
 
 Errors: L1 (on the 100-bin grid, incl. out-of-grid mass) and KS against
-  - 'same' : the same model's converged reference (CK: M = 3200; ME-drv: M = 3200 expm;
+  - 'same' : the same model's converged reference (CK: M = 204800 FFT; ME-drv: M = 3200 expm;
     ME-h: M = 1600 expm; MC and CK-sub: the CK reference);
   - 'ck'   : the CK reference (model difference for ME variants).
 and |Z - Z_ref| with Z = 6 P(xi > 0).
 
 Writes benchmarks/out/propagators_error_vs_runtime.{md,csv,png}.  Run:
-    python benchmarks/bench_propagators.py          (about a minute on 2 cores)
+    python benchmarks/bench_propagators.py          (a few minutes on 2 cores)
 """
 from __future__ import annotations
 
@@ -34,9 +36,9 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from granstoch.model.kernel import TransitionKernel  # noqa: E402
-from granstoch.model.propagators import (ChapmanKolmogorov, MasterEquation, Propagated, compare_pdfs,  # noqa: E402
-                                   monte_carlo_path, propagate_path, uniform_grid)
+from granstoch.model import (ChapmanKolmogorov, MasterEquation, Propagated,  # noqa: E402
+                             TransitionKernel, compare_pdfs, mass_above, monte_carlo_path,
+                             propagate_path, uniform_grid)
 
 OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "out")
 LO, HI = -4.0, 12.0
@@ -46,6 +48,9 @@ PHIS = PHI_J + 0.01 * (1 + GAMMA) ** np.arange(NSTEP + 1)
 KERNEL = TransitionKernel(q_c=1.13, q_v=1.39, V_c=0.3, V_v=1.22, A_c=0.39, B_c=0.81, B_v=1.32)
 R = 3
 M_COARSE = 100
+M_REF = 204800
+CK_M = (100, 200, 400, 800, 1600, 6400, 25600, 102400)
+DENSE_M = (100, 200, 400, 800, 1600)
 
 
 def grid(M):
@@ -69,9 +74,9 @@ def coarse(P, lo, hi):
     return Propagated(P.reshape(M_COARSE, r).sum(axis=1), float(lo), float(hi))
 
 
-def timed(fn):
+def timed(fn, repeats=R):
     ts, out = [], None
-    for _ in range(R):
+    for _ in range(repeats):
         t0 = time.perf_counter()
         out = fn()
         ts.append(time.perf_counter() - t0)
@@ -82,8 +87,8 @@ def final_of(pred):
     return pred.P[-1], pred.lost_low[-1], pred.lost_high[-1], pred.Z[-1]
 
 
-def run_ck(M, sub=1):
-    ck = ChapmanKolmogorov(KERNEL, grid(M))
+def run_ck(M, sub=1, method="auto"):
+    ck = ChapmanKolmogorov(KERNEL, grid(M), method=method)
     if sub == 1:
         return final_of(propagate_path(ck, initial(M), PHIS, PHI_J))
     P, lo, hi = initial(M), 0.0, 0.0
@@ -94,7 +99,6 @@ def run_ck(M, sub=1):
         o = ck.rescale(P, 1 / (1 + GAMMA))
         P, lo, hi = o.P, lo + o.lost_low, hi + o.lost_high
     e = grid(M)
-    from granstoch.model.propagators import mass_above
     return P, lo, hi, 6 * (mass_above(P, e) + hi)
 
 
@@ -118,8 +122,8 @@ def main():
     gc = grid(M_COARSE)
     print("references ...", flush=True)
     t0 = time.perf_counter()
-    ref_ck = run_ck(3200)
-    print(f"  CK M=3200: {time.perf_counter() - t0:.1f} s", flush=True)
+    ref_ck = run_ck(M_REF)
+    print(f"  CK M={M_REF}: {time.perf_counter() - t0:.1f} s", flush=True)
     ref_drv = run_me(3200)
     ref_h = run_me(1600, h=GAMMA)
     refs = {"ck": ref_ck, "drv": ref_drv, "h": ref_h}
@@ -156,9 +160,12 @@ def main():
               f"L1={row['l1_same']:.2e} KS={row['ks_same']:.2e} L1(ck)={row['l1_ck']:.2e}", flush=True)
 
     print("CK ...", flush=True)
-    for M in (100, 200, 400, 800, 1600):
-        res, t = timed(lambda: run_ck(M))
+    for M in CK_M:
+        res, t = timed(lambda: run_ck(M), repeats=R if M < 25600 else 1)
         add("CK", "ck", res, t, M=M, sub=1)
+    for M in DENSE_M:
+        res, t = timed(lambda: run_ck(M, method="dense"))
+        add("CK-dense", "ck", res, t, M=M, sub=1)
     for sub in (2, 4, 8):
         res, t = timed(lambda: run_ck(400, sub))
         add("CK-sub", "ck", res, t, M=400, sub=sub)
@@ -217,7 +224,7 @@ def main():
              f"[{LO}, {HI}]; initial PDF with a gap |xi| < 0.2.  Times are medians of {R} runs "
              "(MC: medians over seeds of time and errors) on this machine; errors of the final PDF, on "
              f"a {M_COARSE}-bin grid.  'same' = against the method's own converged reference "
-             "(CK/MC/CK-sub: CK M=3200; ME-drv: ME-drv M=3200; ME-h: ME-h M=1600), 'ck' = against "
+             f"(CK/CK-dense/MC/CK-sub: CK M={M_REF}; ME-drv: ME-drv M=3200; ME-h: ME-h M=1600), 'ck' = against "
              "the CK reference (for ME variants this is the model difference, not a numerical error).", "",
              "| method | M | substeps | rtol | N samples | time [s] | L1 same | KS same | dZ same | L1 vs CK | KS vs CK | L1 integrator |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -227,11 +234,11 @@ def main():
                      f"{r['l1_ck']:.2e} | {r['ks_ck']:.2e} | "
                      + (f"{r['l1_integrator']:.1e} |" if "l1_integrator" in r else " |"))
     lines += ["", "## Cheapest configuration reaching a target KS distance (own reference)", "",
-              "| target KS | " + " | ".join(m for m in ("CK", "ME-drv-expm", "ME-drv-ivp", "ME-h-expm", "MC")) + " |",
-              "|---|---|---|---|---|---|"]
-    for tgt in (1e-2, 1e-3, 1e-4):
+              "| target KS | " + " | ".join(m for m in ("CK", "CK-dense", "ME-drv-expm", "ME-drv-ivp", "ME-h-expm", "MC")) + " |",
+              "|---|---|---|---|---|---|---|"]
+    for tgt in (1e-2, 1e-3, 1e-4, 1e-5):
         cells = []
-        for m in ("CK", "ME-drv-expm", "ME-drv-ivp", "ME-h-expm", "MC"):
+        for m in ("CK", "CK-dense", "ME-drv-expm", "ME-drv-ivp", "ME-h-expm", "MC"):
             ok = [r for r in rows if r["method"] == m and r["ks_same"] <= tgt]
             if ok:
                 b = min(ok, key=lambda r: r["time_s"])
@@ -257,7 +264,7 @@ def main():
         import matplotlib.pyplot as plt
 
         fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
-        for m, mk in (("CK", "o-"), ("ME-drv-expm", "s-"), ("ME-drv-ivp", "^"), ("ME-h-expm", "d-"),
+        for m, mk in (("CK", "o-"), ("CK-dense", "o--"), ("ME-drv-expm", "s-"), ("ME-drv-ivp", "^"), ("ME-h-expm", "d-"),
                       ("MC", "x-"), ("CK-sub", "v")):
             rr = [r for r in rows if r["method"] == m]
             for a, key in zip(ax, ("ks_same", "ks_ck")):

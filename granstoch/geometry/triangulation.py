@@ -135,7 +135,7 @@ def _validate(positions, radii, box):
     return pos, rad, box
 
 
-def edge_codes(i, j, shifts, n, h):
+def edge_codes(i, j, shifts, n: int, h: int) -> np.ndarray:
     """Encode canonical edges ``(i, j, shift)`` as unique int64 codes.
 
     Parameters
@@ -239,8 +239,25 @@ class Triangulation:
         self._init(pos, rad, box, margin)
 
     @classmethod
-    def from_arrays(cls, positions, radii, box, *, margin: Optional[float] = None):
-        """Triangulate from arrays: positions (N, 2), radii (N,), box length L."""
+    def from_arrays(cls, positions, radii, box: float, *,
+                    margin: Optional[float] = None) -> "Triangulation":
+        """Triangulate from arrays.
+
+        Parameters
+        ----------
+        positions : (N, 2) array_like
+            Centres [sigma_bar].
+        radii : (N,) array_like
+            Radii [sigma_bar].
+        box : float
+            Side L of the periodic square box [sigma_bar].
+        margin : float, optional
+            Width of the periodic image layer (as for the constructor).
+
+        Returns
+        -------
+        Triangulation
+        """
         self = cls.__new__(cls)
         pos, rad, box = _validate(positions, radii, box)
         self._init(pos, rad, box, margin)
@@ -420,10 +437,12 @@ class Triangulation:
     # ------------------------------------------------------------------ observables
     @property
     def n_edges(self) -> int:
+        """Number of edges E."""
         return int(self.edges.shape[0])
 
     @property
     def n_triangles(self) -> int:
+        """Number of triangles."""
         return int(self.simplices.shape[0])
 
     @property

@@ -140,14 +140,14 @@ def histogram_masses(samples, grid) -> Tuple[np.ndarray, float, float]:
     return counts / n, float(np.sum(x < e[0])) / n, float(np.sum(x > e[-1])) / n
 
 
-def mass_above(P, grid, x: float = 0.0):
+def mass_above(P, grid, x: float = 0.0) -> np.ndarray:
     """Mass of the piecewise-uniform PDF above x (a bin straddling x is split pro rata)."""
     e = np.asarray(grid, dtype=float)
     frac = np.clip((e[1:] - x) / np.diff(e), 0.0, 1.0)
     return np.tensordot(frac, np.asarray(P, dtype=float), axes=(0, 0))
 
 
-def positive_moment(P, grid):
+def positive_moment(P, grid) -> np.ndarray:
     """E[xi^+] = int_0^inf xi p(xi) dxi of the piecewise-uniform PDF (exact)."""
     e = np.asarray(grid, dtype=float)
     a, b = np.clip(e[:-1], 0, None), np.clip(e[1:], 0, None)

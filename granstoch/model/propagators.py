@@ -88,7 +88,7 @@ class Propagated:
     info: dict = field(default_factory=dict)
 
     @property
-    def total(self):
+    def total(self) -> np.ndarray:
         """Mass on the grid plus mass that left it (equals the input mass)."""
         return self.P.sum(axis=0) + self.lost_low + self.lost_high
 
@@ -102,14 +102,14 @@ class Propagator(Protocol):
     M: int
 
     def step(self, P, gamma: float, *, max_loss: Optional[float] = None) -> Propagated:
-        ...
+        """One compression step of scaled strain increment gamma >= 0."""
 
     def propagate(self, P, gammas: Sequence[float], *, rescale: bool = False,
                   max_loss: Optional[float] = None) -> Propagated:
-        ...
+        """The steps ``gammas`` in sequence (rescaled after each when ``rescale``)."""
 
     def rescale(self, P, factor: float) -> Propagated:
-        ...
+        """The deterministic map xi -> factor * xi."""
 
 
 def _check_max_loss(max_loss) -> Optional[float]:
@@ -171,7 +171,7 @@ class _GridPropagator:
         self.kernel = kernel
         self.grid = check_grid(grid)
         self.M = self.grid.size - 1
-        uniform = is_uniform(self.grid, rtol=1e-12)
+        uniform = is_uniform(self.grid)
         if method == "fft" and not uniform:
             raise ValueError("method='fft' needs a uniform grid (equal bin widths)")
         self.method = "fft" if method == "fft" or (method == "auto" and uniform) else "dense"
@@ -201,6 +201,7 @@ class _GridPropagator:
         return Propagated(W @ P, lo @ P, hi @ P, {"method": "rescale", "factor": key})
 
     def step(self, P, gamma: float, *, max_loss: Optional[float] = None) -> Propagated:
+        """One compression step (implemented by each propagator)."""
         raise NotImplementedError
 
     def propagate(self, P, gammas: Sequence[float], *, rescale: bool = False,

@@ -31,7 +31,7 @@ __all__ = ["NU_GAUSS", "nu_from_q", "q_from_nu", "check_q", "check_gamma", "chec
 NU_GAUSS = 1e6
 
 
-def nu_from_q(q):
+def nu_from_q(q) -> np.ndarray:
     """Degrees of freedom ``nu = (3 - q)/(q - 1)`` of the q-Gaussian with index ``q``.
 
     Parameters
@@ -56,7 +56,7 @@ def nu_from_q(q):
     return (3.0 - q) / (q - 1.0)
 
 
-def q_from_nu(nu):
+def q_from_nu(nu) -> np.ndarray:
     """Inverse of :func:`nu_from_q`: ``q = (nu + 3)/(nu + 1)`` (array_like -> ndarray)."""
     nu = np.asarray(nu, dtype=float)
     return (nu + 3.0) / (nu + 1.0)
@@ -241,7 +241,7 @@ class QFit:
     n: int = 0
     at_gauss_bound: bool = False
 
-    def dist(self):
+    def dist(self) -> "stats.rv_continuous":
         """Frozen scipy distribution of the fit."""
         return q_gaussian(self.q, self.V, self.loc)
 

@@ -49,7 +49,7 @@ from .qgaussian import QFit, fit_q_gaussian
 
 __all__ = [
     "CC", "VV", "CV", "VC", "REGIONS",
-    "MeanLineFit", "ScalingFit", "QFit", "CPDFit",
+    "MeanLineFit", "ScalingFit", "QFit", "CPDFit", "Collapse",
     "as_transitions", "check_region", "fit_mean_lines", "fit_scaling", "fit_q_gaussian",
     "scaled_residuals", "fit_cpd", "collapse", "synthetic_transitions",
 ]
@@ -453,8 +453,29 @@ def fit_cpd(transitions_list: Sequence[StepLike], branch: str = "c", region: str
                   pooled=pooled, shape_pooled=shape_pooled)
 
 
+@dataclass(frozen=True)
+class Collapse:
+    """Self-similar collapse data of :func:`collapse`; unpacks as (centres, densities, gammas).
+
+    Attributes
+    ----------
+    centres : (bins,) ndarray
+        Bin centres of Xi_s / gamma.
+    densities : (S, bins) ndarray
+        gamma W_s against Xi_s / gamma, one row per step.
+    gammas : (S,) ndarray
+    """
+
+    centres: np.ndarray
+    densities: np.ndarray
+    gammas: np.ndarray
+
+    def __iter__(self):
+        return iter((self.centres, self.densities, self.gammas))
+
+
 def collapse(transitions_list: Sequence[StepLike], branch: str = "c", bins: int = 81,
-             limit: Optional[float] = None, region: str = "paper"):
+             limit: Optional[float] = None, region: str = "paper") -> Collapse:
     """Self-similar collapse data: for every step, gamma W against Xi_s / gamma.
 
     Parameters
@@ -469,10 +490,9 @@ def collapse(transitions_list: Sequence[StepLike], branch: str = "c", bins: int 
 
     Returns
     -------
-    centres : (bins,) ndarray
-    densities : (S, bins) ndarray
-        Histogram densities of Xi_s / gamma (= gamma W_s as a function of Xi_s / gamma).
-    gammas : (S,) ndarray
+    Collapse
+        Histogram densities of Xi_s / gamma (= gamma W_s as a function of Xi_s / gamma);
+        ``centres, densities, gammas = collapse(...)`` still works.
     """
     trs = [as_transitions(t) for t in transitions_list]
     res = [scaled_residuals(tr, branch, region=region) for tr in trs]
@@ -482,4 +502,4 @@ def collapse(transitions_list: Sequence[StepLike], branch: str = "c", bins: int 
         limit = float(np.quantile(np.abs(pooled), 0.99)) if pooled.size else 1.0
     edges = np.linspace(-limit, limit, int(bins) + 1)
     dens = np.array([np.histogram(r, edges)[0] / max(r.size, 1) / np.diff(edges) for r in res])
-    return 0.5 * (edges[1:] + edges[:-1]), dens, gam
+    return Collapse(0.5 * (edges[1:] + edges[:-1]), dens, gam)
