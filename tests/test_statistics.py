@@ -241,3 +241,22 @@ def test_pooling_over_different_scales_inflates_q_but_per_step_and_shape_pool_do
     pooled = cpd.pooled
     assert pooled.ci["q"][0] > q_true + 0.05, pooled.ci
     assert pooled.q > np.max(q) and pooled.q > sp.ci["q"][1] + 0.05
+
+
+def test_fit_results_are_frozen_and_fit_returns_one_type():
+    import dataclasses
+    k = TransitionKernel(**TRUE)
+    rng = np.random.default_rng(4)
+    trs = [synthetic_transitions(k, _sources(rng, 3000), g, rng) for g in (5e-3, 1e-2, 2e-2)]
+    fit = TransitionKernel.fit(trs, region="source")
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        fit.kernel = None
+    with pytest.warns(DeprecationWarning, match="return_report"):
+        old = TransitionKernel.fit(trs, region="source", return_report=True)
+    assert isinstance(old, KernelFit) and old.kernel == fit.kernel
+    assert isinstance(fit.report.mean_lines, tuple) and len(fit.report.mean_lines) == 3
+    c = collapse(trs, "c", region="source", bins=21)
+    centres, dens, gam = c
+    assert centres is c.centres and dens.shape == (3, 21) and gam.tolist() == [5e-3, 1e-2, 2e-2]
+    cpd = fit_cpd(trs, "c", region="source", n_boot=0, min_samples=10_000)
+    assert cpd.per_step == (None, None, None) and cpd.shape_pooled is None
