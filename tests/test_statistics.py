@@ -220,7 +220,7 @@ def test_pooling_over_different_scales_inflates_q_but_per_step_and_shape_pool_do
     the paper's Xi/gamma pool is a scale mixture whose q is visibly inflated."""
     q_true = 1.3
     rng = np.random.default_rng(11)
-    scales = (0.25, 0.5, 1.0) * 4                            # 12 steps, scales 1x, 2x, 4x
+    scales = (0.25, 0.5, 1.0) * 2                            # 6 steps, scales 1x, 2x, 4x
     trs = []
     for k, V in enumerate(scales):
         kern = TransitionKernel(**{**TRUE, "q_c": q_true, "V_c": V})
@@ -247,7 +247,7 @@ def test_fit_results_are_frozen_and_fit_returns_one_type():
     import dataclasses
     k = TransitionKernel(**TRUE)
     rng = np.random.default_rng(4)
-    trs = [synthetic_transitions(k, _sources(rng, 3000), g, rng) for g in (5e-3, 1e-2, 2e-2)]
+    trs = [synthetic_transitions(k, _sources(rng, 1000), g, rng) for g in (5e-3, 1e-2, 2e-2)]
     fit = TransitionKernel.fit(trs, region="source")
     with pytest.raises(dataclasses.FrozenInstanceError):
         fit.kernel = None

@@ -14,15 +14,18 @@ through the integrated t cdf (:func:`~granstoch.model.qgaussian.std_int_cdf0`): 
 quadrature and no smearing.  Two implementations give the same numbers:
 
 * :func:`dense_transfer` -- the matrix W (M, M), any grid, O(M^2) memory and time;
-* :func:`fft_transfer` -- uniform grids, O(M log M): the target cdf
-  ``C(e_j) = sum_i P_i Lam(e_j - z_i)`` (``z_i = s e_i + b`` the pushed lower edges,
-  ``Lam`` the cdf of a uniform piece of width s h convolved with w Z) is split by a smooth
-  window ``chi`` around each pushed bin into a near part, summed exactly over the few
-  (``2 NEAR + 1``) source bins next to each target edge, and a far part ``Lam (1 - chi)``,
-  smooth on the scale of a bin, summed by one FFT convolution on a lattice ``OVERSAMPLE``
-  times finer than the pushed bins and interpolated to the target edges (4-point Lagrange).
-  It agrees with the dense matrix to ~1e-12 in every regime from ``w = 0`` (the exact
-  deterministic push-forward) to widths far above the bin width (tested).
+* :func:`fft_transfer` -- uniform grids, O(M log M).  The target cdf is
+  ``C(e_j) = sum_i P_i Lam(e_j - z_i)`` with ``z_i = s e_i + b`` the pushed lower edges and
+  ``Lam`` the cdf of a uniform piece of width s h convolved with w Z.  Write
+  ``Lam = ramp + R``: the ramp (w = 0) is the exact deterministic push-forward, a cumulative
+  sum (O(M)); the fluctuation residual R is split by a smooth window ``chi`` around each
+  pushed piece into a near part ``R chi``, summed exactly over the ~20 source bins next to
+  each target edge, and a far part ``R (1 - chi)``, smooth on the scale of a bin, summed by
+  one FFT convolution (scipy.signal.fftconvolve) on a lattice 16 times finer than the
+  pushed bins and interpolated to the target edges (6-point Lagrange).  Kernels wider than
+  ``_WIDE`` pushed bins need no split (Lam itself is smooth; lattice 8 times finer).
+  Against the dense matrix: L1 <= ~3e-9 in the worst case tested (all mass in one bin, q up
+  to 2.5, gamma from 0 to 1), ~1e-12 for smooth PDFs; at w = 0 it is exact.
 
 Both conserve mass exactly by construction (bin masses are differences of one monotone cdf;
 what falls below grid[0] / above grid[-1] is returned as ``lost_low`` / ``lost_high``).
@@ -39,18 +42,14 @@ from .qgaussian import std_int_cdf0
 
 __all__ = ["check_grid", "check_masses", "is_uniform", "uniform_grid", "to_density",
            "histogram_masses", "mass_above", "positive_moment", "dense_transfer",
-           "fft_transfer", "OVERSAMPLE", "NEAR"]
+           "fft_transfer"]
 
-#: fine-lattice points per pushed bin in the far-field FFT of :func:`fft_transfer` (wide
-#: kernels, w >= _WIDE s h; narrower ones use 4 OVERSAMPLE for the windowed residual)
-OVERSAMPLE = 8
-#: source bins on each side of a target edge summed exactly in :func:`fft_transfer`
-NEAR = 6
 #: the window chi is 1 within _FLAT pushed bins of the piece and falls to 0 over _EDGE bins
 _FLAT, _EDGE = 1.0, 8.0
 #: widths w above _WIDE pushed bins need no near part: Lam itself is smooth on the lattice
 _WIDE = 4.0
-_NARROW_L = 16
+#: fine-lattice points per pushed bin of the far-field FFT (wide kernels; narrower ones)
+_WIDE_L, _NARROW_L = 8, 16
 
 
 def check_grid(grid) -> np.ndarray:
@@ -237,16 +236,6 @@ def _window(u):
     return _smoothstep((_FLAT + _EDGE - dist) / _EDGE)
 
 
-def _residual(u, br, sh):
-    """R = Lam - clip(u, 0, 1) at u = d / (s h): the fluctuation part of a piece's cdf."""
-    ramp = np.clip(u, 0.0, 1.0)
-    if _is_deterministic(br, sh / br.s):
-        return np.zeros_like(u)
-    a = sh / br.w
-    lam = (std_int_cdf0(u * a, br.nu) - std_int_cdf0((u - 1.0) * a, br.nu)) / a
-    return np.clip(lam, 0.0, 1.0) - ramp
-
-
 def _lagrange(values, p, lo, order=6):
     """Interpolate lattice values (index 0 at lattice point ``lo``) at positions p."""
     half = order // 2
@@ -272,7 +261,7 @@ def _branch_cdf(Pb, e0, h, edges, br):
     n = Pb.shape[0]
     sh = br.s * h
     wide = br.w >= _WIDE * sh
-    L = OVERSAMPLE if wide else _NARROW_L
+    L = _WIDE_L if wide else _NARROW_L
     u = (edges - (br.s * e0 + br.b)) / sh            # (M+1,) target edges in pushed bins
     # deterministic part: exact cumulative mass of the pushed piecewise-uniform density
     k = np.floor(u).astype(np.int64)
