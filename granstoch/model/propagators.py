@@ -257,8 +257,19 @@ class ChapmanKolmogorov(_GridPropagator):
 
     Examples
     --------
-    >>> ck = ChapmanKolmogorov(kernel, uniform_grid(-3, 6, 900))
-    >>> out = ck.step(P, 0.01)      # out.P bin masses, out.lost_low / out.lost_high
+    >>> import numpy as np
+    >>> from granstoch.model import TransitionKernel, uniform_grid
+    >>> kernel = TransitionKernel(q_c=1.13, q_v=1.39, V_c=0.3, V_v=1.22, A_c=0.39, B_c=0.81,
+    ...                           B_v=1.32)
+    >>> grid = uniform_grid(-3, 6, 900)
+    >>> P = np.zeros(grid.size - 1)
+    >>> P[500] = 1.0                  # all mass in one bin at xi ~ 2
+    >>> ck = ChapmanKolmogorov(kernel, grid)
+    >>> ck.method
+    'fft'
+    >>> out = ck.step(P, 0.01)        # out.P bin masses, out.lost_low / out.lost_high
+    >>> round(float(out.total), 12)
+    1.0
     """
 
     def __init__(self, kernel: TransitionKernel, grid, *, method: str = "auto",

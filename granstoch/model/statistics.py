@@ -435,6 +435,22 @@ def fit_cpd(transitions_list: Sequence[StepLike], branch: str = "c", region: str
     Returns
     -------
     CPDFit
+
+    Examples
+    --------
+    Two synthetic steps of one q = 1.3 whose widths per gamma differ 4x:
+
+    >>> import numpy as np
+    >>> from granstoch.model import TransitionKernel, synthetic_transitions
+    >>> rng = np.random.default_rng(0)
+    >>> xi = np.concatenate([0.05 + rng.exponential(1.0, 2000), -0.05 - rng.exponential(1.0, 2000)])
+    >>> steps = [synthetic_transitions(TransitionKernel(1.3, 1.4, V, 1.2, 0.4, 0.8, 1.3), xi, g, rng)
+    ...          for V, g in ((0.25, 0.01), (1.0, 0.02))]
+    >>> cpd = fit_cpd(steps, "c", region="source", n_boot=0)
+    >>> [round(f.q, 1) for f in cpd.per_step], round(cpd.shape_pooled.q, 1)
+    ([1.3, 1.3], 1.3)
+    >>> bool(cpd.pooled.q > 1.4)          # the Xi/gamma pool of different widths: inflated
+    True
     """
     rng = as_rng(rng)
     trs = [as_transitions(t) for t in transitions_list]
