@@ -14,6 +14,7 @@ Methods (each timed R times, medians quoted):
 * ME-drv-expm: master equation with the derivative generator (h=None), expm_multiply.
 * ME-drv-ivp: same generator, solve_ivp(BDF) at several rtol and sub-step counts.
 * ME-h-expm: master equation with generator (M(h)-I)/h, h = gamma (Poissonised CK chain).
+* ME-h-poisson: the same model summed as a Poisson series of FFT CK steps (no dense generator).
 * MC: Monte-Carlo propagation of N samples drawn uniformly within the initial bins.
 
 Errors: L1 (on the 100-bin grid, incl. out-of-grid mass) and KS against
@@ -102,8 +103,8 @@ def run_ck(M, sub=1, method="auto"):
     return P, lo, hi, 6 * (mass_above(P, e) + hi)
 
 
-def run_me(M, h=None, **kw):
-    me = MasterEquation(KERNEL, grid(M), h=h)
+def run_me(M, h=None, me_method="expm", **kw):
+    me = MasterEquation(KERNEL, grid(M), h=h, method=me_method)
     return final_of(propagate_path(me, initial(M), PHIS, PHI_J, **kw))
 
 
@@ -190,6 +191,9 @@ def main():
     for M in (100, 200, 400, 800):
         res, t = timed(lambda: run_me(M, h=GAMMA))
         add("ME-h-expm", "h", res, t, M=M, sub=1)
+    for M in (800, 6400):
+        res, t = timed(lambda: run_me(M, h=GAMMA, me_method="poisson"), repeats=1)
+        add("ME-h-poisson", "h", res, t, M=M, sub=1)
     print("MC ...", flush=True)
     for N in (1_000, 10_000, 100_000, 1_000_000):
         ts, outs = [], []
@@ -234,11 +238,11 @@ def main():
                      f"{r['l1_ck']:.2e} | {r['ks_ck']:.2e} | "
                      + (f"{r['l1_integrator']:.1e} |" if "l1_integrator" in r else " |"))
     lines += ["", "## Cheapest configuration reaching a target KS distance (own reference)", "",
-              "| target KS | " + " | ".join(m for m in ("CK", "CK-dense", "ME-drv-expm", "ME-drv-ivp", "ME-h-expm", "MC")) + " |",
-              "|---|---|---|---|---|---|---|"]
+              "| target KS | " + " | ".join(m for m in ("CK", "CK-dense", "ME-drv-expm", "ME-drv-ivp", "ME-h-expm", "ME-h-poisson", "MC")) + " |",
+              "|---|---|---|---|---|---|---|---|"]
     for tgt in (1e-2, 1e-3, 1e-4, 1e-5):
         cells = []
-        for m in ("CK", "CK-dense", "ME-drv-expm", "ME-drv-ivp", "ME-h-expm", "MC"):
+        for m in ("CK", "CK-dense", "ME-drv-expm", "ME-drv-ivp", "ME-h-expm", "ME-h-poisson", "MC"):
             ok = [r for r in rows if r["method"] == m and r["ks_same"] <= tgt]
             if ok:
                 b = min(ok, key=lambda r: r["time_s"])
@@ -264,7 +268,7 @@ def main():
         import matplotlib.pyplot as plt
 
         fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
-        for m, mk in (("CK", "o-"), ("CK-dense", "o--"), ("ME-drv-expm", "s-"), ("ME-drv-ivp", "^"), ("ME-h-expm", "d-"),
+        for m, mk in (("CK", "o-"), ("CK-dense", "o--"), ("ME-drv-expm", "s-"), ("ME-drv-ivp", "^"), ("ME-h-expm", "d-"), ("ME-h-poisson", "d--"),
                       ("MC", "x-"), ("CK-sub", "v")):
             rr = [r for r in rows if r["method"] == m]
             for a, key in zip(ax, ("ks_same", "ks_ck")):

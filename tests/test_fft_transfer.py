@@ -111,3 +111,21 @@ def test_grid_path_prediction_agrees_with_monte_carlo():
         assert np.abs(np.cumsum(P) - np.cumsum(Pm)).max() < 6e-3
     z_mc = 6.0 * np.mean(mc[-1] > 0)
     assert pred.Z[-1] == pytest.approx(z_mc, abs=0.01)
+
+
+def test_master_equation_poisson_series_equals_expm_of_the_generator():
+    """ME with reference step h: the Poisson sum of O(M log M) CK steps = expm_multiply of
+    the dense generator (M(h) - I)/h."""
+    k = TransitionKernel(**{**BL, "q_v": 2.2})           # q > 2: only the h-generator exists
+    grid = uniform_grid(-3, 6, 150)
+    P = _pdf(grid)
+    ref = MasterEquation(k, grid, h=0.02).integrate(P, 0.05)
+    me = MasterEquation(k, grid, h=0.02, method="poisson")
+    assert me._generator is None                        # no dense generator was built
+    out = me.step(P, 0.05)
+    np.testing.assert_allclose(out.P, ref.P, atol=1e-10, rtol=0)
+    assert out.lost_low == pytest.approx(ref.lost_low, abs=1e-10)
+    assert out.lost_high == pytest.approx(ref.lost_high, abs=1e-10)
+    assert out.total == pytest.approx(1.0, abs=1e-13) and out.info["nfev"] > 2
+    with pytest.raises(ValueError, match="needs a reference step"):
+        MasterEquation(k, grid, method="poisson")

@@ -52,7 +52,7 @@ from dataclasses import dataclass, field
 from typing import Optional, Protocol, Sequence, runtime_checkable
 
 import numpy as np
-from scipy import integrate, sparse
+from scipy import integrate, sparse, stats
 from scipy.sparse.linalg import expm_multiply
 
 from ..errors import GranstochError
@@ -347,9 +347,11 @@ class MasterEquation(_GridPropagator):
         Bin edges (units of xi).
     h : float or None
         None: generator = dM/dgamma at 0 of the CK matrix (requires q_s < 2 on branches
-        with V_s > 0).  h > 0: generator (M(h) - I)/h of the CK chain with step h (dense).
-    method : {'expm', 'ivp'}
-        Default integrator of :meth:`step` (see :meth:`integrate`).
+        with V_s > 0).  h > 0: generator (M(h) - I)/h of the CK chain with step h.
+    method : {'expm', 'ivp', 'poisson'}
+        Default integrator of :meth:`step` (see :meth:`integrate`); 'poisson' (h > 0 only)
+        sums the Poisson series of CK steps in O(M log M) per step, without building the
+        dense generator (large grids).
 
     Attributes
     ----------
@@ -361,26 +363,57 @@ class MasterEquation(_GridPropagator):
     def __init__(self, kernel: TransitionKernel, grid, h: Optional[float] = None, *,
                  method: str = "expm"):
         super().__init__(kernel, grid, "auto")
-        if method not in ("expm", "ivp"):
-            raise ValueError(f"method must be 'expm' or 'ivp', got {method!r}")
-        self.integrator = method
-        if h is None:
-            self.h = None
-            self.generator = self._derivative_generator()
-        else:
+        if method not in ("expm", "ivp", "poisson"):
+            raise ValueError(f"method must be 'expm', 'ivp' or 'poisson', got {method!r}")
+        if h is not None:
             h = float(h)
             if not (math.isfinite(h) and h > 0):
                 raise ValueError(f"h must be > 0 or None, got {h!r}")
-            self.h = h
-            W, lo, hi = dense_transfer(self.grid, kernel.branch("c", h), kernel.branch("v", h))
-            M = self.M
-            G = np.zeros((M + 2, M + 2))
-            G[:M, :M] = (W - np.eye(M)) / h
-            G[M, :M] = lo / h
-            G[M + 1, :M] = hi / h
-            self.generator = sparse.csc_matrix(G)
-        # read-only: a modified generator would silently change every later integration
-        freeze(self.generator.data, self.generator.indices, self.generator.indptr)
+        elif method == "poisson":
+            raise ValueError("method='poisson' needs a reference step h > 0")
+        self.h = h
+        self.integrator = method
+        self._generator = None
+        if method != "poisson":
+            _ = self.generator      # built now: bad kernels fail here, not in the first step
+
+    @property
+    def generator(self) -> sparse.csc_matrix:
+        """The (M+2, M+2) generator (read-only; built on first use for method='poisson')."""
+        if self._generator is None:
+            if self.h is None:
+                G = self._derivative_generator()
+            else:
+                k, h, M = self.kernel, self.h, self.M
+                W, lo, hi = dense_transfer(self.grid, k.branch("c", h), k.branch("v", h))
+                D = np.zeros((M + 2, M + 2))
+                D[:M, :M] = (W - np.eye(M)) / h
+                D[M, :M] = lo / h
+                D[M + 1, :M] = hi / h
+                G = sparse.csc_matrix(D)
+            # read-only: a modified generator would silently change every later integration
+            freeze(G.data, G.indices, G.indptr)
+            self._generator = G
+        return self._generator
+
+    def _poisson(self, P, gamma_total):
+        """exp(Gamma G_h) P = sum_n Poisson(n; Gamma/h) M(h)^n P with O(M log M) CK steps."""
+        lam = gamma_total / self.h
+        n_max = int(stats.poisson.isf(1e-16, lam)) + 1
+        w = stats.poisson.pmf(np.arange(n_max + 1), lam)
+        ck = ChapmanKolmogorov(self.kernel, self.grid)
+        cur = P.reshape(self.M, -1)
+        lo = np.zeros(cur.shape[1])
+        hi = np.zeros(cur.shape[1])
+        Y = np.zeros((self.M + 2, cur.shape[1]))
+        for n in range(n_max + 1):
+            Y[: self.M] += w[n] * cur
+            Y[self.M] += w[n] * lo
+            Y[self.M + 1] += w[n] * hi
+            if n < n_max:
+                out = ck.step(cur, self.h)
+                cur, lo, hi = out.P, lo + out.lost_low, hi + out.lost_high
+        return Y, n_max
 
     def _rates(self, x, branch):
         k = self.kernel
@@ -437,11 +470,13 @@ class MasterEquation(_GridPropagator):
         ----------
         P : (M,) or (M, k) non-negative bin masses
         gamma_total : float >= 0
-        method : {'expm', 'ivp'}, optional
+        method : {'expm', 'ivp', 'poisson'}, optional
             'expm': scipy.sparse.linalg.expm_multiply (n_steps equal sub-intervals);
             'ivp': scipy.integrate.solve_ivp with ``ivp_method``, rtol, atol and the sparse
-            generator as Jacobian (n_steps sub-intervals, each restarted).  Default: the
-            constructor's ``method``.
+            generator as Jacobian (n_steps sub-intervals, each restarted); 'poisson' (h > 0):
+            ``sum_n Poisson(n; gamma_total / h) M(h)^n P`` truncated below 1e-16, with the
+            CK steps of :class:`ChapmanKolmogorov` (``nfev`` = number of steps).  Default:
+            the constructor's ``method``.
         n_steps : int >= 1
         rtol, atol : float
             Tolerances of 'ivp'.
@@ -460,14 +495,17 @@ class MasterEquation(_GridPropagator):
         n_steps = check_int("n_steps", n_steps, 1)
         max_loss = _check_max_loss(max_loss)
         method = self.integrator if method is None else method
-        if method not in ("expm", "ivp"):
-            raise ValueError(f"method must be 'expm' or 'ivp', got {method!r}")
+        if method not in ("expm", "ivp", "poisson") or (method == "poisson" and self.h is None):
+            raise ValueError(f"method must be 'expm', 'ivp' or ('poisson' with h), got "
+                             f"{method!r}")
         t0 = time.perf_counter()
         squeeze = P.ndim == 1
         Y = np.vstack([P.reshape(self.M, -1), np.zeros((2, 1 if squeeze else P.shape[1]))])
         dt = g / n_steps
         nfev = 0
-        if g > 0 and method == "expm":
+        if g > 0 and method == "poisson":
+            Y, nfev = self._poisson(P, g)
+        elif g > 0 and method == "expm":
             for _ in range(n_steps):
                 Y = expm_multiply(self.generator * dt, Y)
         elif g > 0:
