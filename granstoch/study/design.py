@@ -310,9 +310,13 @@ class SaitohDesign:
     def tasks(self) -> List[Task]:
         """Every task of the sweep: per scene and sample the prepare tasks, then the steps.
 
-        Frictionless scenes come first so that frictional ones can share their packings.
+        Scenes run in the design's order, except that a frictional scene's frictionless
+        twin is moved just before it (it shares the twin's packings).
         """
-        order = sorted(self.scenes, key=lambda s: s.frictional)
+        order: List[Scene] = []
+        for scene in self.scenes:
+            twin = _frictionless_source(scene, self.scenes) if self.share_frictionless else None
+            order.extend(s for s in (twin, scene) if s is not None and s not in order)
         preps: Dict[Tuple[str, int], List[Task]] = {}
         out: List[Task] = []
         for scene in order:
