@@ -28,7 +28,6 @@ EXAMPLES = sorted(f for f in os.listdir(os.path.join(DOCS, "examples"))
 
 #: Docstring examples that are fragments (they use names they do not define); their
 #: owners are rewriting them.  A fragment that starts to pass shows up as XPASS.
-FRAGMENTS = {"granstoch.model.propagators.ChapmanKolmogorov"}
 
 
 def test_there_are_examples():
@@ -67,10 +66,7 @@ def _docstring_tests():
 DOCTESTS = _docstring_tests()
 
 
-@pytest.mark.parametrize("test", [
-    pytest.param(t, id=t.name, marks=pytest.mark.xfail(
-        reason="a fragment: uses names it does not define", strict=False))
-    if t.name in FRAGMENTS else pytest.param(t, id=t.name) for t in DOCTESTS])
+@pytest.mark.parametrize("test", [pytest.param(t, id=t.name) for t in DOCTESTS])
 def test_docstring_examples(test):
     test.globs = dict(test.globs, np=np, gs=granstoch)
     runner = doctest.DocTestRunner(optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)

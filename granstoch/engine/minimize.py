@@ -348,19 +348,8 @@ class FIRE:
         amax, _ = eng.max_norms()
         amax0 = amax
         tol = criterion(tol, rel_tol, amax0)
-        status = "converged" if amax < tol else "max_steps"
-        while amax >= tol and state.iteration < max_steps:
-            st, state = eng.run_fire(min(max_steps, state.iteration + self.block), tol,
-                                     params, state)
-            if st == Status.CONVERGED:
-                status = "converged"
-                break
-            if st == Status.FIRE_STUCK:
-                status = "fire_stuck"
-                break
-            if st == Status.NONFINITE or not eng.is_finite():
-                status = "nonfinite"
-                break
+        status, state = (("converged", state) if amax < tol
+                         else self._iterate(eng, tol, params, state, max_steps))
         amax, _ = eng.max_norms()
         if status == "converged" and not amax < tol:
             status = "max_steps"
@@ -371,6 +360,22 @@ class FIRE:
         run = _Run(status, state.iteration, amax, 0.0, info, amax0, rel_tol)
         return _finish(packing, eng, run, "fire", tol, raise_on_failure, require_jammed,
                        metadata, t0, zero_velocities=True)
+
+
+    def _iterate(self, eng: Engine, tol: float, params, state: FireState,
+                 max_steps: int):
+        """Blocks of FIRE iterations until converged, stuck, non-finite or out of budget;
+        returns (status, final FireState)."""
+        while state.iteration < max_steps:
+            st, state = eng.run_fire(min(max_steps, state.iteration + self.block), tol,
+                                     params, state)
+            if st == Status.CONVERGED:
+                return "converged", state
+            if st == Status.FIRE_STUCK:
+                return "fire_stuck", state
+            if st == Status.NONFINITE or not eng.is_finite():
+                return "nonfinite", state
+        return "max_steps", state
 
 
 class DampedMD:
