@@ -27,8 +27,11 @@ from .md import NVEResult, run_nve
 from .prepare import prepare, random_placement
 from .compress import CompressionResult, Compressor
 from .jamming import JammingFit, estimate_phi_j, jamming_point
+from .formats import (read_gsd, read_lammps_data, read_lammps_dump, write_gsd,
+                      write_lammps_data)
 
 __all__ = ["PRESETS", "Scene", "Contacts", "Packing", "evaluate_forces", "is_jammed",
-           "DampedMD", "FIRE", "RelaxResult", "Relaxer", "default_relaxer", "NVEResult", "run_nve", "prepare",
-           "random_placement", "CompressionResult", "Compressor", "JammingFit",
-           "estimate_phi_j", "jamming_point"]
+           "DampedMD", "FIRE", "RelaxResult", "Relaxer", "default_relaxer", "NVEResult",
+           "run_nve", "prepare", "random_placement", "CompressionResult", "Compressor",
+           "JammingFit", "estimate_phi_j", "jamming_point", "write_gsd", "read_gsd",
+           "write_lammps_data", "read_lammps_data", "read_lammps_dump"]
