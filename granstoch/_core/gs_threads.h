@@ -470,11 +470,14 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
             tm.slot[t].v[0] = m2;
             gs_bar_timed(&tm.bar, &ls, &waited);
             m2 = gs_max_slots(&tm, nt, 0);
-            if (res || gs_need_rebuild(s, m2)) {
-                if (t == 0)
-                    tm.st = build(s);
-                gs_bar_wait(&tm.bar, &ls);
-                st = tm.st;
+            /* the rebuild test on thread 0 alone, broadcast through tm.st: every thread
+               then takes the same branch (and the same number of barriers) */
+            if (t == 0)
+                tm.st = (res || gs_need_rebuild(s, m2)) ? build(s) + 16 : GS_ST_OK;
+            gs_bar_wait(&tm.bar, &ls);
+            st = tm.st;
+            if (st >= 16) {
+                st -= 16;
                 if (st != GS_ST_OK)
                     break;
             }
