@@ -82,7 +82,8 @@ def md_steps(n, quick):
 def time_md(p, steps, threads):
     from granstoch.engine.md import run_nve
     t0 = time.perf_counter()
-    run_nve(p, steps, threads=threads)
+    # one block (no energy samples in between): the throughput of the kernel plus set-up
+    run_nve(p, steps, threads=threads, sample_every=steps)
     return (time.perf_counter() - t0) / (steps * p.n) * 1e9
 
 
