@@ -838,8 +838,8 @@ static int gs_pick(const Sys* s, int w)
     best = eT <= e1;
     r = best ? e1 / eT : eT / e1;
     every = (long)(0.25 * (r - 1.0) / GS_PROBE_COST);
-    if (every < 4)
-        every = 4;
+    if (every < 16)
+        every = 16;
     if (every > 4000)
         every = 4000;
     return s->since[w] >= every ? !best : best;
