@@ -72,7 +72,9 @@ def run_nve(packing: Packing, n_steps: int, dt: Optional[float] = None, threads:
     threads : int or None
         OpenMP threads (None: one thread below 16384 particles, the usable cores above; the same bits for every count).
     sample_every : int, optional
-        Steps between energy samples (default n_steps // 100, at least 1).
+        Steps between energy samples (default n_steps // 10, at least 1: each sample
+        ends a block of kernel steps, costs a serial energy sum and a finiteness check,
+        about 1 ms at N = 131072, so a dense default would cost 10 % of a 2-thread run).
     skin : float, optional
         Verlet skin [sigma_bar].
 
@@ -97,7 +99,7 @@ def run_nve(packing: Packing, n_steps: int, dt: Optional[float] = None, threads:
     tau = scene.time_scale
     fr = scene.frictional
     mode = Mode.of(scene)
-    sample_every = (max(1, n_steps // 100) if sample_every is None
+    sample_every = (max(1, n_steps // 10) if sample_every is None
                     else check_int("sample_every", sample_every, 1))
     eng = Engine(packing, threads, skin=skin)
     eng.compute_forces(mode)
