@@ -28,6 +28,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import signal
+import threading
 import time
 import types
 from typing import Any, Callable, Dict, Iterable, List, Mapping, Optional, Tuple
@@ -198,10 +200,23 @@ def _store_result(plan: _Plan, store: Store, key: str, result: dict, info: dict,
     log(f"{key}  {info['wall_s']:7.2f} s  {summary}")
 
 
+def _wait(runner: Runner, plan: _Plan, guard: Optional["_InterruptGuard"]) -> set:
+    """The finished futures (blocking); Ctrl-C interrupts the wait itself at once."""
+    if guard is None:
+        return runner.wait(plan.in_flight)
+    guard.check()
+    guard.waiting = True
+    try:
+        return runner.wait(plan.in_flight)
+    finally:
+        guard.waiting = False
+
+
 def _collect(plan: _Plan, runner: Runner, store: Store, tally: _Tally,
-             log: Callable[[str], None], progress: Progress) -> None:
+             log: Callable[[str], None], progress: Progress,
+             guard: Optional["_InterruptGuard"] = None) -> None:
     """Wait for at least one task; store what finished, record what failed."""
-    for fut in runner.wait(plan.in_flight):
+    for fut in _wait(runner, plan, guard):
         k = plan.in_flight.pop(fut)
         try:
             result, err, info = fut.result()
@@ -216,15 +231,55 @@ def _collect(plan: _Plan, runner: Runner, store: Store, tally: _Tally,
         progress.update(plan.by_key[k].kind)
 
 
+class _InterruptGuard:
+    """SIGINT while a sweep runs: remembered, then raised as KeyboardInterrupt.
+
+    Python's own handler raises KeyboardInterrupt wherever the main thread is, and when
+    that is inside a finalizer or weakref callback (the garbage collector runs them at
+    any moment) the exception is printed as "ignored" and lost: the sweep then carries on
+    to the end (seen in about one Ctrl-C in five).  This handler records the signal; it
+    raises at once only while the loop is blocked waiting for workers (``waiting``), and
+    otherwise the loop raises at its next safe point.  Only installed from the main
+    thread, and only over the default handler.
+    """
+
+    def __init__(self) -> None:
+        self.hit = False
+        self.waiting = False
+        self._old = None
+
+    def __call__(self, signum, frame) -> None:
+        self.hit = True
+        if self.waiting:
+            raise KeyboardInterrupt
+
+    def __enter__(self) -> "_InterruptGuard":
+        if (threading.current_thread() is threading.main_thread()
+                and signal.getsignal(signal.SIGINT) is signal.default_int_handler):
+            self._old = signal.signal(signal.SIGINT, self)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+
+    def check(self) -> None:
+        if self.hit:
+            raise KeyboardInterrupt
+
+
 def _loop(plan: _Plan, runner: Runner, fn: Callable, store: Store, limit: int,
-          tally: _Tally, log: Callable[[str], None], progress: Progress) -> None:
+          tally: _Tally, log: Callable[[str], None], progress: Progress,
+          guard: Optional[_InterruptGuard] = None) -> None:
     while plan.waiting or plan.in_flight:
+        if guard is not None:
+            guard.check()
         _submit_ready(plan, runner, fn, store, limit, tally)
         if not plan.in_flight:
             if plan.waiting:  # unreachable unless a dependency cycle
                 raise ValueError(f"dependency cycle among {plan.waiting[:3]} ...")
             break
-        _collect(plan, runner, store, tally, log, progress)
+        _collect(plan, runner, store, tally, log, progress, guard)
 
 
 def _execute(plan: _Plan, fn: Callable, store: Store, tally: _Tally,
@@ -235,7 +290,9 @@ def _execute(plan: _Plan, fn: Callable, store: Store, tally: _Tally,
     finished = False
     try:
         progress.set_stage("run")
-        _loop(plan, runner, fn, store, limit, tally, log, progress)
+        with _InterruptGuard() as guard:
+            _loop(plan, runner, fn, store, limit, tally, log, progress, guard)
+            guard.check()
         finished = True
     finally:
         runner.close(cancel=not finished)
