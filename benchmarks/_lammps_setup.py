@@ -4,7 +4,7 @@ Everything here is plain numpy + the ``lammps`` PyPI package (optional extra ``[
 nothing in granstoch imports it.  One LAMMPS instance is built per workload from arrays
 (positions, radii, box, velocities), so the two codes always start from the same state.
 
-LAMMPS pitfalls handled here (see ../shared/notes/engine-facts.md):
+LAMMPS pitfalls handled here (measured; benchmarks/README.md has the figures):
 
 * the PyPI wheel links ``libmpi.so.12`` from the ``mpich`` wheel (``pip install
   lammps[mpi]``), which is not on the loader path: :func:`import_lammps` preloads it;
