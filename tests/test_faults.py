@@ -16,6 +16,10 @@ ENV = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH
 SWEEP = ["sweep", "--preset", "PN", "--n", "64", "--samples", "2", "--deltas", "4e-3",
          "1.2e-3", "4e-4", "--dphis", "4e-5", "4e-6", "--tol", "1e-10", "--workers", "2"]
 N_TASKS = 18
+#: the kill tests' sweep: twice the samples, so that even a slow poller (a loaded machine,
+#: other threads in the test process) kills it well before its last task
+KILL_SWEEP = SWEEP[:SWEEP.index("--samples") + 1] + ["4"] + SWEEP[SWEEP.index("--samples") + 2:]
+N_KILL_TASKS = 36
 
 
 def gs(*args, timeout=120, **kw):
@@ -44,16 +48,25 @@ def _children(pid):
     return [int(x) for x in out.split()]
 
 
-@pytest.fixture(scope="module")
-def reference(tmp_path_factory):
-    """An uninterrupted run: its store and table2.csv bytes."""
+def _reference(tmp_path_factory, sweep):
+    """An uninterrupted run of ``sweep``: its store and table2.csv bytes."""
     base = tmp_path_factory.mktemp("ref")
     store = str(base / "store")
-    r = gs(*SWEEP, "--store", store, "-q")
+    r = gs(*sweep, "--store", store, "-q")
     assert r.returncode == 0, r.stderr
     r = gs("table2", "--store", store, "--out", base / "out")
     assert r.returncode == 0, r.stderr
     return store, (base / "out" / "table2.csv").read_bytes()
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    return _reference(tmp_path_factory, SWEEP)
+
+
+@pytest.fixture(scope="module")
+def kill_reference(tmp_path_factory):
+    return _reference(tmp_path_factory, KILL_SWEEP)
 
 
 def _content(store):
@@ -96,7 +109,7 @@ def _table2_csv(store, out):
 
 def _start_and_kill(store, how, min_done=3):
     """Start the sweep, wait for ``min_done`` results, then kill it ``how``."""
-    proc = subprocess.Popen([sys.executable, "-m", "granstoch", *SWEEP, "--store", store,
+    proc = subprocess.Popen([sys.executable, "-m", "granstoch", *KILL_SWEEP, "--store", store,
                              "-q"], env=ENV, start_new_session=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 60
@@ -115,11 +128,11 @@ def _start_and_kill(store, how, min_done=3):
 
 
 @pytest.mark.parametrize("how", ["main", "group", "sigint"])
-def test_killed_sweep_resumes_at_once_and_matches(tmp_path, reference, how):
+def test_killed_sweep_resumes_at_once_and_matches(tmp_path, kill_reference, how):
     store = str(tmp_path / "store")
     rc, err, workers = _start_and_kill(store, how)
     n_done = len(_task_files(store))
-    assert n_done < N_TASKS, "the kill came too late to test anything"
+    assert n_done < N_KILL_TASKS, "the kill came too late to test anything"
     if how == "sigint":
         assert rc == 130, err
         lines = [ln for ln in err.splitlines() if ln.strip()]
@@ -129,13 +142,13 @@ def test_killed_sweep_resumes_at_once_and_matches(tmp_path, reference, how):
         assert rc == -signal.SIGKILL
     time.sleep(0.5)   # PR_SET_PDEATHSIG / watchdog: the workers are gone
     assert not [w for w in workers if _alive(w)], "workers outlived the sweep"
-    r = gs(*SWEEP, "--store", store, "-q")   # at once, no clean-up
+    r = gs(*KILL_SWEEP, "--store", store, "-q")   # at once, no clean-up
     assert r.returncode == 0, r.stderr
-    assert f"{N_TASKS - n_done} done, {n_done} resumed" in r.stderr
+    assert f"{N_KILL_TASKS - n_done} done, {n_done} resumed" in r.stderr
     if how == "main":   # the hidden check's comparison (table2 costs seconds)
-        assert _table2_csv(store, tmp_path / "out") == reference[1]   # byte for byte
+        assert _table2_csv(store, tmp_path / "out") == kill_reference[1]   # byte for byte
     else:
-        assert _content(store) == _content(reference[0])
+        assert _content(store) == _content(kill_reference[0])
 
 
 def test_lock_names_its_live_owner_and_dies_with_it(tmp_path):
