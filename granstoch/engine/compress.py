@@ -32,6 +32,7 @@ from ..validation import check_int, check_positive
 from .forces import check_packing
 from .minimize import RelaxResult, Relaxer, default_relaxer
 from .packing import Packing
+from .results import PairResult
 
 __all__ = ["Compressor", "CompressionResult", "DEFAULT_REL_TOL", "UNDER_RELAXED_FACTOR"]
 
@@ -42,7 +43,7 @@ UNDER_RELAXED_FACTOR = 10.0
 
 
 @dataclasses.dataclass(frozen=True)
-class CompressionResult:
+class CompressionResult(PairResult):
     """One compression step: the relaxed packing and the diagnostics.
 
     ``packing, result = Compressor(dphi).compress(p)`` unpacks to ``(self.packing, self)``.
@@ -92,15 +93,9 @@ class CompressionResult:
         """Alias of :attr:`relax` (the former name)."""
         return self.relax
 
-    def __iter__(self) -> Iterator:
-        return iter((self.packing, self))
-
-    def __len__(self) -> int:
-        return 2
-
-    def __getitem__(self, k):
-        """``result[0]``, ``result[1]``: the items of the former tuple."""
-        return (self.packing, self)[k]
+    def as_pair(self):
+        """``(packing, self)``: what the operation returned before."""
+        return (self.packing, self)
 
 
 class Compressor:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from typing import Iterator, Optional
+from typing import Optional
 
 import numpy as np
 
@@ -13,12 +13,13 @@ from .core import Engine, Mode, Status, time_step
 from .forces import check_packing
 from .minimize import nonfinite_error
 from .packing import Packing
+from .results import PairResult
 
 __all__ = ["NVEResult", "run_nve"]
 
 
 @dataclasses.dataclass(frozen=True)
-class NVEResult:
+class NVEResult(PairResult):
     """A run of :func:`run_nve`; ``packing, energies = run_nve(...)`` still works.
 
     Attributes
@@ -43,15 +44,9 @@ class NVEResult:
     wall_time: float
     neighbour_builds: int
 
-    def __iter__(self) -> Iterator:
-        return iter((self.packing, self.energies))
-
-    def __len__(self) -> int:
-        return 2
-
-    def __getitem__(self, k):
-        """``result[0]``, ``result[1]``: the items of the former tuple."""
-        return (self.packing, self.energies)[k]
+    def as_pair(self):
+        """``(packing, energies)``: what the operation returned before."""
+        return (self.packing, self.energies)
 
 
 def run_nve(packing: Packing, n_steps: int, dt: Optional[float] = None, threads: Optional[int] = None,

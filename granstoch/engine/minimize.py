@@ -52,7 +52,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from typing import Iterator, Mapping, Optional, Protocol, runtime_checkable
+from typing import Mapping, Optional, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -61,6 +61,7 @@ from ..validation import check_int, check_open_unit, check_positive, check_threa
 from .core import Engine, FireParams, FireState, Mode, Status, time_step
 from .forces import check_packing, jamming_overlap
 from .packing import Packing
+from .results import PairResult
 
 __all__ = ["RelaxResult", "Relaxer", "FIRE", "DampedMD", "default_relaxer",
            "nonfinite_error", "criterion", "DEFAULT_BACKGROUND_DAMPING", "DEFAULT_BLOCK"]
@@ -72,7 +73,7 @@ DEFAULT_BLOCK = 5000
 
 
 @dataclasses.dataclass(frozen=True)
-class RelaxResult:
+class RelaxResult(PairResult):
     """One relaxation: the relaxed packing and its diagnostics.
 
     ``packing, result = relaxer.relax(p)`` unpacks to ``(self.packing, self)``.
@@ -123,15 +124,9 @@ class RelaxResult:
     tol: float = float("nan")
     initial_acceleration: float = float("nan")
 
-    def __iter__(self) -> Iterator:
-        return iter((self.packing, self))
-
-    def __len__(self) -> int:
-        return 2
-
-    def __getitem__(self, k):
-        """``result[0]``, ``result[1]``: the items of the former tuple."""
-        return (self.packing, self)[k]
+    def as_pair(self):
+        """``(packing, self)``: what the operation returned before."""
+        return (self.packing, self)
 
 
 @runtime_checkable
