@@ -109,8 +109,12 @@ def _table2_csv(store, out):
 
 def _start_and_kill(store, how, min_done=3):
     """Start the sweep, wait for ``min_done`` results, then kill it ``how``."""
+    # a test run started in the background of a non-interactive shell inherits SIGINT
+    # ignored (POSIX), and so would the sweep: give it the default disposition, as a
+    # terminal would
     proc = subprocess.Popen([sys.executable, "-m", "granstoch", *KILL_SWEEP, "--store", store,
                              "-q"], env=ENV, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 60
     while time.time() < deadline and len(_task_files(store)) < min_done \
