@@ -463,15 +463,26 @@ class Store:
             The file is damaged or foreign (the message names it); the key is then left
             out of :meth:`keys` by this object.
         """
+        self._load(key, read=False)
+
+    def _load(self, key: str, read: bool) -> Optional[Dict[str, Any]]:
+        """Open and verify the task file of ``key`` (recording it as damaged if it is
+        not intact); with ``read``, its result tree with the packings resolved."""
         path = self.file(key)
         if not os.path.exists(path):
             raise KeyError(f"task {key!r} is not in store {self.path!r}")
+        tree = None
         try:
             with fileio.open_group(path) as g:
                 fileio.check_schema(g, SCHEMA, SCHEMA_VERSION)
+                if read:
+                    tree = read_tree(g)
+            if read:
+                _resolve_packings(tree, path)
         except FileFormatError as exc:
             self._damaged[key] = str(exc)
             raise
+        return tree
 
     def inventory(self, keys: Iterable[str]) -> StoreInventory:
         """Verify the files of ``keys``: which are complete, missing or damaged.
@@ -524,18 +535,7 @@ class Store:
         FileFormatError
             The file is damaged or foreign (the message names it).
         """
-        path = self.file(key)
-        if not os.path.exists(path):
-            raise KeyError(f"task {key!r} is not in store {self.path!r}")
-        try:
-            with fileio.open_group(path) as g:
-                fileio.check_schema(g, SCHEMA, SCHEMA_VERSION)
-                tree = read_tree(g)
-            _resolve_packings(tree, path)
-        except FileFormatError as exc:
-            self._damaged[key] = str(exc)
-            raise
-        return tree
+        return self._load(key, read=True)
 
     def records(self, kind: Optional[str] = None) -> Iterator[Dict[str, Any]]:
         """Iterate over the result trees (optionally of one task kind)."""
