@@ -78,22 +78,17 @@ cnp.import_array()
 
 # Pair and particle kernels in plain C: granstoch/_core/engine_kernels.h (read it as C).
 cdef extern from "engine_kernels.h":
-    double gs_pairs_nf(long k0, long k1, const double* pos, const double* vel,
-                       const double* prs, const int* row, const int* nbr,
-                       const double* ox, const double* oy, double kn, double etan,
-                       int damped, double* pf, double* pov) noexcept nogil
-    double gs_pairs_fr(long k0, long k1, const double* pos, const double* vel,
-                       const double* omr, const double* prs, const int* row,
-                       const int* nbr, const double* ox, const double* oy, double kn,
-                       double etan, double kt, double etat, double mu, double dt,
-                       double* hist, double* pf, double* pfs,
-                       double* pov, double* pyt) noexcept nogil
-    void gs_scatter(long k0, long k1, const int* row, const int* nbr, const double* pf,
-                    double* fb) noexcept nogil
     void gs_pair_radii(long m, const int* row, const int* nbr, const double* rad,
                        double* prs) noexcept nogil
-    void gs_scatter_fr(long k0, long k1, const int* row, const int* nbr, const double* pf,
-                       const double* pfs, double* f4) noexcept nogil
+    double gs_forces_nf(long k0, long k1, const double* pos, const double* vel,
+                        const double* prs, const int* row, const int* nbr,
+                        const double* ox, const double* oy, double kn, double etan,
+                        int damped, double* pov, double* fb) noexcept nogil
+    double gs_forces_fr(long k0, long k1, const double* pos, const double* vel,
+                        const double* omr, const double* prs, const int* row,
+                        const int* nbr, const double* ox, const double* oy, double kn,
+                        double etan, double kt, double etat, double mu, double dt,
+                        double* hist, double* pov, double* pyt, double* f4) noexcept nogil
     void gs_unpack_fr(long n, const double* f4, const double* rad, double* frc,
                       double* trq) noexcept nogil
     double gs_kick_drift(long n, double h, double dt, double gam, double* vel,
@@ -488,25 +483,22 @@ cdef void _rows_frictionless(Sys* s, long i0, long i1, double* fb, bint damped,
                              double* acc) noexcept nogil:
     """Rows i0..i1-1 of the half list into force buffer fb; acc[2] <- contacts.
 
-    The pair forces come from the SIMD pair loop; the scatter runs row by row in list
-    order (the order of the former row-by-row kernel, hence the same bits).
+    SIMD pair loop and flat scatter in list order, block by block (gs_forces_nf): the
+    order of the former row-by-row kernel, hence the same bits.
     """
     cdef const int* start = s.start
-    acc[2] = gs_pairs_nf(start[i0], start[i1], s.pos, s.vel, s.prs, s.prow, s.nbr,
-                         s.offx, s.offy, s.kn, s.etan, damped, s.pf, s.pov)
-    # flat scatter (no per-row loop: its varying trip count mispredicts every row)
-    gs_scatter(start[i0], start[i1], s.prow, s.nbr, s.pf, fb)
+    acc[2] = gs_forces_nf(start[i0], start[i1], s.pos, s.vel, s.prs, s.prow, s.nbr,
+                          s.offx, s.offy, s.kn, s.etan, damped, s.pov, fb)
 
 
 cdef void _rows_frictional(Sys* s, long i0, long i1, double* f4, double dt,
                            double* acc) noexcept nogil:
-    """Rows i0..i1-1, frictional law (SIMD pair loop, then one scatter of force and
-    f_t . t into the (N, 4) accumulators f4); acc[2] <- contacts."""
+    """Rows i0..i1-1, frictional law (SIMD pair loop, then the scatter of force and
+    f_t . t into the (N, 4) accumulators f4, block by block); acc[2] <- contacts."""
     cdef const int* start = s.start
-    acc[2] = gs_pairs_fr(start[i0], start[i1], s.pos, s.vel, s.omr, s.prs, s.prow,
-                         s.nbr, s.offx, s.offy, s.kn, s.etan, s.kt, s.etat, s.mu, dt,
-                         s.hist, s.pf, s.pfs, s.pov, s.pyt)
-    gs_scatter_fr(start[i0], start[i1], s.prow, s.nbr, s.pf, s.pfs, f4)
+    acc[2] = gs_forces_fr(start[i0], start[i1], s.pos, s.vel, s.omr, s.prs, s.prow,
+                          s.nbr, s.offx, s.offy, s.kn, s.etan, s.kt, s.etat, s.mu, dt,
+                          s.hist, s.pov, s.pyt, f4)
 
 
 cdef void _pair_sums(Sys* s, int mode) noexcept nogil:

@@ -3,9 +3,10 @@
    Included by granstoch/_core/_engine.pyx (``cdef extern from "engine_kernels.h"``); every
    function is static, so the header belongs to that one translation unit.
 
-   One flat, branch-free, SIMD loop over every listed pair writes the pair force into
-   per-pair buffers; a second scalar pass scatters them onto the particles in the same
-   order as a row-by-row loop would, so the forces are bit-for-bit those of the scalar
+   One flat, branch-free, SIMD loop over the listed pairs writes the pair forces into
+   a buffer; a second scalar pass scatters them onto the particles in the same order as
+   a row-by-row loop would (one thread: block by block through a small buffer, see
+   gs_forces_nf; the team: the whole list, gathered per particle in gs_threads.h), so the forces are bit-for-bit those of the scalar
    kernel (no FMA contraction: -ffp-contract=off; vector sqrt and division are correctly
    rounded like the scalar ones).  On x86-64 with GCC the loops are compiled for AVX-512,
    AVX2 and baseline, picked at load time (target_clones).
@@ -26,7 +27,8 @@
 #define GS_CLONES
 #endif
 
-/* frictionless pairs k0..k1-1: force on j (pf[2k], pf[2k + 1]; 0 if not touching),
+/* frictionless pairs k0..k1-1: force on j (pf[2 (k - k0)], pf[2 (k - k0) + 1]: pf is
+   relative to k0, so a caller can pass a small block buffer; 0 if not touching),
    overlap (0 if not touching); prs[k] = R_i + R_j of the pair (kept by the list, so
    the loop gathers no radii); returns the number of contacts */
 GS_CLONES static double gs_pairs_nf(long k0, long k1, const double* restrict pos,
@@ -53,8 +55,8 @@ GS_CLONES static double gs_pairs_nf(long k0, long k1, const double* restrict pos
                               + (vel[2 * j + 1] - vel[2 * i + 1]) * dy) * invd;
             fn = fn * invd;
             int c = d2 < rs * rs;
-            pf[2 * k] = c ? fn * dx : 0.0;
-            pf[2 * k + 1] = c ? fn * dy : 0.0;
+            pf[2 * (k - k0)] = c ? fn * dx : 0.0;
+            pf[2 * (k - k0) + 1] = c ? fn * dy : 0.0;
             pov[k] = c ? ov : 0.0;
             nco += c ? 1.0 : 0.0;
         }
@@ -72,8 +74,8 @@ GS_CLONES static double gs_pairs_nf(long k0, long k1, const double* restrict pos
             double fn = kn * ov;
             fn = fn * invd;
             int c = d2 < rs * rs;
-            pf[2 * k] = c ? fn * dx : 0.0;
-            pf[2 * k + 1] = c ? fn * dy : 0.0;
+            pf[2 * (k - k0)] = c ? fn * dx : 0.0;
+            pf[2 * (k - k0) + 1] = c ? fn * dy : 0.0;
             pov[k] = c ? ov : 0.0;
             nco += c ? 1.0 : 0.0;
         }
@@ -83,7 +85,8 @@ GS_CLONES static double gs_pairs_nf(long k0, long k1, const double* restrict pos
 
 /* frictional pairs k0..k1-1 (see the module doc for the law); advances the springs
    in hist; omr = omega R per particle and prs = R_i + R_j per pair (no radius is
-   gathered); pf[2k], pf[2k + 1]: force on j; pfs: f_t . t; pov: overlap;
+   gathered); pf[2 (k - k0)], pf[2 (k - k0) + 1]: force on j; pfs[k - k0]: f_t . t
+   (pf and pfs relative to k0, as in gs_pairs_nf); pov[k]: overlap;
    pyt: |y|^2 */
 GS_CLONES static double gs_pairs_fr(long k0, long k1, const double* restrict pos,
         const double* restrict vel, const double* restrict omr,
@@ -138,9 +141,9 @@ GS_CLONES static double gs_pairs_fr(long k0, long k1, const double* restrict pos
         hy = slide ? hy2 : hy;
         hist[2 * k] = c ? hx : 0.0;
         hist[2 * k + 1] = c ? hy : 0.0;
-        pf[2 * k] = c ? fn * nx + ftx : 0.0;
-        pf[2 * k + 1] = c ? fn * ny + fty : 0.0;
-        pfs[k] = c ? fty * nx - ftx * ny : 0.0;
+        pf[2 * (k - k0)] = c ? fn * nx + ftx : 0.0;
+        pf[2 * (k - k0) + 1] = c ? fn * ny + fty : 0.0;
+        pfs[k - k0] = c ? fty * nx - ftx * ny : 0.0;
         pov[k] = c ? ov : 0.0;
         pyt[k] = c ? hx * hx + hy * hy : 0.0;
         nco += c ? 1.0 : 0.0;
@@ -148,8 +151,8 @@ GS_CLONES static double gs_pairs_fr(long k0, long k1, const double* restrict pos
     return nco;
 }
 
-/* scatter of pair forces onto the particles, pair after pair in list order: fb[j] +=
-   f, fb[i] -= f (the order, hence the bits, of a plain row-by-row loop); the (x, y)
+/* scatter of pair forces (pf relative to k0) onto the particles, pair after pair in
+   list order: fb[j] += f, fb[i] -= f (the order, hence the bits, of a plain row-by-row loop); the (x, y)
    pair moves as one 128-bit vector, which halves the loads and stores */
 #if defined(__GNUC__)
 typedef double gs_v2 __attribute__((vector_size(16)));
@@ -160,7 +163,7 @@ static void gs_scatter(long k0, long k1, const int* restrict row,
     for (k = k0; k < k1; k++) {
         gs_v2 f, a, b;
         int i = row[k], j = nbr[k];
-        __builtin_memcpy(&f, pf + 2 * k, sizeof f);
+        __builtin_memcpy(&f, pf + 2 * (k - k0), sizeof f);
         __builtin_memcpy(&a, fb + 2 * j, sizeof a);
         a = a + f;
         __builtin_memcpy(fb + 2 * j, &a, sizeof a);
@@ -176,10 +179,11 @@ static void gs_scatter(long k0, long k1, const int* row, const int* nbr,
     long k;
     for (k = k0; k < k1; k++) {
         int i = row[k], j = nbr[k];
-        fb[2 * j] += pf[2 * k];
-        fb[2 * j + 1] += pf[2 * k + 1];
-        fb[2 * i] -= pf[2 * k];
-        fb[2 * i + 1] -= pf[2 * k + 1];
+        const double* f = pf + 2 * (k - k0);
+        fb[2 * j] += f[0];
+        fb[2 * j + 1] += f[1];
+        fb[2 * i] -= f[0];
+        fb[2 * i + 1] -= f[1];
     }
 }
 #endif
@@ -197,7 +201,7 @@ GS_CLONES static void gs_scatter_fr(long k0, long k1, const int* restrict row,
     long k;
     for (k = k0; k < k1; k++) {
         int i = row[k], j = nbr[k];
-        double fx = pf[2 * k], fy = pf[2 * k + 1], fs = pfs[k];
+        double fx = pf[2 * (k - k0)], fy = pf[2 * (k - k0) + 1], fs = pfs[k - k0];
         gs_v4 fj = {fx, fy, fs, 0.0}, fi = {-fx, -fy, fs, 0.0}, a, b;
         __builtin_memcpy(&a, f4 + 4 * j, sizeof a);
         a = a + fj;
@@ -214,15 +218,56 @@ static void gs_scatter_fr(long k0, long k1, const int* row, const int* nbr,
     long k;
     for (k = k0; k < k1; k++) {
         int i = row[k], j = nbr[k];
-        f4[4 * j] += pf[2 * k];
-        f4[4 * j + 1] += pf[2 * k + 1];
-        f4[4 * j + 2] += pfs[k];
-        f4[4 * i] -= pf[2 * k];
-        f4[4 * i + 1] -= pf[2 * k + 1];
-        f4[4 * i + 2] += pfs[k];
+        const double* f = pf + 2 * (k - k0);
+        f4[4 * j] += f[0];
+        f4[4 * j + 1] += f[1];
+        f4[4 * j + 2] += pfs[k - k0];
+        f4[4 * i] -= f[0];
+        f4[4 * i + 1] -= f[1];
+        f4[4 * i + 2] += pfs[k - k0];
     }
 }
 #endif
+
+/* The one-thread force evaluation: the SIMD pair loop and the scatter run block by
+   block over GS_BLK pairs, the block's pair forces in a small buffer that stays in L1
+   and is never written to memory.  At large N the pass is bound by memory traffic:
+   this took MD at N = 991232 from 28 to 23 ns per particle-step on one core (at
+   N = 8192, where everything sits in L2, it changes nothing).  Same pairs, same order,
+   same arithmetic: the bits of one pair loop followed by one scatter. */
+#define GS_BLK 256
+static double gs_forces_nf(long k0, long k1, const double* pos, const double* vel,
+        const double* prs, const int* row, const int* nbr, const double* ox,
+        const double* oy, double kn, double etan, int damped, double* pov, double* fb)
+{
+    double buf[2 * GS_BLK], nco = 0.0;
+    long k, kb;
+    for (k = k0; k < k1; k = kb) {
+        kb = k + GS_BLK < k1 ? k + GS_BLK : k1;
+        nco += gs_pairs_nf(k, kb, pos, vel, prs, row, nbr, ox, oy, kn, etan, damped,
+                           buf, pov);
+        gs_scatter(k, kb, row, nbr, buf, fb);
+    }
+    return nco;
+}
+
+/* the same for the frictional law (spring history advanced in hist) */
+static double gs_forces_fr(long k0, long k1, const double* pos, const double* vel,
+        const double* omr, const double* prs, const int* row, const int* nbr,
+        const double* ox, const double* oy, double kn, double etan, double kt,
+        double etat, double mu, double dt, double* hist, double* pov, double* pyt,
+        double* f4)
+{
+    double buf[2 * GS_BLK], bufs[GS_BLK], nco = 0.0;
+    long k, kb;
+    for (k = k0; k < k1; k = kb) {
+        kb = k + GS_BLK < k1 ? k + GS_BLK : k1;
+        nco += gs_pairs_fr(k, kb, pos, vel, omr, prs, row, nbr, ox, oy, kn, etan, kt,
+                           etat, mu, dt, hist, buf, bufs, pov, pyt);
+        gs_scatter_fr(k, kb, row, nbr, buf, bufs, f4);
+    }
+    return nco;
+}
 
 /* one thread's accumulators -> frc (N, 2) and trq (N,) */
 GS_CLONES static void gs_unpack_fr(long n, const double* restrict f4,

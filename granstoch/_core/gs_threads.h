@@ -340,9 +340,9 @@ static double gs_pairs_mode(Sys* s, int mode, double dt, long k0, long k1)
     if (mode == 2)
         return gs_pairs_fr(k0, k1, s->pos, s->vel, s->omr, s->prs, s->prow, s->nbr,
                            s->offx, s->offy, s->kn, s->etan, s->kt, s->etat, s->mu, dt,
-                           s->hist, s->pf, s->pfs, s->pov, s->pyt);
+                           s->hist, s->pf + 2 * k0, s->pfs + k0, s->pov, s->pyt);
     return gs_pairs_nf(k0, k1, s->pos, s->vel, s->prs, s->prow, s->nbr, s->offx, s->offy,
-                       s->kn, s->etan, mode == 1, s->pf, s->pov);
+                       s->kn, s->etan, mode == 1, s->pf + 2 * k0, s->pov);
 }
 
 static inline double gs_need_lim(const Sys* s)
