@@ -6,10 +6,11 @@
    One flat, branch-free, SIMD loop over the listed pairs writes the pair forces into
    a buffer; a second scalar pass scatters them onto the particles in the same order as
    a row-by-row loop would (one thread: block by block through a small buffer, see
-   gs_forces_nf; the team: the whole list, gathered per particle in gs_threads.h), so the forces are bit-for-bit those of the scalar
-   kernel (no FMA contraction: -ffp-contract=off; vector sqrt and division are correctly
-   rounded like the scalar ones).  On x86-64 with GCC the loops are compiled for AVX-512,
-   AVX2 and baseline, picked at load time (target_clones).
+   gs_forces_nf; the team: the whole list, gathered per particle in gs_threads.h), so
+   the forces are bit-for-bit those of the scalar kernel (no FMA contraction:
+   -ffp-contract=off; vector sqrt and division are correctly rounded like the scalar
+   ones).  On x86-64 with GCC the loops are compiled for AVX-512, AVX2 and baseline,
+   picked at load time (target_clones).
 
    Array layout: positions, velocities and forces are (N, 2) row-major doubles
    (x at 2 i, y at 2 i + 1); per-pair arrays are indexed by the list slot k; ``row[k]``
