@@ -53,6 +53,8 @@ FACTORS = {
 }
 #: factors that need their own run (the others re-analyse the "paper" store)
 RUNS = ("paper", "tol", "path", "prep", "relax", "N")
+#: the Eq. 7 amplitudes the paper gives (for PN, Sec. 3.2)
+EQ7_PAPER = ("A_c", "B_c", "B_v", "V_c", "V_v")
 
 
 def _scenes(design, **changes):
@@ -185,6 +187,8 @@ def measure(store, factor):
         steps = [s.info.get("relax_steps", np.nan) for s in sa.steps]
         rows[name] = {"q": q_estimates(sa, an.config, estimator, phi_j_mode),
                       **jamming_and_pressure(sa, an.config, phi_j_mode),
+                      "eq7": {k: (sa.scaling[k + "_sample_mean"], tuple(sa.scaling[k + "_ci"]))
+                              for k in EQ7_PAPER},
                       "relax_steps": float(np.nanmean(steps)) if steps else float("nan"),
                       "n_excluded": sum(not s.kept for s in sa.steps)}
     return rows, float(sum(an.task_wall_s.values()))
@@ -297,7 +301,28 @@ def table(results, cost, args, base):
                 f"{_fmt(r['A'][0], r['A'][1])} | {_fmt(*r['p_over_x'])} | "
                 f"{r['relax_steps']:.0f} | {cost.get(f, float('nan')):.0f} |")
         lines.append("")
+        lines += _amplitude_table(results, n)
     return "\n".join(lines) + "\n"
+
+
+def _amplitude_table(results, name):
+    """Rows of the Eq. 7 amplitudes of scene ``name`` per run, against the paper's."""
+    paper = gs.PAPER_AMPLITUDES.get(name)
+    if paper is None:
+        return []
+    lines = [f"Eq. 7 amplitudes of {name} (mean over samples of per-sample fits [95 % t "
+             "interval]; gamma from each path's own phi_J, as in Table 2; the paper: "
+             + ", ".join(f"{k} = {paper[k]}" for k in EQ7_PAPER) + ")", "",
+             "| run | " + " | ".join(EQ7_PAPER) + " |",
+             "|---|" + "---|" * len(EQ7_PAPER)]
+    for f, (what, ours) in FACTORS.items():
+        r = results.get(f, {}).get(name)
+        if f not in RUNS or r is None or "eq7" not in r:
+            continue
+        label = what if f == "paper" else f"{what} -> {ours}"
+        lines.append(f"| {label} | " + " | ".join(
+            _fmt(r["eq7"][k][0], r["eq7"][k][1]) for k in EQ7_PAPER) + " |")
+    return lines + [""]
 
 
 def main(argv=None):
