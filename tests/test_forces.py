@@ -185,6 +185,35 @@ def test_forces_match_brute_force_and_symmetries(seed, n, phi):
     assert np.allclose(f3, f[perm], rtol=1e-12, atol=1e-14)
 
 
+def _pair_forces_numpy(pos, vel, rad, box, kn, etan):
+    """All-pairs minimum-image spring-dashpot forces, vectorised (frictionless)."""
+    d = pos[None, :, :] - pos[:, None, :]
+    d -= box * np.rint(d / box)
+    dist = np.hypot(d[..., 0], d[..., 1])
+    np.fill_diagonal(dist, np.inf)
+    x = rad[:, None] + rad[None, :] - dist
+    nrm = d / dist[..., None]
+    vn = np.einsum("ijk,ijk->ij", vel[None, :, :] - vel[:, None, :], nrm)
+    fn = np.where(x > 0, kn * x - etan * vn, 0.0)
+    # force on i from j: -fn n_ij (n_ij points from i to j)
+    return -(fn[..., None] * nrm).sum(axis=1)
+
+
+@pytest.mark.parametrize("n", [700, 1500])
+def test_forces_over_many_pair_blocks_match_all_pairs(n):
+    # the one-thread force pass runs in blocks of 256 pairs (engine_kernels.h): with
+    # thousands of pairs, several full blocks and a partial last one are exercised
+    pos, vel, rad, box = _random_config(11 + n, n, 0.9)
+    scene = Scene(n=n, restitution=0.5)
+    p = Packing(pos, rad, box, velocities=vel, scene=scene)
+    eng = Engine(p, threads=1)
+    assert eng.n_pairs > 4 * 256 and eng.n_pairs % 256 != 0
+    f, _ = evaluate_forces(p, threads=1)
+    ref = _pair_forces_numpy(p.positions, vel, rad, box, scene.k_n, scene.eta_n_eff)
+    assert np.allclose(f, ref, rtol=1e-10, atol=1e-12)
+    assert np.abs(f).max() > 0.1
+
+
 @settings(max_examples=15, deadline=None)
 @given(seed=st.integers(0, 2 ** 31), n=st.integers(3, 40))
 def test_frictional_symmetries(seed, n):
