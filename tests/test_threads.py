@@ -114,6 +114,27 @@ def test_list_overflow_inside_a_team_block(policy):
     assert engines[0].n_builds == engines[1].n_builds
 
 
+def test_fire_from_random_in_a_team_with_a_ragged_lane_tail(policy):
+    """FIRE from overlapping random positions (many P <= 0 resets and list builds), N
+    not a multiple of the 8 summation lanes and not of the thread count: the team's
+    per-range terms and lane sums give the one-thread bits."""
+    policy("fixed")
+    sc = gs.Scene.preset("BL", n=403, seed=4)
+    rng = np.random.default_rng(4)
+    r = sc.sample_radii(rng)
+    box = float(np.sqrt(np.pi * np.sum(r ** 2) / 0.86))
+    p = gs.Packing(rng.uniform(0, box, (sc.n, 2)), r, box, scene=sc)
+    out = [gs.FIRE(threads=t).relax(p, tol=1e-9, require_jammed=False) for t in (1, 2)]
+    assert out[0].params["n_resets"] > 5 and out[0].params["neighbour_builds"] > 5
+    assert _same(out[0].packing, out[1].packing)
+    assert out[1].steps == out[0].steps and out[1].params == out[0].params
+    # 3 threads on this 2-core machine spin against each other: a shorter run
+    part = [gs.FIRE(threads=t).relax(p, tol=1e-9, max_steps=150, raise_on_failure=False,
+                                     require_jammed=False) for t in (1, 3)]
+    assert part[0].params["n_resets"] > 0 and part[0].steps == 150
+    assert _same(part[0].packing, part[1].packing)
+
+
 def test_rescaling_kernel_in_a_team(policy):
     """The radius-rescaling protocol (overlap sum in list order on thread 0, radii
     rescaled by every thread) gives the one-thread bits."""

@@ -171,6 +171,7 @@ cdef extern from "gs_threads.h":
         long npairs
         int nthr
         double* fbuf
+        double* ftmp
         double* f4
         double kn
         double etan
@@ -936,7 +937,7 @@ cdef class Engine:
     cdef object pos, vel, frc, rad, invm, omg, omr, trq, invI, ref, wpos, wrapk
     cdef object start, nbr, sh, hist, start2, nbr2, sh2, hist2, chead, cnext
     cdef object prow, offx, offy, pf, prs, pfs, pov, pyt
-    cdef object fbuf, f4, ccell, cpk, tstart, tk, tfill
+    cdef object fbuf, ftmp, f4, ccell, cpk, tstart, tk, tfill
     cdef readonly int nthreads
 
     def __init__(self, positions, velocities, radii, masses, double box, double kn,
@@ -993,6 +994,8 @@ cdef class Engine:
         # transposed list (partner -> pairs) of the multi-threaded gathers
         self.tstart = np.zeros(n + 1 if self.nthreads > 1 else 1, dtype=np.intc)
         self.tfill = np.zeros(n if self.nthreads > 1 else 1, dtype=np.intc)
+        # per-particle FIRE terms of the team blocks (3 per particle)
+        self.ftmp = np.zeros(3 * n if self.nthreads > 1 else 1)
         ncell_max = max(1, int(box / (2.0 * float(self.rad.max()) + skin)))
         self.chead = np.zeros(max(9, (ncell_max + 2) ** 2), dtype=np.intc)
         # pairs within R_i + R_j + skin: a generous first guess, corrected by OVERFLOW
@@ -1091,6 +1094,7 @@ cdef class Engine:
         self.s.pyt = &pyt[0]
         cdef double[::1] fbuf = self.fbuf.reshape(-1)
         cdef double[::1] f4 = self.f4.reshape(-1)
+        cdef double[::1] ftmp = self.ftmp
         self.s.pos = &pos[0, 0]
         self.s.vel = &vel[0, 0]
         self.s.frc = &frc[0, 0]
@@ -1124,6 +1128,7 @@ cdef class Engine:
         self.s.tfill = &tfill[0]
         self.s.fbuf = &fbuf[0]
         self.s.f4 = &f4[0]
+        self.s.ftmp = &ftmp[0]
 
     cdef _grow(self):
         """Reallocate the list after OVERFLOW (history is rebuilt from the old rows)."""

@@ -17,10 +17,10 @@
      the order in which the serial scatter adds them, so the forces are bit-for-bit
      those of the one-thread kernel, for any thread count.
    * FIRE's sums over particles use 8 fixed lanes (particle q in lane q % 8, one
-     serial chain per lane, lanes added in a fixed tree): the lanes are shared out
-     among the threads (thread t owns whole lanes), so the chains and the sums are the
-     one-thread ones (the forces are gathered over contiguous ranges first, one more
-     barrier).  Maxima are exact in any order; contact counts are integers.
+     serial chain per lane, lanes added in a fixed tree): each thread writes the terms
+     of its own (contiguous) particles to a scratch array and, after a barrier, every
+     thread forms the same lane chains over the whole array, so the sums are the
+     one-thread ones.  Maxima are exact in any order; contact counts are integers.
    * Hence every result of the engine is the same, bit for bit, for every thread count.
      The only serial pieces left inside a block are the neighbour-list build (thread 0,
      rare in MD and relaxations) and, in the radius-rescaling preparation, the overlap
@@ -83,6 +83,7 @@ typedef struct gs_sys {
     long npairs;
     int nthr;
     double* fbuf;
+    double* ftmp;       /* (3 N) per-particle FIRE terms of the team blocks */
     double* f4;
     double kn;
     double etan;
@@ -367,7 +368,6 @@ static inline int gs_need_rebuild(const Sys* s, double m2)
 typedef struct {
     gs_bar bar;
     gs_slot slot[GS_MAXTHR];
-    double lanes[3][8];
     int st;         /* status of a build, broadcast to the team */
     int out_st;     /* status of the call (thread 0) */
     long done;
@@ -551,126 +551,76 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
 }
 
 /* ----------------------------------------------------------------- FIRE */
-/* lanes [la, lb) of particles 0..n-1 (particle q in lane q % 8) */
-static inline void gs_lane_range(int t, int nt, int* la, int* lb)
+/* FIRE's sums over particles are lane sums (particle q in lane q % 8, each lane one
+   chain in ascending q, lanes added in a fixed tree: gs_fire_terms, gs_fire_kick).  The
+   team computes every per-particle term on its own contiguous range of particles into
+   ftmp, and after a barrier every thread forms the lane sums of the whole array (the
+   same chains, hence the one-thread bits, and no further barrier).  The per-particle
+   updates thus stay on the ranges whose forces the thread gathered: before, the team
+   updated the particles of its lanes (q % 8), so every cache line of the state moved
+   between the cores at every iteration and 2 threads ran FIRE slower than 1 (N =
+   32768, 2000 iterations: 1.25 s against 0.86 s). */
+static double gs_lane_total(long n, const double* restrict x)
 {
-    int u = nt < 8 ? nt : 8;
-    if (t >= u) {
-        *la = *lb = 0;
-        return;
-    }
-    *la = 8 * t / u;
-    *lb = 8 * (t + 1) / u;
+    double acc[8] = {0.0};
+    long i, nb = n - n % 8;
+    int l;
+    for (i = 0; i < nb; i += 8)
+        for (l = 0; l < 8; l++)
+            acc[l] += x[i + l];
+    for (i = nb; i < n; i++)
+        acc[i - nb] += x[i];
+    return ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]));
 }
 
-/* v += dt F/m on the lanes; sv[l] as gs_fire_kick */
-static void gs_fire_kick_lanes(const Sys* s, int la, int lb, double dt, double* sv)
+/* v += dt F/m on particles p0..p1-1; v2[q] = |v_q|^2 (the terms of gs_fire_kick) */
+static void gs_fire_kick_range(const Sys* s, long p0, long p1, double dt,
+                               double* restrict v2)
 {
-    long n = s->n, g, q;
-    int l;
+    long q;
     double* restrict vel = s->vel;
     const double* restrict frc = s->frc;
     const double* restrict invm = s->invm;
-    double acc[8] = {0.0};
-    for (g = 0; g < n; g += 8) {
-        for (l = la; l < lb; l++) {
-            q = g + l;
-            if (q >= n)
-                break;
-            double vx = vel[2 * q] + dt * frc[2 * q] * invm[q];
-            double vy = vel[2 * q + 1] + dt * frc[2 * q + 1] * invm[q];
-            vel[2 * q] = vx;
-            vel[2 * q + 1] = vy;
-            acc[l] += vx * vx + vy * vy;
-        }
+    for (q = p0; q < p1; q++) {
+        double vx = vel[2 * q] + dt * frc[2 * q] * invm[q];
+        double vy = vel[2 * q + 1] + dt * frc[2 * q + 1] * invm[q];
+        vel[2 * q] = vx;
+        vel[2 * q + 1] = vy;
+        v2[q] = vx * vx + vy * vy;
     }
-    for (l = la; l < lb; l++)
-        sv[l] = acc[l];
 }
 
-/* FIRE's terms of the lanes' particles (as gs_fire_terms), forces already gathered */
-static double gs_fire_terms_lanes(const Sys* s, int la, int lb, double* sp, double* sf)
+/* FIRE's terms of particles p0..p1-1 (as gs_fire_terms): tp[q] = F.v, tf[q] = |F|^2;
+   returns the range's max |F/m|^2 */
+static double gs_fire_terms_range(const Sys* s, long p0, long p1, double* restrict tp,
+                                  double* restrict tf)
 {
-    long n = s->n, g, q;
-    int l;
-    double am2 = 0.0, ap[8] = {0.0}, af[8] = {0.0};
+    long q;
+    double am2 = 0.0;
     const double* restrict vel = s->vel;
     const double* restrict frc = s->frc;
     const double* restrict invm = s->invm;
-    for (g = 0; g < n; g += 8) {
-        for (l = la; l < lb; l++) {
-            q = g + l;
-            if (q >= n)
-                break;
-            double fx = frc[2 * q], fy = frc[2 * q + 1];
-            double f2 = fx * fx + fy * fy;
-            double a2 = f2 * invm[q] * invm[q];
-            am2 = a2 > am2 ? a2 : am2;
-            ap[l] += fx * vel[2 * q] + fy * vel[2 * q + 1];
-            af[l] += f2;
-        }
-    }
-    for (l = la; l < lb; l++) {
-        sp[l] = ap[l];
-        sf[l] = af[l];
+    for (q = p0; q < p1; q++) {
+        double fx = frc[2 * q], fy = frc[2 * q + 1];
+        double f2 = fx * fx + fy * fy;
+        double a2 = f2 * invm[q] * invm[q];
+        am2 = a2 > am2 ? a2 : am2;
+        tp[q] = fx * vel[2 * q] + fy * vel[2 * q + 1];
+        tf[q] = f2;
     }
     return am2;
 }
 
-/* FIRE mixing and drift on the lanes; largest squared displacement (as gs_fire_move) */
-static double gs_fire_move_lanes(const Sys* s, int la, int lb, double c1, double c2,
-                                 double dt)
+/* the half step back of FIRE on particles p0..p1-1: x -= dt/2 v, v = 0 */
+static void gs_fire_back_range(const Sys* s, long p0, long p1, double dt)
 {
-    long n = s->n, g, q;
-    int l;
-    double m2 = 0.0;
-    double* restrict vel = s->vel;
-    double* restrict pos = s->pos;
-    const double* restrict frc = s->frc;
-    const double* restrict ref = s->ref;
-    for (g = 0; g < n; g += 8) {
-        for (l = la; l < lb; l++) {
-            q = g + l;
-            if (q >= n)
-                break;
-            double vx = c1 * vel[2 * q] + c2 * frc[2 * q];
-            double vy = c1 * vel[2 * q + 1] + c2 * frc[2 * q + 1];
-            vel[2 * q] = vx;
-            vel[2 * q + 1] = vy;
-            double x = pos[2 * q] + dt * vx;
-            double y = pos[2 * q + 1] + dt * vy;
-            pos[2 * q] = x;
-            pos[2 * q + 1] = y;
-            double dx = x - ref[2 * q];
-            double dy = y - ref[2 * q + 1];
-            double d2 = dx * dx + dy * dy;
-            m2 = d2 > m2 ? d2 : m2;
-        }
+    long q;
+    for (q = p0; q < p1; q++) {
+        s->pos[2 * q] -= 0.5 * dt * s->vel[2 * q];
+        s->vel[2 * q] = 0.0;
+        s->pos[2 * q + 1] -= 0.5 * dt * s->vel[2 * q + 1];
+        s->vel[2 * q + 1] = 0.0;
     }
-    return m2;
-}
-
-/* the half step back of FIRE on the lanes: x -= dt/2 v, v = 0 */
-static void gs_fire_back_lanes(const Sys* s, int la, int lb, double dt)
-{
-    long n = s->n, g, q;
-    int l;
-    for (g = 0; g < n; g += 8) {
-        for (l = la; l < lb; l++) {
-            q = g + l;
-            if (q >= n)
-                break;
-            s->pos[2 * q] -= 0.5 * dt * s->vel[2 * q];
-            s->vel[2 * q] = 0.0;
-            s->pos[2 * q + 1] -= 0.5 * dt * s->vel[2 * q + 1];
-            s->vel[2 * q + 1] = 0.0;
-        }
-    }
-}
-
-static double gs_lanes_sum(const double* a)
-{
-    return ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7]));
 }
 
 #define GS_ST_FIRE_STUCK 3
@@ -684,33 +634,21 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
     memset(&tm, 0, sizeof tm);
     #pragma omp parallel num_threads(s->nthr)
     {
-        int t = gs_tid(), nt = gs_nteam(), ls = 0, st = GS_ST_OK, res = resume, la, lb;
+        int t = gs_tid(), nt = gs_nteam(), ls = 0, st = GS_ST_OK, res = resume;
+        long n = s->n, p0 = n * t / nt, p1 = n * (t + 1) / nt;
         long m = 0, k0 = 0, k1 = 0;
         FireCtl c = *f;   /* every thread keeps the same copy of the state */
         double dt = c.dt, alpha = c.alpha;
         double P = 0.0, fn2 = 0.0, vn2, c1, c2, am2, m2, tol2 = tol * tol;
-        gs_lane_range(t, nt, &la, &lb);
+        /* per-particle terms: F.v, |F|^2, |v|^2 (three arrays: a thread may still be
+           forming the lane sums of one while a faster one writes the next) */
+        double *tp = s->ftmp, *tf = s->ftmp + n, *tv = s->ftmp + 2 * n;
         __atomic_store_n(&tm.bar.n, nt, __ATOMIC_RELAXED);
         if (!res) {
-            double ap[8] = {0.0}, af[8] = {0.0};
-            long g, q;
-            int l;
-            for (g = 0; g < s->n; g += 8)
-                for (l = la; l < lb; l++) {
-                    q = g + l;
-                    if (q >= s->n)
-                        break;
-                    double fx = s->frc[2 * q], fy = s->frc[2 * q + 1];
-                    ap[l] += fx * s->vel[2 * q] + fy * s->vel[2 * q + 1];
-                    af[l] += fx * fx + fy * fy;
-                }
-            for (l = la; l < lb; l++) {
-                tm.lanes[1][l] = ap[l];
-                tm.lanes[2][l] = af[l];
-            }
+            gs_fire_terms_range(s, p0, p1, tp, tf);
             gs_bar_wait(&tm.bar, &ls);
-            P = gs_lanes_sum(tm.lanes[1]);
-            fn2 = gs_lanes_sum(tm.lanes[2]);
+            P = gs_lane_total(n, tp);
+            fn2 = gs_lane_total(n, tf);
         }
         while (c.iteration < until) {
             double waited = 0.0, t_step = gs_now();
@@ -738,12 +676,12 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
                         alpha = c.alpha0;
                     }
                     c.n_resets += 1;
-                    gs_fire_back_lanes(s, la, lb, dt);
+                    gs_fire_back_range(s, p0, p1, dt);
                 }
-                /* lanes[0] is free here: the last P, fn2 came from lanes[1], lanes[2] */
-                gs_fire_kick_lanes(s, la, lb, dt, tm.lanes[0]);
+                /* tv was last read before the barrier after the previous move */
+                gs_fire_kick_range(s, p0, p1, dt, tv);
                 gs_bar_timed(&tm.bar, &ls, &waited);
-                vn2 = gs_lanes_sum(tm.lanes[0]);
+                vn2 = gs_lane_total(n, tv);
                 if (fn2 > 0.0) {
                     c1 = 1.0 - alpha;
                     c2 = alpha * sqrt(vn2) / sqrt(fn2);
@@ -751,7 +689,9 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
                     c1 = 1.0;
                     c2 = 0.0;
                 }
-                tm.slot[t].v[0] = gs_fire_move_lanes(s, la, lb, c1, c2, dt);
+                tm.slot[t].v[0] = gs_fire_move(p1 - p0, c1, c2, dt, s->vel + 2 * p0,
+                                               s->frc + 2 * p0, s->pos + 2 * p0,
+                                               s->ref + 2 * p0);
                 if (dt > c.dt_largest)
                     c.dt_largest = dt;
                 gs_bar_timed(&tm.bar, &ls, &waited);
@@ -773,15 +713,15 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
             }
             tm.slot[t].v[1] = gs_pairs_mode(s, 0, 0.0, k0, k1);
             gs_bar_timed(&tm.bar, &ls, &waited);
-            /* gather contiguous ranges (as in MD), then the lane sums */
-            gs_gather_range(s, s->n * t / nt, s->n * (t + 1) / nt, 0);
-            gs_bar_timed(&tm.bar, &ls, &waited);
-            tm.slot[t].v[2] = gs_fire_terms_lanes(s, la, lb, tm.lanes[1], tm.lanes[2]);
+            /* gather this thread's particles, then their terms (no barrier between:
+               a particle's terms need only its own force and velocity) */
+            gs_gather_range(s, p0, p1, 0);
+            tm.slot[t].v[2] = gs_fire_terms_range(s, p0, p1, tp, tf);
             tm.slot[t].v[3] = c.iteration > f->iteration ? gs_slow(waited, t_step) : 0.0;
             gs_bar_wait(&tm.bar, &ls);
             c.iteration += 1;
-            P = gs_lanes_sum(tm.lanes[1]);
-            fn2 = gs_lanes_sum(tm.lanes[2]);
+            P = gs_lane_total(n, tp);
+            fn2 = gs_lane_total(n, tf);
             am2 = gs_max_slots(&tm, nt, 2);
             c.max_acc = sqrt(am2);
             if (t == 0)
