@@ -2,7 +2,7 @@
 
 The team kernels (granstoch/_core/gs_threads.h) share the pair loop out by pair index and
 let every particle gather its own pair forces in the order of the one-thread scatter;
-FIRE's lane sums are owned by threads lane by lane.  So the results must be *equal*, not
+FIRE's lane sums are formed by every thread from per-particle terms.  So the results must be *equal*, not
 close, for 1, 2 and 3 threads, with the team forced ("fixed") and with the timed choice
 ("auto"), and two runs with the same count must agree too.
 """
