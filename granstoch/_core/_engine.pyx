@@ -1022,7 +1022,10 @@ cdef class Engine:
         self.prow = np.empty(cap, dtype=np.intc)
         self.offx = np.empty(cap)
         self.offy = np.empty(cap)
-        self.pf = np.empty(2 * cap)
+        # per-pair forces: only the team's gathers read them (one thread scatters each
+        # block from an L1 buffer, gs_forces_nf)
+        team = self.nthreads > 1
+        self.pf = np.empty(2 * cap if team else 2)
         self.prs = np.empty(cap)
         self.pov = np.empty(cap)
         old_tk = self.tk if keep else None
@@ -1036,7 +1039,7 @@ cdef class Engine:
             self.offy[:k] = old[5][:k]
             self.prs[:k] = old[6][:k]
         if self.s.frictional:
-            self.pfs = np.empty(cap)
+            self.pfs = np.empty(cap if team else 1)
             self.pyt = np.empty(cap)
         else:
             self.pfs = self.pyt = np.zeros(1)

@@ -153,8 +153,9 @@ GS_CLONES static double gs_pairs_fr(long k0, long k1, const double* restrict pos
 }
 
 /* scatter of pair forces (pf relative to k0) onto the particles, pair after pair in
-   list order: fb[j] += f, fb[i] -= f (the order, hence the bits, of a plain row-by-row loop); the (x, y)
-   pair moves as one 128-bit vector, which halves the loads and stores */
+   list order: fb[j] += f, fb[i] -= f (the order, hence the bits, of a plain row-by-row
+   loop); the (x, y) pair moves as one 128-bit vector, which halves the loads and
+   stores */
 #if defined(__GNUC__)
 typedef double gs_v2 __attribute__((vector_size(16)));
 static void gs_scatter(long k0, long k1, const int* restrict row,
