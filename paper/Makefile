@@ -20,7 +20,8 @@
 #   make -C paper table2-original-quick  the same at N = 512 / 468, 4 samples (minutes)
 #   make -C paper attribution-quick      one factor at a time from the paper's protocol to
 #                           granstoch's (QUICK scale; paper/README.md "Attribution")
-#   make -C paper attribution            the same at full scale for BL and PN (hours)
+#   make -C paper attribution            the same at full scale for BL and PN (2 h of
+#                           sweeps on 2 cores without the tolerance and 4 x N rows, 2026-12-15)
 #
 # Every target resumes: rerun it after an interruption and finished tasks are skipped.
 PYTHON ?= python
