@@ -23,7 +23,10 @@ scene gets the frictionless-static packing with zero spins and no springs, recor
     lambda / x_target steps (about 0.3 lambda / x_target to reach jamming).  The stop test
     sees the accelerations of the damped dynamics; the state is then put at rest (v = 0)
     and, if the elastic residual is still above tol, polished with FIRE at fixed radii
-    (``metadata["polish_steps"]``).
+    (``metadata["polish_steps"]``).  ``rescale_tol`` stops the rescaling run at a looser
+    tolerance and leaves the rest to that FIRE polish (the paper's 1e-6 run taken on to a
+    tighter ``tol``: the damped MD of the contact law needs millions of steps for the
+    last decades, see :mod:`granstoch.engine.polish`).
 
 Measured statics at x_target = 1e-3 (one packing each, "fire" vs "rescale"): PL N = 1872
 phi 0.85665 / 0.85647, p/k_n 1.004e-3 / 0.997e-3, Z 4.145 / 4.156; BL N = 8192 phi
@@ -171,7 +174,7 @@ def _run_tolerance(scene, tol, x_target):
 
 
 def _checked_args(scene, x_target, method, tol, rtol, max_iter, max_steps, threads,
-                  phi_start, relaxer):
+                  phi_start, relaxer, rescale_tol=None):
     """The arguments of :func:`prepare`, validated (errors name the argument)."""
     if not isinstance(scene, Scene):
         raise TypeError(f"scene must be a granstoch.Scene, got {type(scene).__name__}")
@@ -187,6 +190,11 @@ def _checked_args(scene, x_target, method, tol, rtol, max_iter, max_steps, threa
     max_iter = check_int("max_iter", max_iter, 1)
     if method not in ("fire", "rescale"):
         raise ValueError(f"method must be 'fire' or 'rescale', got {method!r}")
+    if rescale_tol is not None:
+        check_positive("rescale_tol", rescale_tol)
+        if method != "rescale":
+            raise ValueError(f"rescale_tol = {rescale_tol!r} is an argument of "
+                             f"method='rescale', not of method={method!r}")
     if relaxer is not None and not isinstance(relaxer, Relaxer):
         raise TypeError(f"relaxer must be a relaxer (e.g. granstoch.FIRE) or None, got "
                         f"{relaxer!r}")
@@ -203,7 +211,8 @@ def prepare(scene: Scene, x_target: Optional[float] = None, *, method: str = "fi
             tol: Optional[float] = None, rtol: float = 1e-2, max_iter: int = 60,
             max_steps: int = 5_000_000, threads: Optional[int] = None,
             phi_start: Optional[float] = None,
-            relaxer: Optional[Relaxer] = None, verbose: bool = False) -> Packing:
+            relaxer: Optional[Relaxer] = None, rescale_tol: Optional[float] = None,
+            verbose: bool = False) -> Packing:
     """A static packing of ``scene`` with mean overlap x_m = x_target (within rtol).
 
     Parameters
@@ -230,6 +239,10 @@ def prepare(scene: Scene, x_target: Optional[float] = None, *, method: str = "fi
         "rescale": area fraction of the random sequential placement (default 0.4).
     relaxer : FIRE, optional
         FIRE instance used by the "fire" route.
+    rescale_tol : float, optional
+        "rescale" only: tolerance at which the rescaling run stops [k_n sigma_bar / m]
+        (default: the same as the relaxations', ``min(tol, 1e-2 x_target)``); when it is
+        looser, FIRE at fixed radii polishes the packing on to that tolerance.
 
     Notes
     -----
@@ -249,8 +262,11 @@ def prepare(scene: Scene, x_target: Optional[float] = None, *, method: str = "fi
         The target was not reached within the budgets.
     """
     x_target, tol, rtol, max_iter, max_steps, threads, phi_start = _checked_args(
-        scene, x_target, method, tol, rtol, max_iter, max_steps, threads, phi_start, relaxer)
+        scene, x_target, method, tol, rtol, max_iter, max_steps, threads, phi_start, relaxer,
+        rescale_tol)
     tol_run = _run_tolerance(scene, tol, x_target)
+    if rescale_tol is not None:
+        rescale_tol = max(tol_run, _run_tolerance(scene, rescale_tol, x_target))
     fl_scene = scene.replace(mu=0.0) if scene.frictional else scene
     t0 = time.perf_counter()
     if method == "fire":
@@ -258,7 +274,7 @@ def prepare(scene: Scene, x_target: Optional[float] = None, *, method: str = "fi
                                  threads, phi_start, relaxer, verbose)
     else:
         pk, info = _prepare_rescale(fl_scene, x_target, tol_run, rtol, max_steps, threads,
-                                    phi_start, verbose)
+                                    phi_start, verbose, rescale_tol)
     pk = _unit_diameter(pk)
     md = pk.metadata
     md.update(info)
@@ -379,7 +395,9 @@ def _next_phi(jammed, phi_lo, x_target):
     return nxt, ref_pk
 
 
-def _prepare_rescale(scene, x_target, tol, rtol, max_steps, threads, phi_start, verbose):
+def _prepare_rescale(scene, x_target, tol, rtol, max_steps, threads, phi_start, verbose,
+                     rescale_tol=None):
+    run_tol = tol if rescale_tol is None else rescale_tol
     rng = np.random.default_rng(scene.seed)
     radii = scene.sample_radii(rng)
     phi_s = 0.4 if phi_start is None else check_positive("phi_start", phi_start)
@@ -408,7 +426,7 @@ def _prepare_rescale(scene, x_target, tol, rtol, max_steps, threads, phi_start, 
     while steps < max_steps:
         # x_target, lambda and tol are given in units of the current mean diameter,
         # which the kernel tracks exactly (every radius gets the same factor)
-        st, done = eng.run_rescale(min(block, max_steps - steps), dt, mode, tol, x_target,
+        st, done = eng.run_rescale(min(block, max_steps - steps), dt, mode, run_tol, x_target,
                                    scene.rescale_length, rtol)
         steps += done
         if st == Status.CONVERGED:
@@ -436,7 +454,7 @@ def _prepare_rescale(scene, x_target, tol, rtol, max_steps, threads, phi_start, 
     if not is_jammed(unit, tol):
         raise NotJammedError("the rescaling run ended below jamming", packing=unit)
     return unit, dict(steps=steps, force_evals=steps + 1, relaxer="rescale-md",
-                      polish_steps=polish,
+                      polish_steps=polish, rescale_tol=run_tol,
                       relaxer_params=dict(rescale_length=scene.rescale_length,
                                           dt=dt * scene.time_scale,
                                           restitution=scene.restitution,

@@ -28,6 +28,7 @@ import numpy as np
 from ..engine.compress import Compressor
 from ..engine.prepare import prepare
 from ..engine.relax import DampedMD, FIRE
+from ..engine.polish import Polished
 from ..geometry.transitions import Transitions
 from ..workflow.scheduler import demo_task
 from ..workflow.tasks import Task
@@ -80,11 +81,14 @@ def make_compressor(dphi: float, kw: dict) -> Compressor:
 
     ``kw`` holds Compressor arguments (``tol``, ``max_steps``, ...) and optionally
     ``relaxer`` ("fire" or "damped") with ``relaxer_kw`` (a dict of its arguments), so a
-    design can name its relaxation dynamics in plain data.
+    design can name its relaxation dynamics in plain data.  ``handover_tol`` wraps that
+    relaxer in :class:`~granstoch.Polished`: it relaxes to ``handover_tol`` and a fast
+    relaxer (FIRE, or damped MD with friction) takes the packing on to ``tol``.
     """
     kw = dict(kw)
     name = kw.pop("relaxer", None)
     rkw = dict(kw.pop("relaxer_kw", None) or {})
+    handover = kw.pop("handover_tol", None)
     if name is None:
         relaxer = None
     elif name == "fire":
@@ -93,6 +97,11 @@ def make_compressor(dphi: float, kw: dict) -> Compressor:
         relaxer = DampedMD(**rkw)
     else:
         raise ValueError(f"relaxer must be 'fire' or 'damped', got {name!r}")
+    if handover is not None:
+        if relaxer is None:
+            raise ValueError(f"handover_tol = {handover!r} needs a named first relaxer "
+                             f"(relaxer='fire' or 'damped')")
+        relaxer = Polished(relaxer, handover_tol=handover)
     return Compressor(dphi, relaxer=relaxer, **kw)
 
 

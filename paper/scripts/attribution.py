@@ -9,7 +9,8 @@ Factors (each row changes exactly one of them; "paper" changes none):
 ======== =============================== ==============================================
 name     the paper (Sec. 2)              granstoch
 ======== =============================== ==============================================
-tol      |a| < 1e-6 k_n sigma_bar / m    1e-10
+tol      |a| < 1e-6 k_n sigma_bar / m    1e-10 (the paper's dynamics to 1e-6, then
+                                         FIRE / damped MD 0.1 on to 1e-10)
 pool     q of Xi/gamma pooled over steps per-step fits: median per sample, mean over
                                          samples (the headline estimate)
 path     every phi prepared afresh       one compression path per sample (from-scratch
@@ -53,6 +54,8 @@ FACTORS = {
 }
 #: factors that need their own run (the others re-analyse the "paper" store)
 RUNS = ("paper", "tol", "path", "prep", "relax", "N")
+#: the paper's tolerance and granstoch's [k_n sigma_bar / m]
+PAPER_TOL, TIGHT_TOL = 1e-6, 1e-10
 #: the Eq. 7 amplitudes the paper gives (for PN, Sec. 3.2)
 EQ7_PAPER = ("A_c", "B_c", "B_v", "V_c", "V_v")
 
@@ -66,10 +69,19 @@ def variant(base, factor):
     if factor in ("paper", "pool", "phi_j"):
         return base
     if factor == "tol":
+        # The paper's dynamics to its own 1e-6, then a fast relaxer on to 1e-10 (FIRE
+        # without friction, damped MD 0.1 with it): the contact-law MD alone needs
+        # millions of steps per decade there (granstoch.engine.polish), so this row asks
+        # what the residual relaxation after the paper's stop changes.
         kw = dict(base.compress_kw)
         if "tol" in kw:
-            kw["tol"] = 1e-10
-        return base.replace(scenes=_scenes(base, tol=1e-10), compress_kw=kw)
+            kw["tol"] = TIGHT_TOL
+            kw["handover_tol"] = PAPER_TOL
+        prep = dict(base.prepare_kw)
+        if prep.get("method") == "rescale":
+            prep["rescale_tol"] = PAPER_TOL
+        return base.replace(scenes=_scenes(base, tol=TIGHT_TOL), compress_kw=kw,
+                            prepare_kw=prep)
     if factor == "path":
         return base.replace(path="compress", frictionless_preparation="scratch")
     if factor == "prep":
