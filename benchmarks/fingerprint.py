@@ -54,7 +54,7 @@ def main() -> int:
     out["transitions"] = _h(tr.xi, tr.xi_after, tr.kind)
     # a small sweep through the public pipeline: its Table 2 csv, byte for byte
     with tempfile.TemporaryDirectory() as tmp:
-        d = gs.SeedDesign(scenes=(gs.Scene.preset("PL", n=96, tol=1e-10),), samples=2,
+        d = gs.SaitohDesign(scenes=(gs.Scene.preset("PL", n=96, tol=1e-10),), samples=2,
                           label="FP", deltas=(4e-2, 1.2e-2, 4e-3), dphis=(4e-5, 4e-6))
         gs.run_design(d, os.path.join(tmp, "store"), executor="serial", quiet=True)
         an = gs.analyse_store(os.path.join(tmp, "store"), d)

@@ -11,7 +11,7 @@ The public API, by concept:
 * stochastic model: :func:`fit_mean_lines`, :func:`fit_scaling`, :func:`fit_q_gaussian`,
   :func:`fit_kernel`, :class:`TransitionKernel`, :class:`ChapmanKolmogorov`,
   :class:`MasterEquation`, :func:`propagate_path`, :func:`compare_pdfs`;
-* pipeline: :class:`Store`, :func:`run_sweep`, :class:`SeedDesign`, :func:`run_design`,
+* pipeline: :class:`Store`, :func:`run_sweep`, :class:`SaitohDesign`, :func:`run_design`,
   :func:`analyse_store`, :func:`write_table2`.
 """
 
@@ -24,6 +24,8 @@ from .geometry import *  # noqa: F401,F403
 from .model import *  # noqa: F401,F403
 from .workflow import *  # noqa: F401,F403
 from .study import *  # noqa: F401,F403
+# old names kept importable, not exported (they meant the paper, not a random seed)
+from .study import SEED_AMPLITUDES, SEED_JAMMING, SEED_Q, SeedDesign  # noqa: F401
 
 __all__ = ["__version__", *errors.__all__, *engine.__all__, *geometry.__all__,
            *model.__all__, *workflow.__all__, *study.__all__]

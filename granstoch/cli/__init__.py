@@ -11,7 +11,7 @@ Scenes come from a preset (``--preset BL|BN|PL|PN`` plus ``--n``, ``--mu``, ``--
     tol = 1e-9
 
 A sweep design may also come from TOML (``--design file.toml``; any field of
-:class:`granstoch.study.SeedDesign`)::
+:class:`granstoch.study.SaitohDesign`)::
 
     samples = 4
     label = "PILOT"
@@ -47,7 +47,7 @@ from ..engine.prepare import prepare
 from ..errors import FileFormatError, GranstochError, StoreIncompleteError
 from ..geometry.transitions import Transitions
 from ..model.statistics import fit_mean_lines
-from ..study import SeedDesign, analyse_store, run_design, write_table2
+from ..study import SaitohDesign, analyse_store, run_design, write_table2
 from ..workflow.store import Store
 from .inputs import load_design, load_scene
 
@@ -376,12 +376,12 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return 0 if rep.ok else 1
 
 
-def _stored_design(st: Store) -> Optional[SeedDesign]:
+def _stored_design(st: Store) -> Optional[SaitohDesign]:
     d = st.manifest["config"].get("design")
     if not d:
         return None
     try:
-        return SeedDesign.from_dict(d)
+        return SaitohDesign.from_dict(d)
     except (TypeError, ValueError, KeyError) as exc:
         raise FileFormatError(f"{st.path!r}: the design in store.json is not readable by "
                               f"this granstoch: {exc}") from None

@@ -11,7 +11,7 @@ import difflib
 from typing import Any, Dict
 
 from ..engine.scene import Scene
-from ..study import DELTAS, DPHIS, SeedDesign
+from ..study import DELTAS, DPHIS, SaitohDesign
 
 __all__ = ["load_scene", "load_design", "DEFAULT_LABEL"]
 
@@ -89,9 +89,9 @@ def _numbers(value: Any, name: str, where: str) -> tuple:
 
 
 def _design_file(path: str) -> Dict[str, Any]:
-    """Keyword arguments of SeedDesign from a TOML file (validated, file named)."""
+    """Keyword arguments of SaitohDesign from a TOML file (validated, file named)."""
     d = _toml(path)
-    fields = {f.name for f in dataclasses.fields(SeedDesign)}
+    fields = {f.name for f in dataclasses.fields(SaitohDesign)}
     for key in d:
         if key not in fields:
             close = difflib.get_close_matches(key, sorted(fields), n=1)
@@ -124,7 +124,7 @@ def _scenes_from_args(args: argparse.Namespace) -> tuple:
     return tuple(out)
 
 
-def load_design(args: argparse.Namespace) -> SeedDesign:
+def load_design(args: argparse.Namespace) -> SaitohDesign:
     """The sweep design of ``granstoch sweep``: ``--design`` TOML or scene options, with
     ``--samples/--deltas/--dphis/--label`` overrides.
 
@@ -135,7 +135,7 @@ def load_design(args: argparse.Namespace) -> SeedDesign:
 
     Returns
     -------
-    SeedDesign
+    SaitohDesign
         Labelled ``--label``, the file's ``label``, or by the design's scale (``"FULL"``
         only at the paper's N and samples; ``"CUSTOM"`` where the design cannot tell).
 
@@ -167,13 +167,13 @@ def load_design(args: argparse.Namespace) -> SeedDesign:
     kw.setdefault("dphis", DPHIS)
     if "label" not in kw and _default_label_claims_full():
         kw["label"] = DEFAULT_LABEL
-    return SeedDesign(**kw)
+    return SaitohDesign(**kw)
 
 
 def _default_label_claims_full() -> bool:
-    """Whether SeedDesign's default label is a constant "FULL" (older study layers)
+    """Whether SaitohDesign's default label is a constant "FULL" (older study layers)
     rather than one derived from the design's scale."""
-    field = {f.name: f for f in dataclasses.fields(SeedDesign)}.get("label")
+    field = {f.name: f for f in dataclasses.fields(SaitohDesign)}.get("label")
     return field is not None and field.default == "FULL"
 
 

@@ -4,7 +4,7 @@ the Table 2 report writers."""
 
 from .design import (DELTAS, DPHIS, FULL_SAMPLES, PAPER_AMPLITUDES, PAPER_JAMMING, PAPER_Q,
                      SEED_AMPLITUDES, SEED_JAMMING, SEED_Q, SaitohDesign, SeedDesign,
-                     run_design)
+                     run_design)  # noqa: F401  (the SEED_* and SeedDesign old names)
 from .pipeline import compress_task, pipeline_task, prepare_task
 from .config import AnalysisConfig
 from .steps import StepKey, StepRecord
@@ -14,7 +14,9 @@ from .estimators import (BranchEstimates, CollapseDiagnostic, SampleSummary,
 from .analysis import SceneAnalysis, StudyAnalysis, analyse_store
 from .report import Table2Files, table2_checks, write_table2
 
-__all__ = ["DELTAS", "DPHIS", "SEED_AMPLITUDES", "SEED_JAMMING", "SEED_Q", "SeedDesign",
+# SeedDesign, SEED_Q, SEED_AMPLITUDES, SEED_JAMMING: old names ("seed" meant the paper),
+# importable but not in __all__ (the documented names are SaitohDesign and PAPER_*)
+__all__ = ["DELTAS", "DPHIS",
            "compress_task", "pipeline_task", "prepare_task", "run_design", "SceneAnalysis",
            "analyse_store", "table2_checks", "write_table2",
            "SaitohDesign", "PAPER_Q", "PAPER_AMPLITUDES", "PAPER_JAMMING", "FULL_SAMPLES",

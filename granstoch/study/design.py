@@ -20,8 +20,8 @@ from ..workflow.store import Store
 from ..workflow.tasks import Task
 from .pipeline import pipeline_task
 
-__all__ = ["SaitohDesign", "SeedDesign", "DELTAS", "DPHIS", "PAPER_Q", "PAPER_AMPLITUDES",
-           "PAPER_JAMMING", "SEED_Q", "SEED_AMPLITUDES", "SEED_JAMMING", "FULL_SAMPLES",
+__all__ = ["SaitohDesign", "DELTAS", "DPHIS", "PAPER_Q", "PAPER_AMPLITUDES",
+           "PAPER_JAMMING", "FULL_SAMPLES",
            "run_design"]
 
 #: Distances from jamming phi - phi_J of the paper (Fig. 4 caption).

@@ -86,17 +86,17 @@ def scaling_amplitude(sa, name):
 
 def paper_q(name):
     """The paper's (q_c, q_v) of a scene, or None."""
-    table = getattr(gs, "PAPER_Q", None) or gs.SEED_Q
+    table = gs.PAPER_Q
     return table.get(name)
 
 
 def paper_amplitudes(name):
-    table = getattr(gs, "PAPER_AMPLITUDES", None) or gs.SEED_AMPLITUDES
+    table = gs.PAPER_AMPLITUDES
     return table.get(name, {})
 
 
 def paper_jamming():
-    return getattr(gs, "PAPER_JAMMING", None) or gs.SEED_JAMMING
+    return gs.PAPER_JAMMING
 
 
 def pick_scene(an, prefer=("PN", "PL", "BN", "BL")):
