@@ -3,8 +3,8 @@ jamming, compression steps, samples), its task functions, the analysis of a stor
 the Table 2 report writers."""
 
 from .design import (DELTAS, DPHIS, FULL_SAMPLES, PAPER_AMPLITUDES, PAPER_JAMMING, PAPER_Q,
-                     SEED_AMPLITUDES, SEED_JAMMING, SEED_Q, SaitohDesign, SeedDesign,
-                     run_design)  # noqa: F401  (the SEED_* and SeedDesign old names)
+                     SEED_AMPLITUDES, SEED_JAMMING, SEED_Q, SaitohDesign, SeedDesign,  # noqa: F401 (old names)
+                     run_design)
 from .pipeline import compress_task, pipeline_task, prepare_task
 from .config import AnalysisConfig
 from .steps import StepKey, StepRecord
