@@ -160,6 +160,25 @@ def test_auto_policy_records_rates(policy):
     assert _engine(300, 1).thread_rates["md"] == (0.0, 0.0)
 
 
+def test_auto_policy_accounts_for_every_step_and_build(policy):
+    """Every step of the timed driver is counted once (one thread or team), and the
+    list builds it needed are timed apart from the chunks."""
+    policy("auto")
+    e = _engine(3000, 2, seed=4, v=0.3)       # fast particles: several list builds
+    e.compute_forces(0)
+    b0 = e.n_builds
+    e.md(700, 0.02, 0.0, 0)
+    u = e.thread_usage
+    assert sum(u["md"]) == 700 and u["fire"] == (0, 0)
+    assert e.n_builds - b0 >= 3
+    assert u["build_s"] > 0
+    policy("fixed")                           # the fixed team has no timed driver
+    f = _engine(3000, 2, seed=4, v=0.3)
+    f.compute_forces(0)
+    f.md(50, 0.02, 0.0, 0)
+    assert f.thread_usage["md"] == (0, 0)
+
+
 def test_thread_arguments():
     with pytest.raises(ValueError, match="policy"):
         set_thread_policy("fast")

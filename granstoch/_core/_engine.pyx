@@ -192,6 +192,9 @@ cdef extern from "gs_threads.h":
         double est1[2]
         double estT[2]
         long since[2]
+        double tbuild
+        long steps1[2]
+        long stepsT[2]
 
     ctypedef struct FireCtl:
         # state, carried from block to block
@@ -214,6 +217,7 @@ cdef extern from "gs_threads.h":
         long n_neg_max
 
     ctypedef int (*gs_build_fn)(Sys*) noexcept nogil
+    double gs_now() noexcept nogil
     void gs_transpose(long n, long m, const int* nbr, int* tstart, int* tk,
                       int* fill) noexcept nogil
     void gs_forces_par(Sys* s, int mode, double dt) noexcept nogil
@@ -331,7 +335,18 @@ cdef long _scan_cells(Sys* s, long nc, int* tstart, int* tnbr, i8* tsh) noexcept
 
 
 cdef int build(Sys* s) noexcept nogil:
-    """Rebuild the neighbour list (and carry frictional history). Status 0 or OVERFLOW."""
+    """Rebuild the neighbour list (and carry frictional history). Status 0 or OVERFLOW.
+
+    Timed into ``s.tbuild``: the thread-count choice leaves builds out of its chunk
+    timings (they run on one thread either way, and a chunk that happens to hold one
+    would otherwise look slow)."""
+    cdef double t0 = gs_now()
+    cdef int st = _build_list(s)
+    s.tbuild += gs_now() - t0
+    return st
+
+
+cdef int _build_list(Sys* s) noexcept nogil:
     cdef long n = s.n, i, j, k, cnt = 0, nc, c, a, b
     cdef int sx, sy, jsx, jsy
     cdef double L = s.L, rmax = 0.0, x, y, kx, ky, xi, yi, ri, ddx, ddy, rc, cs
@@ -977,6 +992,8 @@ cdef class Engine:
         self.s.last_mode = 0
         self.s.est1[0] = self.s.est1[1] = self.s.estT[0] = self.s.estT[1] = 0.0
         self.s.since[0] = self.s.since[1] = 0
+        self.s.tbuild = 0.0
+        self.s.steps1[0] = self.s.steps1[1] = self.s.stepsT[0] = self.s.stepsT[1] = 0
         # the length unit of the rescaling kernel: the mean diameter (see rescale_md)
         self.s.dmean = 2.0 * float(np.mean(self.rad))
         if frictional:
@@ -1332,6 +1349,20 @@ cdef class Engine:
         """
         return {"md": (self.s.est1[0] * 1e9, self.s.estT[0] * 1e9),
                 "fire": (self.s.est1[1] * 1e9, self.s.estT[1] * 1e9)}
+
+    @property
+    def thread_usage(self):
+        """Steps (FIRE iterations) this engine ran with one thread and with the team.
+
+        Returns
+        -------
+        dict
+            ``{"md": (one thread, team), "fire": (one thread, team)}`` of the timed
+            multi-threaded drivers, and ``"build_s"``: seconds in neighbour-list builds.
+        """
+        return {"md": (int(self.s.steps1[0]), int(self.s.stepsT[0])),
+                "fire": (int(self.s.steps1[1]), int(self.s.stepsT[1])),
+                "build_s": float(self.s.tbuild)}
 
     def contact_pairs(self, double min_overlap=0.0):
         """(i, j) int64 arrays of listed pairs with overlap > min_overlap (internal ids)."""

@@ -107,6 +107,11 @@ typedef struct gs_sys {
     double est1[2];
     double estT[2];
     long since[2];
+    /* seconds spent in neighbour-list builds (serial in both choices, so a chunk's
+       timing leaves them out), and steps run with one thread / with the team */
+    double tbuild;
+    long steps1[2];
+    long stepsT[2];
 } Sys;
 
 /* FIRE 2.0 state, carried from block to block, and parameters */
@@ -809,6 +814,10 @@ static void gs_record(Sys* s, int w, int team, double sec, long steps)
     int best;
     if (steps <= 0)
         return;
+    if (team)
+        s->stepsT[w] += steps;
+    else
+        s->steps1[w] += steps;
     best = (s->estT[w] > 0.0 && s->est1[w] > 0.0) ? (s->estT[w] <= s->est1[w]) : team;
     x = sec / ((double)steps * (double)s->n);
     e = team ? &s->estT[w] : &s->est1[w];
@@ -830,12 +839,14 @@ int gs_md_adaptive(Sys* s, long nsteps, double dt, double gam, int mode, int con
 {
     int st = GS_ST_OK, team;
     long end, d0;
-    double t0;
+    double t0, tb;
     if (s->estT[0] <= 0.0 && *done < nsteps) {
         /* a first team chunk (thread start-up): not timed */
         end = *done + 2 < nsteps ? *done + 2 : nsteps;
+        d0 = *done;
         st = gs_md_block_par(s, end, dt, gam, mode, conv, tol, vtol, prep, xt, lam, rtol,
                              done, resume, build, 1);
+        s->stepsT[0] += *done - d0;
         resume = 0;
         if (st != GS_ST_OK)
             return st;
@@ -846,6 +857,7 @@ int gs_md_adaptive(Sys* s, long nsteps, double dt, double gam, int mode, int con
         if (end > nsteps)
             end = nsteps;
         d0 = *done;
+        tb = s->tbuild;
         t0 = gs_now();
         if (team)
             st = gs_md_block_par(s, end, dt, gam, mode, conv, tol, vtol, prep, xt, lam,
@@ -853,7 +865,7 @@ int gs_md_adaptive(Sys* s, long nsteps, double dt, double gam, int mode, int con
         else
             st = serial(s, end, dt, gam, mode, conv, tol, vtol, prep, xt, lam, rtol, done,
                         resume);
-        gs_record(s, 0, team, gs_now() - t0, *done - d0);
+        gs_record(s, 0, team, gs_now() - t0 - (s->tbuild - tb), *done - d0);
         resume = 0;
         if (st != GS_ST_OK)
             return st;
@@ -867,11 +879,13 @@ int gs_fire_adaptive(Sys* s, long until, double tol, FireCtl* f, int resume,
 {
     int st = GS_ST_OK, team;
     long end, d0;
-    double t0;
+    double t0, tb;
     if (s->estT[1] <= 0.0 && f->iteration < until) {
         /* a first team chunk (thread start-up): not timed */
         end = f->iteration + 2 < until ? f->iteration + 2 : until;
+        d0 = f->iteration;
         st = gs_fire_block_par(s, end, tol, f, resume, build, 1);
+        s->stepsT[1] += f->iteration - d0;
         resume = 0;
         if (st != GS_ST_OK)
             return st;
@@ -882,12 +896,13 @@ int gs_fire_adaptive(Sys* s, long until, double tol, FireCtl* f, int resume,
         if (end > until)
             end = until;
         d0 = f->iteration;
+        tb = s->tbuild;
         t0 = gs_now();
         if (team)
             st = gs_fire_block_par(s, end, tol, f, resume, build, 1);
         else
             st = serial(s, end, tol, f, resume);
-        gs_record(s, 1, team, gs_now() - t0, f->iteration - d0);
+        gs_record(s, 1, team, gs_now() - t0 - (s->tbuild - tb), f->iteration - d0);
         resume = 0;
         if (st != GS_ST_OK)
             return st;
