@@ -195,6 +195,7 @@ cdef extern from "gs_threads.h":
         double tbuild
         long steps1[2]
         long stepsT[2]
+        int serial_only
 
     ctypedef struct FireCtl:
         # state, carried from block to block
@@ -543,7 +544,7 @@ cdef inline void _sums(Sys* s) noexcept nogil:
 cdef void _forces(Sys* s, int mode, double dt) noexcept nogil:
     cdef long n = s.n
     cdef double acc[4]
-    if s.nthr > 1 and 0.0 < s.estT[0] < s.est1[0]:
+    if s.nthr > 1 and not s.serial_only and 0.0 < s.estT[0] < s.est1[0]:
         # pair loop shared out, then per-particle gathers: the one-thread bits
         gs_forces_par(s, mode, dt)
         return
@@ -993,6 +994,7 @@ cdef class Engine:
         self.s.est1[0] = self.s.est1[1] = self.s.estT[0] = self.s.estT[1] = 0.0
         self.s.since[0] = self.s.since[1] = 0
         self.s.tbuild = 0.0
+        self.s.serial_only = 0
         self.s.steps1[0] = self.s.steps1[1] = self.s.stepsT[0] = self.s.stepsT[1] = 0
         # the length unit of the rescaling kernel: the mean diameter (see rescale_md)
         self.s.dmean = 2.0 * float(np.mean(self.rad))

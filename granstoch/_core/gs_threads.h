@@ -112,6 +112,10 @@ typedef struct gs_sys {
     double tbuild;
     long steps1[2];
     long stepsT[2];
+    /* 1 while a timed one-thread chunk runs: its force passes stay on one thread (the
+       standalone force evaluation shares the pair loop out when the team is faster,
+       which would make the one-thread timing a hybrid of both) */
+    int serial_only;
 } Sys;
 
 /* FIRE 2.0 state, carried from block to block, and parameters */
@@ -821,7 +825,19 @@ static void gs_record(Sys* s, int w, int team, double sec, long steps)
     best = (s->estT[w] > 0.0 && s->est1[w] > 0.0) ? (s->estT[w] <= s->est1[w]) : team;
     x = sec / ((double)steps * (double)s->n);
     e = team ? &s->estT[w] : &s->est1[w];
-    *e = *e > 0.0 ? 0.6 * *e + 0.4 * x : x;
+    if (*e <= 0.0 || team != best) {
+        /* first measurement, or a probe of the slower choice: its old estimate is
+           stale, so the new one replaces it (a choice that became faster is taken at
+           once) */
+        *e = x;
+    } else {
+        /* the choice in use: a moving average, with one outlier (a descheduled core,
+           another process) weighed as at most twice the estimate, so that a single
+           slow chunk does not flip the choice but a lasting slowdown does */
+        if (x > 2.0 * *e)
+            x = 2.0 * *e;
+        *e = 0.6 * *e + 0.4 * x;
+    }
     if (team == best)
         s->since[w] += 1;
     else
@@ -862,9 +878,12 @@ int gs_md_adaptive(Sys* s, long nsteps, double dt, double gam, int mode, int con
         if (team)
             st = gs_md_block_par(s, end, dt, gam, mode, conv, tol, vtol, prep, xt, lam,
                                  rtol, done, resume, build, 1);
-        else
+        else {
+            s->serial_only = 1;
             st = serial(s, end, dt, gam, mode, conv, tol, vtol, prep, xt, lam, rtol, done,
                         resume);
+            s->serial_only = 0;
+        }
         gs_record(s, 0, team, gs_now() - t0 - (s->tbuild - tb), *done - d0);
         resume = 0;
         if (st != GS_ST_OK)
@@ -900,8 +919,11 @@ int gs_fire_adaptive(Sys* s, long until, double tol, FireCtl* f, int resume,
         t0 = gs_now();
         if (team)
             st = gs_fire_block_par(s, end, tol, f, resume, build, 1);
-        else
+        else {
+            s->serial_only = 1;
             st = serial(s, end, tol, f, resume);
+            s->serial_only = 0;
+        }
         gs_record(s, 1, team, gs_now() - t0 - (s->tbuild - tb), f->iteration - d0);
         resume = 0;
         if (st != GS_ST_OK)
