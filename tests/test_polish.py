@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from granstoch.errors import ConvergenceError
 from granstoch.engine.compress import Compressor
 from granstoch.engine.minimize import FIRE, DampedMD
 from granstoch.engine.packing import Packing
@@ -66,14 +67,50 @@ def test_loose_criterion_is_the_first_stage_alone(static_pl):
     np.testing.assert_array_equal(pol.packing.positions, alone.packing.positions)
 
 
-def test_relative_criterion_against_the_first_imbalance(static_pl):
-    squeezed = static_pl.replace(positions=static_pl.positions * (1 - 2e-4),
-                                 box=static_pl.box * (1 - 2e-4))
-    a0 = squeezed.max_acceleration
+def _squeezed(p, f=2e-4):
+    return p.replace(positions=p.positions * (1 - f), box=p.box * (1 - f))
+
+
+def test_relative_criterion_as_for_the_first_relaxer_alone(static_pl):
+    squeezed = _squeezed(static_pl)
     res = Polished(DampedMD(**PAPER_MD), handover_tol=1e-6).relax(
         squeezed, tol=1e-3, rel_tol=1e-5)
-    assert res.tol == pytest.approx(1e-5 * a0, rel=1e-12)
-    assert brute_max_acceleration(res.packing) < 1e-5 * a0
+    alone = DampedMD(**PAPER_MD).relax(squeezed, tol=1e-3, rel_tol=1e-5)
+    assert res.params["then_steps"] > 0          # the second stage ran
+    assert res.tol == alone.tol < 1e-6            # the same a_0, the same criterion
+    assert brute_max_acceleration(res.packing) < alone.tol
+    assert res.packing.metadata["rel_tol"] == 1e-5
+
+
+def test_relative_criterion_in_the_one_stage_route(static_pl):
+    squeezed = _squeezed(static_pl)
+    res = Polished(DampedMD(**PAPER_MD), handover_tol=1e-9).relax(
+        squeezed, tol=1e-3, rel_tol=1e-2)           # 1e-2 a_0 is above the hand-over
+    alone = DampedMD(**PAPER_MD).relax(squeezed, tol=1e-3, rel_tol=1e-2)
+    assert res.relaxer == "damped" and res.tol == alone.tol and res.steps == alone.steps
+
+
+def test_failures_report_both_stages(static_pl):
+    squeezed = _squeezed(static_pl)
+    pol = Polished(DampedMD(**PAPER_MD), handover_tol=1e-6)
+    full = pol.relax(squeezed, tol=1e-11)
+    n1, n2 = full.params["first_steps"], full.params["then_steps"]
+    # first stage cut short
+    short = pol.relax(squeezed, tol=1e-11, max_steps=n1 // 2, raise_on_failure=False)
+    assert not short.converged and short.relaxer == "damped+polish"
+    assert short.tol == 1e-11 and short.steps == n1 // 2
+    with pytest.raises(ConvergenceError, match=r"damped\+polish did not reach tol = 1e-11"):
+        pol.relax(squeezed, tol=1e-11, max_steps=n1 // 2)
+    # the budget covers both stages
+    cut = pol.relax(squeezed, tol=1e-11, max_steps=n1 + n2 // 2, raise_on_failure=False)
+    assert not cut.converged and cut.steps <= n1 + n2 // 2
+    assert cut.params["first_steps"] == n1 and cut.params["then"] == "fire"
+
+
+def test_then_fire_refused_for_a_frictional_packing():
+    pk = prepare(Scene.preset("PN", n=60, seed=3), x_target=5e-3)
+    with pytest.raises(ValueError, match="cannot relax the frictional packing"):
+        Polished(DampedMD(**PAPER_MD), 1e-6, then=FIRE()).relax(_squeezed(pk), tol=1e-10)
 
 
 def test_frictional_second_stage_is_damped_md_with_background_damping():
@@ -122,6 +159,8 @@ def test_rescale_tol_polishes_the_paper_run_to_tol():
 
 def test_rescale_tol_belongs_to_the_rescale_method():
     sc = Scene.preset("PL", n=60, seed=1)
+    with pytest.raises(ValueError, match="rescale_tol = 1e-12 must not be below tol"):
+        prepare(sc, x_target=5e-3, method="rescale", tol=1e-10, rescale_tol=1e-12)
     with pytest.raises(ValueError, match="rescale_tol = 1e-06 is an argument of "
                                          "method='rescale'"):
         prepare(sc, x_target=5e-3, rescale_tol=1e-6)

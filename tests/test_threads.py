@@ -166,12 +166,12 @@ def test_auto_policy_accounts_for_every_step_and_build(policy):
     policy("auto")
     e = _engine(3000, 2, seed=4, v=0.3)       # fast particles: several list builds
     e.compute_forces(0)
-    b0 = e.n_builds
+    b0, s0 = e.n_builds, e.thread_usage["build_s"]
     e.md(700, 0.02, 0.0, 0)
     u = e.thread_usage
     assert sum(u["md"]) == 700 and u["fire"] == (0, 0)
     assert e.n_builds - b0 >= 3
-    assert u["build_s"] > 0
+    assert u["build_s"] > s0               # the builds inside the run were timed
     policy("fixed")                           # the fixed team has no timed driver
     f = _engine(3000, 2, seed=4, v=0.3)
     f.compute_forces(0)

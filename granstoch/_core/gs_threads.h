@@ -812,7 +812,7 @@ static long gs_chunk(const Sys* s, int w, int team)
     return (long)c;
 }
 
-static void gs_record(Sys* s, int w, int team, double sec, long steps)
+static void gs_record(Sys* s, int w, int team, double sec, long steps, int bailed)
 {
     double x, *e;
     int best;
@@ -833,8 +833,10 @@ static void gs_record(Sys* s, int w, int team, double sec, long steps)
     } else {
         /* the choice in use: a moving average, with one outlier (a descheduled core,
            another process) weighed as at most twice the estimate, so that a single
-           slow chunk does not flip the choice but a lasting slowdown does */
-        if (x > 2.0 * *e)
+           slow chunk does not flip the choice but a lasting slowdown does; a team
+           chunk that ended early because its threads did not get their cores (bailed,
+           see gs_slow) is that signal and counts in full */
+        if (x > 2.0 * *e && !bailed)
             x = 2.0 * *e;
         *e = 0.6 * *e + 0.4 * x;
     }
@@ -884,7 +886,8 @@ int gs_md_adaptive(Sys* s, long nsteps, double dt, double gam, int mode, int con
                         resume);
             s->serial_only = 0;
         }
-        gs_record(s, 0, team, gs_now() - t0 - (s->tbuild - tb), *done - d0);
+        gs_record(s, 0, team, gs_now() - t0 - (s->tbuild - tb), *done - d0,
+                  team && st == GS_ST_OK && *done < end);
         resume = 0;
         if (st != GS_ST_OK)
             return st;
@@ -924,7 +927,8 @@ int gs_fire_adaptive(Sys* s, long until, double tol, FireCtl* f, int resume,
             st = serial(s, end, tol, f, resume);
             s->serial_only = 0;
         }
-        gs_record(s, 1, team, gs_now() - t0 - (s->tbuild - tb), f->iteration - d0);
+        gs_record(s, 1, team, gs_now() - t0 - (s->tbuild - tb), f->iteration - d0,
+                  team && st == GS_ST_OK && f->iteration < end);
         resume = 0;
         if (st != GS_ST_OK)
             return st;

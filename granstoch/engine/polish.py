@@ -13,7 +13,8 @@ from __future__ import annotations
 import time
 from typing import Mapping, Optional
 
-from ..validation import check_positive
+from ..errors import ConvergenceError, NotJammedError
+from ..validation import check_int, check_positive, check_threads
 from .forces import check_packing
 from .minimize import DEFAULT_BACKGROUND_DAMPING, FIRE, DampedMD, Relaxer, RelaxResult, \
     criterion
@@ -65,7 +66,7 @@ class Polished:
         self.first = first
         self.handover_tol = check_positive("handover_tol", handover_tol)
         self.then = then
-        self.threads = threads
+        self.threads = None if threads is None else check_threads(threads)
         self.name = f"{first.name}+polish"
 
     def __repr__(self) -> str:
@@ -79,38 +80,74 @@ class Polished:
         """Relax ``packing`` to every |a| < min(tol, rel_tol a_0) in two stages.
 
         Parameters, returns, raises: as :meth:`granstoch.FIRE.relax`; ``max_steps``
-        bounds both stages together.
+        (default 5,000,000) bounds both stages together, and a_0 is the imbalance the
+        first stage started from.
         """
         t0 = time.perf_counter()
         check_packing(packing)
         tol = packing.scene.tol if tol is None else check_positive("tol", tol)
         rel_tol = None if rel_tol is None else check_positive("rel_tol", rel_tol)
-        final = criterion(tol, rel_tol, packing.max_acceleration)
-        if final >= self.handover_tol:
-            return self.first.relax(packing, tol=final, max_steps=max_steps,
-                                    raise_on_failure=raise_on_failure,
-                                    require_jammed=require_jammed, metadata=metadata)
-        r1 = self.first.relax(packing, tol=self.handover_tol, max_steps=max_steps,
-                              raise_on_failure=raise_on_failure, require_jammed=False,
-                              metadata=metadata)
-        if not r1.converged:
-            return r1
+        max_steps = check_int("max_steps", 5_000_000 if max_steps is None else max_steps, 1)
         then = self.then if self.then is not None else _fast_relaxer(packing, self.threads)
-        left = None if max_steps is None else max(1, max_steps - r1.steps)
-        r2 = then.relax(r1.packing, tol=final, max_steps=left,
-                        raise_on_failure=raise_on_failure, require_jammed=require_jammed,
-                        metadata=metadata)
+        if packing.scene.frictional and isinstance(then, FIRE):
+            raise ValueError(f"then = {then!r} cannot relax the frictional packing (scene "
+                             f"{packing.scene.name!r}, mu = {packing.scene.mu}): use "
+                             f"DampedMD or leave then=None")
+        if criterion(tol, rel_tol, packing.max_acceleration) >= self.handover_tol:
+            # the criterion is not below the hand-over: the first dynamics alone
+            return self.first.relax(packing, tol=tol, max_steps=max_steps,
+                                    raise_on_failure=raise_on_failure,
+                                    require_jammed=require_jammed, metadata=metadata,
+                                    rel_tol=rel_tol)
+        r1 = self.first.relax(packing, tol=self.handover_tol, max_steps=max_steps,
+                              raise_on_failure=False, require_jammed=False,
+                              metadata=metadata)
+        final = criterion(tol, rel_tol, r1.initial_acceleration)
+        left = max_steps - r1.steps
+        if not r1.converged or final >= self.handover_tol or left < 1:
+            # no second stage: failed, already there, or no steps left
+            status = r1.status if not r1.converged or final >= self.handover_tol \
+                else "max_steps"
+            return self._combined(r1, None, final, rel_tol, status, raise_on_failure, t0)
+        r2 = then.relax(r1.packing, tol=final, max_steps=left, raise_on_failure=False,
+                        require_jammed=require_jammed, metadata=metadata)
+        return self._combined(r1, r2, final, rel_tol, r2.status, raise_on_failure, t0)
+
+    def _combined(self, r1: RelaxResult, r2: Optional[RelaxResult], final: float,
+                  rel_tol: Optional[float], status: str, raise_on_failure: bool,
+                  t0: float) -> RelaxResult:
+        """One RelaxResult of both stages (raising as a single relaxer would)."""
+        last = r2 if r2 is not None else r1
+        steps = r1.steps + (r2.steps if r2 is not None else 0)
         params = dict(first=r1.relaxer, first_params=r1.params, first_steps=r1.steps,
-                      handover_tol=self.handover_tol, then=r2.relaxer,
-                      then_params=r2.params, then_steps=r2.steps)
-        new = r2.packing
+                      handover_tol=self.handover_tol,
+                      then=r2.relaxer if r2 is not None else None,
+                      then_params=r2.params if r2 is not None else None,
+                      then_steps=r2.steps if r2 is not None else 0)
+        converged = status == "converged" and last.converged
+        new = last.packing
         if new is not None:
             md = new.metadata
-            md.update(relaxer=self.name, relaxer_params=params, steps=r1.steps + r2.steps,
-                      initial_acceleration=r1.initial_acceleration)
+            md.update(relaxer=self.name, relaxer_params=params, steps=steps, tol=final,
+                      converged=converged, initial_acceleration=r1.initial_acceleration)
+            if rel_tol is not None:
+                md.update(rel_tol=rel_tol)
             new = new.replace(metadata=md)
-        return RelaxResult(new, r2.converged, r1.steps + r2.steps,
-                           r1.force_evals + r2.force_evals, time.perf_counter() - t0,
-                           r2.max_acceleration, r2.max_velocity, self.name, params,
-                           jammed=r2.jammed, status=r2.status, tol=final,
-                           initial_acceleration=r1.initial_acceleration)
+        res = RelaxResult(new, converged, steps,
+                          r1.force_evals + (r2.force_evals if r2 is not None else 0),
+                          time.perf_counter() - t0, last.max_acceleration,
+                          last.max_velocity, self.name, params,
+                          jammed=r2.jammed if r2 is not None else None, status=status,
+                          tol=final, initial_acceleration=r1.initial_acceleration)
+        if raise_on_failure and not converged:
+            raise ConvergenceError(
+                f"{self.name} did not reach tol = {final:g} in {steps} steps ({r1.steps} "
+                f"{r1.relaxer} to {self.handover_tol:g}, then "
+                f"{params['then_steps']} {params['then']}; max |a| = "
+                f"{last.max_acceleration:.3g}, status {status})", result=res, packing=new)
+        if raise_on_failure and res.jammed is False:
+            raise NotJammedError(
+                f"the packing relaxed to a state without a force-carrying contact network "
+                f"(phi = {new.phi:.6f}, {new.n_contacts} contacts): it is below jamming",
+                result=res, packing=new)
+        return res

@@ -191,10 +191,13 @@ def _checked_args(scene, x_target, method, tol, rtol, max_iter, max_steps, threa
     if method not in ("fire", "rescale"):
         raise ValueError(f"method must be 'fire' or 'rescale', got {method!r}")
     if rescale_tol is not None:
-        check_positive("rescale_tol", rescale_tol)
+        rescale_tol = check_positive("rescale_tol", rescale_tol)
         if method != "rescale":
             raise ValueError(f"rescale_tol = {rescale_tol!r} is an argument of "
                              f"method='rescale', not of method={method!r}")
+        if rescale_tol < tol:
+            raise ValueError(f"rescale_tol = {rescale_tol!r} must not be below tol = "
+                             f"{tol!r}: the rescaling run stops at the looser one")
     if relaxer is not None and not isinstance(relaxer, Relaxer):
         raise TypeError(f"relaxer must be a relaxer (e.g. granstoch.FIRE) or None, got "
                         f"{relaxer!r}")
@@ -204,7 +207,7 @@ def _checked_args(scene, x_target, method, tol, rtol, max_iter, max_steps, threa
         if not phi_start < top:
             raise ValueError(f"phi_start must be in (0, {top}) for method={method!r}, "
                              f"got {phi_start!r}")
-    return x_target, tol, rtol, max_iter, max_steps, threads, phi_start
+    return x_target, tol, rtol, max_iter, max_steps, threads, phi_start, rescale_tol
 
 
 def prepare(scene: Scene, x_target: Optional[float] = None, *, method: str = "fire",
@@ -240,9 +243,10 @@ def prepare(scene: Scene, x_target: Optional[float] = None, *, method: str = "fi
     relaxer : FIRE, optional
         FIRE instance used by the "fire" route.
     rescale_tol : float, optional
-        "rescale" only: tolerance at which the rescaling run stops [k_n sigma_bar / m]
-        (default: the same as the relaxations', ``min(tol, 1e-2 x_target)``); when it is
-        looser, FIRE at fixed radii polishes the packing on to that tolerance.
+        "rescale" only: tolerance at which the rescaling run stops [k_n sigma_bar / m],
+        >= ``tol`` (default: the same as the relaxations'); like ``tol`` it is capped at
+        1e-2 x_target.  When it is looser, FIRE at fixed radii polishes the packing on
+        to ``min(tol, 1e-2 x_target)``.
 
     Notes
     -----
@@ -261,7 +265,7 @@ def prepare(scene: Scene, x_target: Optional[float] = None, *, method: str = "fi
     ConvergenceError
         The target was not reached within the budgets.
     """
-    x_target, tol, rtol, max_iter, max_steps, threads, phi_start = _checked_args(
+    x_target, tol, rtol, max_iter, max_steps, threads, phi_start, rescale_tol = _checked_args(
         scene, x_target, method, tol, rtol, max_iter, max_steps, threads, phi_start, relaxer,
         rescale_tol)
     tol_run = _run_tolerance(scene, tol, x_target)
