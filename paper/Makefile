@@ -16,12 +16,13 @@
 #   make -C paper figures   figures of the full run from the same store
 #   make -C paper table2-original        the paper's own protocol (Sec. 2: every phi
 #                           prepared by radius rescaling, contact-law MD relaxation to
-#                           |a| < 1e-6, pooled q's) at the paper's scale
+#                           |a| < 1e-6, pooled q's) at the paper's scale (2550 CPU s,
+#                           about 21 min on 2 cores, 2026-12-15)
 #   make -C paper table2-original-quick  the same at N = 512 / 468, 4 samples (minutes)
 #   make -C paper attribution-quick      one factor at a time from the paper's protocol to
 #                           granstoch's (QUICK scale; paper/README.md "Attribution")
-#   make -C paper attribution            the same at full scale for BL and PN (2 h of
-#                           sweeps on 2 cores without the tolerance and 4 x N rows, 2026-12-15)
+#   make -C paper attribution            the same at full scale for BL and PN (every row:
+#                           11400 CPU s, about 1.6 h on 2 cores, 2026-12-15)
 #
 # Every target resumes: rerun it after an interruption and finished tasks are skipped.
 PYTHON ?= python
