@@ -768,7 +768,7 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
    far slower: at most about GS_PROBE_COST of the time goes to such probes).  A team
    whose threads do not get a core (a busy machine) thus falls back to one thread, and
    small systems, where the barriers cost more than the split saves, run on one. */
-#define GS_CHUNK_S 8e-3
+#define GS_CHUNK_S 16e-3
 #define GS_PROBE_COST 0.03
 /* seconds per particle-step assumed before anything is measured */
 #define GS_GUESS_S 1.5e-8
@@ -787,8 +787,8 @@ static int gs_pick(const Sys* s, int w)
     best = eT <= e1;
     r = best ? e1 / eT : eT / e1;
     every = (long)(0.25 * (r - 1.0) / GS_PROBE_COST);
-    if (every < 16)
-        every = 16;
+    if (every < 8)
+        every = 8;
     if (every > 4000)
         every = 4000;
     return s->since[w] >= every ? !best : best;
@@ -812,32 +812,26 @@ static long gs_chunk(const Sys* s, int w, int team)
     return (long)c;
 }
 
-static void gs_record(Sys* s, int w, int team, double sec, long steps, int bailed)
+static void gs_record(Sys* s, int w, int team, double sec, long steps)
 {
     double x, *e;
     int best;
     if (steps <= 0)
         return;
-    if (team)
-        s->stepsT[w] += steps;
-    else
-        s->steps1[w] += steps;
     best = (s->estT[w] > 0.0 && s->est1[w] > 0.0) ? (s->estT[w] <= s->est1[w]) : team;
     x = sec / ((double)steps * (double)s->n);
     e = team ? &s->estT[w] : &s->est1[w];
-    if (*e <= 0.0 || team != best) {
-        /* first measurement, or a probe of the slower choice: its old estimate is
-           stale, so the new one replaces it (a choice that became faster is taken at
-           once) */
+    if (*e <= 0.0 || (team != best && x < *e)) {
+        /* first measurement, or a probe of the other choice that found it faster than
+           its (stale) estimate: taken at once */
         *e = x;
     } else {
-        /* the choice in use: a moving average, with one outlier (a descheduled core,
-           another process) weighed as at most twice the estimate, so that a single
-           slow chunk does not flip the choice but a lasting slowdown does; a team
-           chunk that ended early because its threads did not get their cores (bailed,
-           see gs_slow) is that signal and counts in full */
-        if (x > 2.0 * *e && !bailed)
-            x = 2.0 * *e;
+        /* otherwise a moving average in which one chunk weighs as at most 1.5 x the
+           estimate: a single slow chunk (a descheduled core, another process) neither
+           flips the choice nor locks the other one out for long, while a lasting
+           slowdown (a busy machine) moves the estimate by 1.2 x per chunk */
+        if (x > 1.5 * *e)
+            x = 1.5 * *e;
         *e = 0.6 * *e + 0.4 * x;
     }
     if (team == best)
@@ -886,8 +880,14 @@ int gs_md_adaptive(Sys* s, long nsteps, double dt, double gam, int mode, int con
                         resume);
             s->serial_only = 0;
         }
-        gs_record(s, 0, team, gs_now() - t0 - (s->tbuild - tb), *done - d0,
-                  team && st == GS_ST_OK && *done < end);
+        /* a chunk cut short by convergence (or any stop) is not timed when it ran less
+           than half its steps: its fixed cost would be spread over too few */
+        if (team)
+            s->stepsT[0] += *done - d0;
+        else
+            s->steps1[0] += *done - d0;
+        if (st == GS_ST_OK || 2 * (*done - d0) >= end - d0)
+            gs_record(s, 0, team, gs_now() - t0 - (s->tbuild - tb), *done - d0);
         resume = 0;
         if (st != GS_ST_OK)
             return st;
@@ -927,8 +927,12 @@ int gs_fire_adaptive(Sys* s, long until, double tol, FireCtl* f, int resume,
             st = serial(s, end, tol, f, resume);
             s->serial_only = 0;
         }
-        gs_record(s, 1, team, gs_now() - t0 - (s->tbuild - tb), f->iteration - d0,
-                  team && st == GS_ST_OK && f->iteration < end);
+        if (team)
+            s->stepsT[1] += f->iteration - d0;
+        else
+            s->steps1[1] += f->iteration - d0;
+        if (st == GS_ST_OK || 2 * (f->iteration - d0) >= end - d0)
+            gs_record(s, 1, team, gs_now() - t0 - (s->tbuild - tb), f->iteration - d0);
         resume = 0;
         if (st != GS_ST_OK)
             return st;

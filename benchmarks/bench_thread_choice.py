@@ -1,0 +1,85 @@
+"""Threads 1 and 2 side by side, and the auto thread choice against the fixed team.
+
+    python benchmarks/bench_thread_choice.py              # ~2 min on 2 cores
+    python benchmarks/bench_thread_choice.py --repeats 3
+
+Workloads (interleaved, medians over repeats, one process): ``run_nve`` for 1000 steps on
+a 4 x 4 tiling of the relaxed N = 8192 reference packing (N = 131072) and 2000 steps on
+the packing itself, velocities N(0, 1e-3); ``Compressor(4e-5, FIRE(threads), tol=1e-6)``
+on the N = 8192 packing.  Each with ``threads=1`` and ``threads=2`` under the policy
+"auto" (default: timed chunks, one thread or the team) and under "fixed" (always the
+team), so the cost of the automatic choice is measured beside the team's own speed-up.
+Writes ``benchmarks/out/thread_choice.json``.
+"""
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+import warnings
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import _common as C  # noqa: E402
+import granstoch as gs  # noqa: E402
+from granstoch._core._engine import set_thread_policy  # noqa: E402
+
+
+def tiled(pos, r, box, k):
+    shifts = np.array([(i, j) for i in range(k) for j in range(k)], float) * box
+    p = gs.Packing((pos[None] + shifts[:, None]).reshape(-1, 2), np.tile(r, k * k),
+                   box * k, scene=gs.Scene.preset("BL", n=len(r) * k * k))
+    return p.replace(velocities=np.random.default_rng(7).normal(0, 1e-3, (p.n, 2)))
+
+
+def timed(fn):
+    t = time.perf_counter()
+    fn()
+    return time.perf_counter() - t
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args(argv)
+    pos, r, box = C.base_arrays(verbose=False)
+    big, small = tiled(pos, r, box, 4), tiled(pos, r, box, 1)
+    ref = gs.Packing(pos, r, box, scene=gs.Scene.preset("BL", n=len(r)))
+
+    def compress(th):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            gs.Compressor(4e-5, relaxer=gs.FIRE(threads=th), tol=1e-6).compress(ref)
+
+    work = {"md_131072": lambda th: gs.run_nve(big, 1000, threads=th),
+            "md_8192": lambda th: gs.run_nve(small, 2000, threads=th),
+            "compress_8192": compress}
+    times = {}
+    load0 = os.getloadavg()
+    for _ in range(args.repeats):
+        for policy in ("auto", "fixed"):
+            set_thread_policy(policy)
+            for name, fn in work.items():
+                for th in (1, 2):
+                    times.setdefault(f"{name} {policy} t{th}", []).append(timed(lambda: fn(th)))
+    set_thread_policy("auto")
+    med = {k: statistics.median(v) for k, v in times.items()}
+    print(f"# {C.machine().get('cpu', '?')}, load before {load0}, medians of {args.repeats}")
+    out = {}
+    for name in work:
+        for policy in ("auto", "fixed"):
+            t1, t2 = med[f"{name} {policy} t1"], med[f"{name} {policy} t2"]
+            out[f"{name} {policy}"] = dict(t1=t1, t2=t2, speedup=t1 / t2)
+            print(f"{name:14s} {policy:5s}  1 thread {t1:8.4f} s  2 threads {t2:8.4f} s  "
+                  f"speed-up {t1 / t2:5.2f}x")
+    os.makedirs(C.OUT, exist_ok=True)
+    with open(os.path.join(C.OUT, "thread_choice.json"), "w") as fh:
+        json.dump(dict(machine=C.machine(), load_before=load0, repeats=args.repeats,
+                       medians=med, summary=out, samples=times), fh, indent=1, default=str)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
