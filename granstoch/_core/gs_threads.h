@@ -789,8 +789,8 @@ static int gs_pick(const Sys* s, int w)
     every = (long)(0.25 * (r - 1.0) / GS_PROBE_COST);
     if (every < 8)
         every = 8;
-    if (every > 4000)
-        every = 4000;
+    if (every > 256)
+        every = 256;     /* about 4 s of chunks: a core lost for a moment comes back */
     return s->since[w] >= every ? !best : best;
 }
 
@@ -812,7 +812,7 @@ static long gs_chunk(const Sys* s, int w, int team)
     return (long)c;
 }
 
-static void gs_record(Sys* s, int w, int team, double sec, long steps)
+static void gs_record(Sys* s, int w, int team, double sec, long steps, int bailed)
 {
     double x, *e;
     int best;
@@ -821,10 +821,15 @@ static void gs_record(Sys* s, int w, int team, double sec, long steps)
     best = (s->estT[w] > 0.0 && s->est1[w] > 0.0) ? (s->estT[w] <= s->est1[w]) : team;
     x = sec / ((double)steps * (double)s->n);
     e = team ? &s->estT[w] : &s->est1[w];
-    if (*e <= 0.0 || (team != best && x < *e)) {
+    if (*e <= 0.0 || (team != best && (x < *e || bailed))) {
         /* first measurement, or a probe of the other choice that found it faster than
-           its (stale) estimate: taken at once */
+           its (stale) estimate, or a team probe that ended early because its threads
+           did not get their cores (bailed, see gs_slow): taken at once */
         *e = x;
+    } else if (bailed) {
+        /* the team in use, and its threads lost their cores: the busy-machine signal
+           counts in full */
+        *e = 0.6 * *e + 0.4 * x;
     } else {
         /* otherwise a moving average in which one chunk weighs as at most 1.5 x the
            estimate: a single slow chunk (a descheduled core, another process) neither
@@ -887,7 +892,8 @@ int gs_md_adaptive(Sys* s, long nsteps, double dt, double gam, int mode, int con
         else
             s->steps1[0] += *done - d0;
         if (st == GS_ST_OK || 2 * (*done - d0) >= end - d0)
-            gs_record(s, 0, team, gs_now() - t0 - (s->tbuild - tb), *done - d0);
+            gs_record(s, 0, team, gs_now() - t0 - (s->tbuild - tb), *done - d0,
+                      team && st == GS_ST_OK && *done < end);
         resume = 0;
         if (st != GS_ST_OK)
             return st;
@@ -932,7 +938,8 @@ int gs_fire_adaptive(Sys* s, long until, double tol, FireCtl* f, int resume,
         else
             s->steps1[1] += f->iteration - d0;
         if (st == GS_ST_OK || 2 * (f->iteration - d0) >= end - d0)
-            gs_record(s, 1, team, gs_now() - t0 - (s->tbuild - tb), f->iteration - d0);
+            gs_record(s, 1, team, gs_now() - t0 - (s->tbuild - tb), f->iteration - d0,
+                      team && st == GS_ST_OK && f->iteration < end);
         resume = 0;
         if (st != GS_ST_OK)
             return st;
