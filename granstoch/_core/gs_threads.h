@@ -845,6 +845,22 @@ static void gs_record(Sys* s, int w, int team, double sec, long steps, int baile
         s->since[w] = 0;
 }
 
+/* after a chunk of the timed drivers (w: 0 md, 1 FIRE) that ran from step d0 towards
+   end and stopped at done with status st: count its steps, and time it (builds left
+   out) unless a stop cut it to less than half its steps, whose fixed cost would then be
+   spread over too few; a team chunk that ended early with status OK bailed */
+static void gs_account(Sys* s, int w, int team, int st, long d0, long done, long end,
+                       double t0, double tb)
+{
+    if (team)
+        s->stepsT[w] += done - d0;
+    else
+        s->steps1[w] += done - d0;
+    if (st == GS_ST_OK || 2 * (done - d0) >= end - d0)
+        gs_record(s, w, team, gs_now() - t0 - (s->tbuild - tb), done - d0,
+                  team && st == GS_ST_OK && done < end);
+}
+
 typedef int (*gs_md_fn)(Sys*, long, double, double, int, int, double, double, int, double,
                         double, double, long*, int);
 typedef int (*gs_fire_fn)(Sys*, long, double, FireCtl*, int);
@@ -885,15 +901,7 @@ int gs_md_adaptive(Sys* s, long nsteps, double dt, double gam, int mode, int con
                         resume);
             s->serial_only = 0;
         }
-        /* a chunk cut short by convergence (or any stop) is not timed when it ran less
-           than half its steps: its fixed cost would be spread over too few */
-        if (team)
-            s->stepsT[0] += *done - d0;
-        else
-            s->steps1[0] += *done - d0;
-        if (st == GS_ST_OK || 2 * (*done - d0) >= end - d0)
-            gs_record(s, 0, team, gs_now() - t0 - (s->tbuild - tb), *done - d0,
-                      team && st == GS_ST_OK && *done < end);
+        gs_account(s, 0, team, st, d0, *done, end, t0, tb);
         resume = 0;
         if (st != GS_ST_OK)
             return st;
@@ -933,13 +941,7 @@ int gs_fire_adaptive(Sys* s, long until, double tol, FireCtl* f, int resume,
             st = serial(s, end, tol, f, resume);
             s->serial_only = 0;
         }
-        if (team)
-            s->stepsT[1] += f->iteration - d0;
-        else
-            s->steps1[1] += f->iteration - d0;
-        if (st == GS_ST_OK || 2 * (f->iteration - d0) >= end - d0)
-            gs_record(s, 1, team, gs_now() - t0 - (s->tbuild - tb), f->iteration - d0,
-                      team && st == GS_ST_OK && f->iteration < end);
+        gs_account(s, 1, team, st, d0, f->iteration, end, t0, tb);
         resume = 0;
         if (st != GS_ST_OK)
             return st;

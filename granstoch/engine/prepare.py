@@ -269,8 +269,8 @@ def prepare(scene: Scene, x_target: Optional[float] = None, *, method: str = "fi
         scene, x_target, method, tol, rtol, max_iter, max_steps, threads, phi_start, relaxer,
         rescale_tol)
     tol_run = _run_tolerance(scene, tol, x_target)
-    if rescale_tol is not None:
-        rescale_tol = max(tol_run, _run_tolerance(scene, rescale_tol, x_target))
+    if rescale_tol is not None:     # >= tol (checked), so this is >= tol_run
+        rescale_tol = _run_tolerance(scene, rescale_tol, x_target)
     fl_scene = scene.replace(mu=0.0) if scene.frictional else scene
     t0 = time.perf_counter()
     if method == "fire":
