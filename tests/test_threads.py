@@ -1,7 +1,10 @@
 """Multi-threaded engine: every thread count gives the one-thread bits.
 
-The team kernels (granstoch/_core/gs_threads.h) share the pair loop out by pair index and
-let every particle gather its own pair forces in the order of the one-thread scatter;
+The team kernels (granstoch/_core/gs_threads.h) give every thread a range of particles
+whose forces it computes alone (law without springs: the pairs of earlier rows that end
+there, then its own rows), or share the pair loop out by pair index and let every
+particle gather its own pair forces (frictional law), in the order of the one-thread
+scatter;
 FIRE's lane sums are formed by every thread from per-particle terms.  So the results must be *equal*, not
 close, for 1, 2 and 3 threads, with the team forced ("fixed") and with the timed choice
 ("auto"), and two runs with the same count must agree too.
@@ -148,6 +151,28 @@ def test_rescaling_kernel_in_a_team(policy):
         out.append((np.array(e.positions), np.array(e.radii), e.mean_diameter))
     assert np.array_equal(out[0][0], out[1][0]) and np.array_equal(out[0][1], out[1][1])
     assert out[0][2] == out[1][2]
+
+
+@pytest.mark.parametrize("mode", [0, 1])
+def test_team_without_springs_equal_for_many_ranges(policy, mode):
+    """Pure springs (0) and the damped law (1): with up to 5 threads on 2000 particles
+    most ranges are a few cell rows deep, so many pairs cross from one thread's rows to
+    another's particles (also through the periodic wrap); forces alone and hot MD
+    through list builds give the one-thread bits."""
+    policy("fixed")
+    forces, states = [], []
+    for t in (1, 2, 4, 5):
+        e = _engine(2000, t, seed=6, v=0.2)
+        e.compute_forces(mode)
+        forces.append(np.array(e.force))
+        b0 = e.n_builds
+        e.md(300, 0.02, 0.0, mode)
+        assert e.n_builds > b0 + 1
+        states.append((np.array(e.positions), np.array(e.velocities), np.array(e.force)))
+    assert np.any(forces[0] != 0)
+    for k in range(1, 4):
+        assert np.array_equal(forces[0], forces[k]), k
+        assert all(np.array_equal(a, b) for a, b in zip(states[0], states[k])), k
 
 
 def test_auto_policy_records_rates(policy):

@@ -164,6 +164,7 @@ cdef extern from "gs_threads.h":
         double* cpk
         int* tstart
         int* tk
+        int* xk
         int* tfill
         long ccap
         long cap
@@ -462,7 +463,8 @@ cdef int _build_list(Sys* s) noexcept nogil:
             s.offy[k] = s.sh[2 * k + 1] * L
     gs_pair_radii(cnt, s.prow, s.nbr, s.rad, s.prs)
     if s.nthr > 1:
-        # the transposed list of the gathers of the multi-threaded blocks
+        # the transposed list (the frictional team's gathers; the incoming pairs of
+        # the team without springs)
         gs_transpose(n, cnt, s.nbr, s.tstart, s.tk, s.tfill)
     s.rmax_ref = rmax
     s.rmax_cur = rmax
@@ -545,7 +547,7 @@ cdef void _forces(Sys* s, int mode, double dt) noexcept nogil:
     cdef long n = s.n
     cdef double acc[4]
     if s.nthr > 1 and not s.serial_only and 0.0 < s.estT[0] < s.est1[0]:
-        # pair loop shared out, then per-particle gathers: the one-thread bits
+        # the team (gs_threads.h), with the one-thread bits
         gs_forces_par(s, mode, dt)
         return
     if mode == 2:
@@ -953,7 +955,7 @@ cdef class Engine:
     cdef object pos, vel, frc, rad, invm, omg, omr, trq, invI, ref, wpos, wrapk
     cdef object start, nbr, sh, hist, start2, nbr2, sh2, hist2, chead, cnext
     cdef object prow, offx, offy, pf, prs, pfs, pov, pyt
-    cdef object fbuf, ftmp, f4, ccell, cpk, tstart, tk, tfill
+    cdef object fbuf, ftmp, f4, ccell, cpk, tstart, tk, xk, tfill
     cdef readonly int nthreads
 
     def __init__(self, positions, velocities, radii, masses, double box, double kn,
@@ -1010,7 +1012,7 @@ cdef class Engine:
         self.fbuf = self.frc
         # frictional force + torque accumulators (N, 4) of the one-thread scatter
         self.f4 = np.zeros((n, 4)) if frictional else np.zeros(1)
-        # transposed list (partner -> pairs) of the multi-threaded gathers
+        # transposed list (partner -> pairs) of the multi-threaded blocks
         self.tstart = np.zeros(n + 1 if self.nthreads > 1 else 1, dtype=np.intc)
         self.tfill = np.zeros(n if self.nthreads > 1 else 1, dtype=np.intc)
         # per-particle FIRE terms of the team blocks (3 per particle)
@@ -1041,14 +1043,18 @@ cdef class Engine:
         self.prow = np.empty(cap, dtype=np.intc)
         self.offx = np.empty(cap)
         self.offy = np.empty(cap)
-        # per-pair forces: only the team's gathers read them (one thread scatters each
-        # block from an L1 buffer, gs_forces_nf)
+        # per-pair forces: only the frictional team's gathers read them (one thread,
+        # and each thread of a team for the law without springs, scatters each block
+        # from an L1 buffer: gs_forces_nf, gs_forces_own)
         team = self.nthreads > 1
-        self.pf = np.empty(2 * cap if team else 2)
+        self.pf = np.empty(2 * cap if team and self.s.frictional else 2)
         self.prs = np.empty(cap)
         self.pov = np.empty(cap)
         old_tk = self.tk if keep else None
         self.tk = np.empty(cap if self.nthreads > 1 else 1, dtype=np.intc)
+        # the team's incoming pairs, each thread in the part of tk's index range that
+        # belongs to its particles (gs_xin_update); written before they are read
+        self.xk = np.empty(cap if self.nthreads > 1 else 1, dtype=np.intc)
         if k and self.nthreads > 1:
             self.tk[:k] = old_tk[:k]     # the transposed list of the kept rows
         if k:
@@ -1144,9 +1150,11 @@ cdef class Engine:
         self.s.cpk = &cpk[0]
         cdef int[::1] tstart = self.tstart
         cdef int[::1] tk = self.tk
+        cdef int[::1] xk = self.xk
         cdef int[::1] tfill = self.tfill
         self.s.tstart = &tstart[0]
         self.s.tk = &tk[0]
+        self.s.xk = &xk[0]
         self.s.tfill = &tfill[0]
         self.s.fbuf = &fbuf[0]
         self.s.f4 = &f4[0]

@@ -10,12 +10,18 @@
      spinning barrier of our own (gs_bar_wait: atomics, pause, then sched_yield), so a
      step costs three or four barriers of well under a microsecond on idle cores and
      never a futex sleep: the libgomp wait policy only matters at region entry.
-   * The pair forces are not scattered: after the flat pair loop (split by pair index)
-     every particle gathers its own pair forces, first those of the pairs where it is
-     the partner j (ascending pair index, from the transposed list tstart / tk built
-     with the list), then its own row (as i, with the opposite sign).  That is exactly
-     the order in which the serial scatter adds them, so the forces are bit-for-bit
-     those of the one-thread kernel, for any thread count.
+   * Contact law without springs (modes 0/1, MD and FIRE): every thread owns a range
+     of particles and their rows of the half list, and computes their forces alone:
+     the few pairs of earlier rows that end on its particles first, then its own rows
+     with the one-thread blocked pair loop and scatter (gs_forces_own, below).  No
+     per-pair buffer, no barrier between the pair loop and the particle passes.
+   * Frictional law (mode 2: the springs of a pair are advanced once, by one thread):
+     after the flat pair loop (split by pair index) every particle gathers its own
+     pair forces, first those of the pairs where it is the partner j (ascending pair
+     index, from the transposed list tstart / tk built with the list), then its own
+     row (as i, with the opposite sign).
+   * Both add a particle's pair forces in the order of the serial scatter, so the
+     forces are bit-for-bit those of the one-thread kernel, for any thread count.
    * FIRE's sums over particles use 8 fixed lanes (particle q in lane q % 8, one
      serial chain per lane, lanes added in a fixed tree): each thread writes the terms
      of its own (contiguous) particles to a scratch array and, after a barrier, every
@@ -76,6 +82,7 @@ typedef struct gs_sys {
     double* cpk;
     int* tstart;        /* transposed list: pairs where particle p is the partner j ... */
     int* tk;            /* ... are tk[tstart[p] .. tstart[p + 1]), ascending pair index */
+    int* xk;            /* incoming pairs of each thread's particles (gs_xin_update) */
     int* tfill;         /* scratch of the transposition (n ints) */
     long ccap;
     long cap;
@@ -248,24 +255,6 @@ static void gs_transpose(long n, long m, const int* restrict nbr, int* restrict 
 typedef double gs_g2 __attribute__((vector_size(16)));
 typedef double gs_g4 __attribute__((vector_size(32)));
 
-/* force on particle p: the adds of the serial scatter, in its order */
-static inline void gs_gather_nf(long p, const Sys* s, double* restrict out)
-{
-    const int* restrict tk = s->tk;
-    const double* restrict pf = s->pf;
-    gs_g2 acc = {0.0, 0.0}, f;
-    long a, a1 = s->tstart[p + 1], k, k1 = s->start[p + 1];
-    for (a = s->tstart[p]; a < a1; a++) {
-        __builtin_memcpy(&f, pf + 2 * (long)tk[a], sizeof f);
-        acc = acc + f;
-    }
-    for (k = s->start[p]; k < k1; k++) {
-        __builtin_memcpy(&f, pf + 2 * k, sizeof f);
-        acc = acc - f;
-    }
-    __builtin_memcpy(out, &acc, sizeof acc);
-}
-
 /* frictional: (F_x, F_y, sum f_t . t) as gs_scatter_fr adds them */
 static inline void gs_gather_fr(long p, const Sys* s, double* restrict out3)
 {
@@ -288,23 +277,6 @@ static inline void gs_gather_fr(long p, const Sys* s, double* restrict out3)
     out3[2] = acc[2];
 }
 #else
-static inline void gs_gather_nf(long p, const Sys* s, double* out)
-{
-    double ax = 0.0, ay = 0.0;
-    long a, k, q;
-    for (a = s->tstart[p]; a < s->tstart[p + 1]; a++) {
-        q = s->tk[a];
-        ax += s->pf[2 * q];
-        ay += s->pf[2 * q + 1];
-    }
-    for (k = s->start[p]; k < s->start[p + 1]; k++) {
-        ax -= s->pf[2 * k];
-        ay -= s->pf[2 * k + 1];
-    }
-    out[0] = ax;
-    out[1] = ay;
-}
-
 static inline void gs_gather_fr(long p, const Sys* s, double* out3)
 {
     double ax = 0.0, ay = 0.0, at = 0.0;
@@ -326,33 +298,155 @@ static inline void gs_gather_fr(long p, const Sys* s, double* out3)
 }
 #endif
 
-/* forces (and torques) of particles p0..p1-1 from the per-pair buffers */
-static void gs_gather_range(const Sys* s, long p0, long p1, int fr)
+/* frictional forces and torques of particles p0..p1-1 from the per-pair buffers */
+static void gs_gather_range(const Sys* s, long p0, long p1)
 {
     long p;
-    if (fr) {
-        double a3[3];
-        for (p = p0; p < p1; p++) {
-            gs_gather_fr(p, s, a3);
-            s->frc[2 * p] = a3[0];
-            s->frc[2 * p + 1] = a3[1];
-            s->trq[p] = -(s->rad[p] * a3[2]);
-        }
-    } else {
-        for (p = p0; p < p1; p++)
-            gs_gather_nf(p, s, s->frc + 2 * p);
+    double a3[3];
+    for (p = p0; p < p1; p++) {
+        gs_gather_fr(p, s, a3);
+        s->frc[2 * p] = a3[0];
+        s->frc[2 * p + 1] = a3[1];
+        s->trq[p] = -(s->rad[p] * a3[2]);
     }
 }
 
-/* the pair loop of mode 0/1/2 over pairs k0..k1-1; returns the contacts */
-static double gs_pairs_mode(Sys* s, int mode, double dt, long k0, long k1)
+/* the frictional pair loop over pairs k0..k1-1 into the per-pair buffers; returns
+   the contacts */
+static double gs_pairs_team_fr(Sys* s, double dt, long k0, long k1)
 {
-    if (mode == 2)
-        return gs_pairs_fr(k0, k1, s->pos, s->vel, s->omr, s->prs, s->prow, s->nbr,
-                           s->offx, s->offy, s->kn, s->etan, s->kt, s->etat, s->mu, dt,
-                           s->hist, s->pf + 2 * k0, s->pfs + k0, s->pov, s->pyt);
-    return gs_pairs_nf(k0, k1, s->pos, s->vel, s->prs, s->prow, s->nbr, s->offx, s->offy,
-                       s->kn, s->etan, mode == 1, s->pf + 2 * k0, s->pov);
+    return gs_pairs_fr(k0, k1, s->pos, s->vel, s->omr, s->prs, s->prow, s->nbr,
+                       s->offx, s->offy, s->kn, s->etan, s->kt, s->etat, s->mu, dt,
+                       s->hist, s->pf + 2 * k0, s->pfs + k0, s->pov, s->pyt);
+}
+
+/* ------------------------------------------ frictionless forces by particle range
+   The contact-law modes 0/1 (no spring history) need neither the per-pair buffer nor
+   the gather: thread t owns particles p0..p1-1 and the rows of the half list that
+   start there (pairs start[p0] .. start[p1]); a partner j is never an earlier row
+   (j > i, j == i for a tiny box's own image).  The thread
+     1. zeroes its particles' forces,
+     2. adds the pairs of earlier rows whose partner is one of its particles ("incoming",
+        a few near the range's first cell row and, through the periodic wrap, its
+        last), recomputed here from positions and velocities, which nobody writes
+        during the pass,
+     3. runs the one-thread blocked pair loop and scatter over its own rows, leaving
+        out the partner's share where the partner belongs to a later thread (that
+        thread adds it as incoming).
+   Per particle that is the serial order: first the pairs of rows before p0 (every
+   incoming pair, ascending pair index), then its own range's rows in list order; so
+   the forces are bit for bit the serial ones, with no barrier between the pair loop
+   and the particle passes, and the pair loop streams through L1 as on one thread. */
+
+/* one slot of gs_pairs_nf, scalar: the same operations in the same order (no FMA
+   contraction; sqrt and division correctly rounded), so the bits of its SIMD lanes */
+static inline void gs_pair_nf1(const Sys* s, long k, int damped, double* restrict f)
+{
+    const double* pos = s->pos;
+    const double* vel = s->vel;
+    int i = s->prow[k], j = s->nbr[k];
+    double dx = pos[2 * j] + s->offx[k] - pos[2 * i];
+    double dy = pos[2 * j + 1] + s->offy[k] - pos[2 * i + 1];
+    double d2 = dx * dx + dy * dy;
+    double rs = s->prs[k];
+    double d = sqrt(d2);
+    double invd = 1.0 / d;
+    double ov = rs - d;
+    double fn = s->kn * ov;
+    if (damped)
+        fn = fn - s->etan * ((vel[2 * j] - vel[2 * i]) * dx
+                             + (vel[2 * j + 1] - vel[2 * i + 1]) * dy) * invd;
+    fn = fn * invd;
+    int c = d2 < rs * rs;
+    f[0] = c ? fn * dx : 0.0;
+    f[1] = c ? fn * dy : 0.0;
+}
+
+/* a thread's incoming pairs, recollected after every list build */
+typedef struct {
+    long build;     /* s->nbuilds + 1 when collected (0: never) */
+    long base;      /* they sit in xk[base .. base + n) */
+    long n;
+} gs_xin;
+
+/* incoming pairs of particles p0..p1-1: for each particle (ascending) the pairs
+   before row p0 where it is the partner, ascending (they lead its transposed list);
+   stored in the part of xk that mirrors the thread's part of tk (room enough) */
+static void gs_xin_update(const Sys* s, long p0, long p1, gs_xin* x)
+{
+    long p, a, c = 0, k0 = s->start[p0], base = s->tstart[p0];
+    if (x->build == s->nbuilds + 1)
+        return;
+    for (p = p0; p < p1; p++)
+        for (a = s->tstart[p]; a < s->tstart[p + 1] && s->tk[a] < k0; a++)
+            s->xk[base + c++] = s->tk[a];
+    x->build = s->nbuilds + 1;
+    x->base = base;
+    x->n = c;
+}
+
+/* the partner-limited scatter of step 3 (fb[j] only for j < jlim) */
+#if defined(__GNUC__)
+static void gs_scatter_own(long k0, long k1, const int* restrict row,
+        const int* restrict nbr, const double* restrict pf, double* restrict fb,
+        long jlim)
+{
+    long k;
+    for (k = k0; k < k1; k++) {
+        gs_v2 f, a, b;
+        int i = row[k], j = nbr[k];
+        __builtin_memcpy(&f, pf + 2 * (k - k0), sizeof f);
+        if (j < jlim) {
+            __builtin_memcpy(&a, fb + 2 * j, sizeof a);
+            a = a + f;
+            __builtin_memcpy(fb + 2 * j, &a, sizeof a);
+        }
+        __builtin_memcpy(&b, fb + 2 * i, sizeof b);
+        b = b - f;
+        __builtin_memcpy(fb + 2 * i, &b, sizeof b);
+    }
+}
+#else
+static void gs_scatter_own(long k0, long k1, const int* row, const int* nbr,
+                           const double* pf, double* fb, long jlim)
+{
+    long k;
+    for (k = k0; k < k1; k++) {
+        int i = row[k], j = nbr[k];
+        const double* f = pf + 2 * (k - k0);
+        if (j < jlim) {
+            fb[2 * j] += f[0];
+            fb[2 * j + 1] += f[1];
+        }
+        fb[2 * i] -= f[0];
+        fb[2 * i + 1] -= f[1];
+    }
+}
+#endif
+
+/* forces of modes 0/1 on particles p0..p1-1 into s->frc (steps 1-3 above); pair
+   loop over this thread's rows; returns its contacts */
+static double gs_forces_own(Sys* s, int damped, long p0, long p1, gs_xin* x)
+{
+    double buf[2 * GS_BLK], f[2], nco = 0.0;
+    double* fb = s->frc;
+    long a, k, kb, k1 = s->start[p1];
+    gs_xin_update(s, p0, p1, x);
+    memset(fb + 2 * p0, 0, 2 * (p1 - p0) * sizeof(double));
+    for (a = x->base; a < x->base + x->n; a++) {
+        long q = s->xk[a];
+        int j = s->nbr[q];
+        gs_pair_nf1(s, q, damped, f);
+        fb[2 * j] += f[0];
+        fb[2 * j + 1] += f[1];
+    }
+    for (k = s->start[p0]; k < k1; k = kb) {
+        kb = k + GS_BLK < k1 ? k + GS_BLK : k1;
+        nco += gs_pairs_nf(k, kb, s->pos, s->vel, s->prs, s->prow, s->nbr, s->offx,
+                           s->offy, s->kn, s->etan, damped, buf, s->pov);
+        gs_scatter_own(k, kb, s->prow, s->nbr, buf, fb, p1);
+    }
+    return nco;
 }
 
 static inline double gs_need_lim(const Sys* s)
@@ -416,9 +510,15 @@ void gs_forces_par(Sys* s, int mode, double dt)
         else if (s->frictional)
             memset(s->trq + p0, 0, (p1 - p0) * sizeof(double));
         gs_bar_wait(&tm.bar, &ls);
-        tm.slot[t].v[0] = gs_pairs_mode(s, mode, dt, k0, k1);
-        gs_bar_wait(&tm.bar, &ls);
-        gs_gather_range(s, p0, p1, mode == 2);
+        if (mode == 2) {
+            tm.slot[t].v[0] = gs_pairs_team_fr(s, dt, k0, k1);
+            gs_bar_wait(&tm.bar, &ls);
+            gs_gather_range(s, p0, p1);
+        } else {
+            gs_xin x = {0, 0, 0};
+            tm.slot[t].v[0] = gs_forces_own(s, mode == 1, p0, p1, &x);
+        }
+        gs_bar_wait(&tm.bar, &ls);   /* every slot written before thread 0 sums */
         if (t == 0)
             s->ncont = (long)gs_sum_slots(&tm, nt, 0);
     }
@@ -462,6 +562,7 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
         long m = 0, k0 = 0, k1 = 0, i;
         double h = 0.5 * dt, c2 = 1.0 / (1.0 + h * gam), tol2 = tol * tol;
         double vtol2 = vtol * vtol, dmean = s->dmean, m2, am2, vm2, mx[2];
+        gs_xin xin = {0, 0, 0};
         __atomic_store_n(&tm.bar.n, nt, __ATOMIC_RELAXED);
         while (dn < nsteps) {
             double waited = 0.0, t_step = gs_now();
@@ -491,16 +592,31 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
                     break;
             }
             res = 0;
-            if (m != s->npairs || k1 == 0) {
-                m = s->npairs;
-                k0 = m * t / nt;
-                k1 = m * (t + 1) / nt;
+            if (fr) {
+                if (m != s->npairs || k1 == 0) {
+                    m = s->npairs;
+                    k0 = m * t / nt;
+                    k1 = m * (t + 1) / nt;
+                }
+                tm.slot[t].v[1] = gs_pairs_team_fr(s, dt, k0, k1);
+                gs_bar_timed(&tm.bar, &ls, &waited);
+                if (prep && t == 0)
+                    gs_pair_sums(s, mode);
+                gs_gather_range(s, p0, p1);
+            } else {
+                /* this thread's rows (the list may have been rebuilt) */
+                k0 = s->start[p0];
+                k1 = s->start[p1];
+                tm.slot[t].v[1] = gs_forces_own(s, mode == 1, p0, p1, &xin);
+                /* the damped law reads partners' velocities, which their owners'
+                   kick2 changes; the overlap sum in list order needs every pair's
+                   overlap.  Pure springs (mode 0) read positions only, and those
+                   move after the step's last barrier. */
+                if (prep || mode == 1)
+                    gs_bar_timed(&tm.bar, &ls, &waited);
+                if (prep && t == 0)
+                    gs_pair_sums(s, mode);
             }
-            tm.slot[t].v[1] = gs_pairs_mode(s, mode, dt, k0, k1);
-            gs_bar_timed(&tm.bar, &ls, &waited);
-            if (prep && t == 0)
-                gs_pair_sums(s, mode);
-            gs_gather_range(s, p0, p1, fr);
             gs_kick2(np, h, c2, s->vel + 2 * p0, s->frc + 2 * p0, s->invm + p0, mx);
             if (fr)
                 gs_spin_kick2(np, h, c2, s->omg + p0, s->trq + p0, s->invI + p0,
@@ -645,7 +761,7 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
     {
         int t = gs_tid(), nt = gs_nteam(), ls = 0, st = GS_ST_OK, res = resume;
         long n = s->n, p0 = n * t / nt, p1 = n * (t + 1) / nt;
-        long m = 0, k0 = 0, k1 = 0;
+        gs_xin xin = {0, 0, 0};
         FireCtl c = *f;   /* every thread keeps the same copy of the state */
         double dt = c.dt, alpha = c.alpha;
         double P = 0.0, fn2 = 0.0, vn2, c1, c2, am2, m2, tol2 = tol * tol;
@@ -715,16 +831,9 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
                     break;
             }
             res = 0;
-            if (m != s->npairs || k1 == 0) {
-                m = s->npairs;
-                k0 = m * t / nt;
-                k1 = m * (t + 1) / nt;
-            }
-            tm.slot[t].v[1] = gs_pairs_mode(s, 0, 0.0, k0, k1);
-            gs_bar_timed(&tm.bar, &ls, &waited);
-            /* gather this thread's particles, then their terms (no barrier between:
-               a particle's terms need only its own force and velocity) */
-            gs_gather_range(s, p0, p1, 0);
+            /* this thread's forces, then their terms (no barrier between: a
+               particle's terms need only its own force and velocity) */
+            tm.slot[t].v[1] = gs_forces_own(s, 0, p0, p1, &xin);
             tm.slot[t].v[2] = gs_fire_terms_range(s, p0, p1, tp, tf);
             tm.slot[t].v[3] = c.iteration > f->iteration ? gs_slow(waited, t_step) : 0.0;
             gs_bar_wait(&tm.bar, &ls);
