@@ -89,14 +89,15 @@ def test_preparation_routes_equal(policy, method):
     assert _same(a, b), method
 
 
-def _engine(n, threads, seed=0, v=0.05):
+def _engine(n, threads, seed=0, v=0.05, mu=0.0):
     rng = np.random.default_rng(seed)
     r = np.where(rng.random(n) < 0.5, 0.5, 0.7) / 1.2
     box = float(np.sqrt(np.pi * np.sum(r ** 2) / 0.84))
     pos = rng.uniform(0, box, (n, 2))
     vel = rng.normal(0, v, (n, 2))
-    return Engine(pos, vel, r, np.ones(n), box, 1.0, 0.2, 0.5, 0.05, 0.0, False, 0.2,
-                  threads)
+    om = rng.normal(0, v, n) if mu else None
+    return Engine(pos, vel, r, np.ones(n), box, 1.0, 0.2, 0.5, 0.05, mu, mu > 0, 0.2,
+                  threads, omegas=om)
 
 
 def test_list_overflow_inside_a_team_block(policy):
@@ -153,25 +154,32 @@ def test_rescaling_kernel_in_a_team(policy):
     assert out[0][2] == out[1][2]
 
 
-@pytest.mark.parametrize("mode", [0, 1])
-def test_team_without_springs_equal_for_many_ranges(policy, mode):
-    """Pure springs (0) and the damped law (1): with up to 5 threads on 2000 particles
-    most ranges are a few cell rows deep, so many pairs cross from one thread's rows to
-    another's particles (also through the periodic wrap); forces alone and hot MD
-    through list builds give the one-thread bits."""
+@pytest.mark.parametrize("mode", [0, 1, 2])
+def test_team_by_particle_range_equal_for_many_ranges(policy, mode):
+    """Pure springs (0), the damped law (1) and the frictional law (2): with up to 5
+    threads on 2000 particles most ranges are a few cell rows deep, so many pairs cross
+    from one thread's rows to another's particles (also through the periodic wrap);
+    forces alone and hot MD through list builds give the one-thread bits (springs and
+    spins included)."""
     policy("fixed")
+    mu = 0.5 if mode == 2 else 0.0
     forces, states = [], []
     for t in (1, 2, 4, 5):
-        e = _engine(2000, t, seed=6, v=0.2)
+        e = _engine(2000, t, seed=6, v=0.2, mu=mu)
         e.compute_forces(mode)
-        forces.append(np.array(e.force))
+        forces.append((np.array(e.force), np.array(e.torque)))
         b0 = e.n_builds
         e.md(300, 0.02, 0.0, mode)
         assert e.n_builds > b0 + 1
-        states.append((np.array(e.positions), np.array(e.velocities), np.array(e.force)))
-    assert np.any(forces[0] != 0)
+        st = [np.array(e.positions), np.array(e.velocities), np.array(e.force)]
+        if mode == 2:
+            st += [np.array(e.omegas), np.array(e.torque), *e.history()]
+        states.append(st)
+    assert np.any(forces[0][0] != 0)
+    if mode == 2:
+        assert np.any(forces[0][1] != 0) and len(states[0][-1]) > 0
     for k in range(1, 4):
-        assert np.array_equal(forces[0], forces[k]), k
+        assert all(np.array_equal(a, b) for a, b in zip(forces[0], forces[k])), k
         assert all(np.array_equal(a, b) for a, b in zip(states[0], states[k])), k
 
 

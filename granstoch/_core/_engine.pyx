@@ -165,6 +165,7 @@ cdef extern from "gs_threads.h":
         int* tstart
         int* tk
         int* xk
+        int* xo
         int* tfill
         long ccap
         long cap
@@ -955,7 +956,7 @@ cdef class Engine:
     cdef object pos, vel, frc, rad, invm, omg, omr, trq, invI, ref, wpos, wrapk
     cdef object start, nbr, sh, hist, start2, nbr2, sh2, hist2, chead, cnext
     cdef object prow, offx, offy, pf, prs, pfs, pov, pyt
-    cdef object fbuf, ftmp, f4, ccell, cpk, tstart, tk, xk, tfill
+    cdef object fbuf, ftmp, f4, ccell, cpk, tstart, tk, xk, xo, tfill
     cdef readonly int nthreads
 
     def __init__(self, positions, velocities, radii, masses, double box, double kn,
@@ -1055,6 +1056,8 @@ cdef class Engine:
         # the team's incoming pairs, each thread in the part of tk's index range that
         # belongs to its particles (gs_xin_update); written before they are read
         self.xk = np.empty(cap if self.nthreads > 1 else 1, dtype=np.intc)
+        self.xo = np.empty(cap if self.nthreads > 1 and self.s.frictional else 1,
+                           dtype=np.intc)
         if k and self.nthreads > 1:
             self.tk[:k] = old_tk[:k]     # the transposed list of the kept rows
         if k:
@@ -1151,10 +1154,12 @@ cdef class Engine:
         cdef int[::1] tstart = self.tstart
         cdef int[::1] tk = self.tk
         cdef int[::1] xk = self.xk
+        cdef int[::1] xo = self.xo
         cdef int[::1] tfill = self.tfill
         self.s.tstart = &tstart[0]
         self.s.tk = &tk[0]
         self.s.xk = &xk[0]
+        self.s.xo = &xo[0]
         self.s.tfill = &tfill[0]
         self.s.fbuf = &fbuf[0]
         self.s.f4 = &f4[0]

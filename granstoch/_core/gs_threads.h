@@ -83,6 +83,7 @@ typedef struct gs_sys {
     int* tstart;        /* transposed list: pairs where particle p is the partner j ... */
     int* tk;            /* ... are tk[tstart[p] .. tstart[p + 1]), ascending pair index */
     int* xk;            /* incoming pairs of each thread's particles (gs_xin_update) */
+    int* xo;            /* frictional team: each thread's outgoing pairs (gs_xin_update) */
     int* tfill;         /* scratch of the transposition (n ints) */
     long ccap;
     long cap;
@@ -250,76 +251,6 @@ static void gs_transpose(long n, long m, const int* restrict nbr, int* restrict 
         tk[fill[nbr[k]]++] = (int)k;
 }
 
-/* ------------------------------------------------------------- gathers */
-#if defined(__GNUC__)
-typedef double gs_g2 __attribute__((vector_size(16)));
-typedef double gs_g4 __attribute__((vector_size(32)));
-
-/* frictional: (F_x, F_y, sum f_t . t) as gs_scatter_fr adds them */
-static inline void gs_gather_fr(long p, const Sys* s, double* restrict out3)
-{
-    const int* restrict tk = s->tk;
-    const double* restrict pf = s->pf;
-    const double* restrict pfs = s->pfs;
-    gs_g4 acc = {0.0, 0.0, 0.0, 0.0};
-    long a, a1 = s->tstart[p + 1], k, k1 = s->start[p + 1], q;
-    for (a = s->tstart[p]; a < a1; a++) {
-        q = tk[a];
-        gs_g4 f = {pf[2 * q], pf[2 * q + 1], pfs[q], 0.0};
-        acc = acc + f;
-    }
-    for (k = s->start[p]; k < k1; k++) {
-        gs_g4 f = {-pf[2 * k], -pf[2 * k + 1], pfs[k], 0.0};
-        acc = acc + f;
-    }
-    out3[0] = acc[0];
-    out3[1] = acc[1];
-    out3[2] = acc[2];
-}
-#else
-static inline void gs_gather_fr(long p, const Sys* s, double* out3)
-{
-    double ax = 0.0, ay = 0.0, at = 0.0;
-    long a, k, q;
-    for (a = s->tstart[p]; a < s->tstart[p + 1]; a++) {
-        q = s->tk[a];
-        ax += s->pf[2 * q];
-        ay += s->pf[2 * q + 1];
-        at += s->pfs[q];
-    }
-    for (k = s->start[p]; k < s->start[p + 1]; k++) {
-        ax += -s->pf[2 * k];
-        ay += -s->pf[2 * k + 1];
-        at += s->pfs[k];
-    }
-    out3[0] = ax;
-    out3[1] = ay;
-    out3[2] = at;
-}
-#endif
-
-/* frictional forces and torques of particles p0..p1-1 from the per-pair buffers */
-static void gs_gather_range(const Sys* s, long p0, long p1)
-{
-    long p;
-    double a3[3];
-    for (p = p0; p < p1; p++) {
-        gs_gather_fr(p, s, a3);
-        s->frc[2 * p] = a3[0];
-        s->frc[2 * p + 1] = a3[1];
-        s->trq[p] = -(s->rad[p] * a3[2]);
-    }
-}
-
-/* the frictional pair loop over pairs k0..k1-1 into the per-pair buffers; returns
-   the contacts */
-static double gs_pairs_team_fr(Sys* s, double dt, long k0, long k1)
-{
-    return gs_pairs_fr(k0, k1, s->pos, s->vel, s->omr, s->prs, s->prow, s->nbr,
-                       s->offx, s->offy, s->kn, s->etan, s->kt, s->etat, s->mu, dt,
-                       s->hist, s->pf + 2 * k0, s->pfs + k0, s->pov, s->pyt);
-}
-
 /* ------------------------------------------ frictionless forces by particle range
    The contact-law modes 0/1 (no spring history) need neither the per-pair buffer nor
    the gather: thread t owns particles p0..p1-1 and the rows of the half list that
@@ -367,6 +298,7 @@ typedef struct {
     long build;     /* s->nbuilds + 1 when collected (0: never) */
     long base;      /* they sit in xk[base .. base + n) */
     long n;
+    long nout;      /* frictional: outgoing pairs, xo[start[p0] .. + nout) */
 } gs_xin;
 
 /* incoming pairs of particles p0..p1-1: for each particle (ascending) the pairs
@@ -383,6 +315,14 @@ static void gs_xin_update(const Sys* s, long p0, long p1, gs_xin* x)
     x->build = s->nbuilds + 1;
     x->base = base;
     x->n = c;
+    x->nout = 0;
+    if (s->frictional) {
+        /* this thread's pairs whose partner belongs to a later thread */
+        long k, k1 = s->start[p1];
+        for (k = k0; k < k1; k++)
+            if (s->nbr[k] >= p1)
+                s->xo[k0 + x->nout++] = (int)k;
+    }
 }
 
 /* the partner-limited scatter of step 3 (fb[j] only for j < jlim) */
@@ -449,6 +389,101 @@ static double gs_forces_own(Sys* s, int damped, long p0, long p1, gs_xin* x)
     return nco;
 }
 
+/* The frictional law by particle range: a pair's springs are advanced once per step,
+   so a receiving thread cannot recompute the pairs of other threads' rows.  Instead:
+     A. every thread evaluates its outgoing pairs (partner in a later thread's range)
+        into the per-pair buffers pf / pfs, and puts their springs back as they were;
+     -- barrier --
+     B. every thread zeroes its particles' accumulators and adds its incoming pairs
+        from pf / pfs (for each particle ascending pair index, as the serial scatter);
+     C. then runs the one-thread blocked pair loop and scatter over its own rows (the
+        outgoing pairs again, from the same springs: the same forces and the same new
+        springs), leaving out the partners of later threads, and unpacks forces and
+        torques of its particles.
+   The serial order per particle, so the one-thread bits. */
+static void gs_fr_outgoing(Sys* s, double dt, long p0, long p1, gs_xin* x)
+{
+    long a, k0;
+    gs_xin_update(s, p0, p1, x);
+    k0 = s->start[p0];
+    for (a = k0; a < k0 + x->nout; a++) {
+        long k = s->xo[a];
+        double hx = s->hist[2 * k], hy = s->hist[2 * k + 1];
+        gs_pairs_fr(k, k + 1, s->pos, s->vel, s->omr, s->prs, s->prow, s->nbr, s->offx,
+                    s->offy, s->kn, s->etan, s->kt, s->etat, s->mu, dt, s->hist,
+                    s->pf + 2 * k, s->pfs + k, s->pov, s->pyt);
+        s->hist[2 * k] = hx;
+        s->hist[2 * k + 1] = hy;
+    }
+}
+
+/* the frictional scatter of step C (f4[j] only for j < jlim) */
+#if defined(__GNUC__)
+static void gs_scatter_fr_own(long k0, long k1, const int* restrict row,
+        const int* restrict nbr, const double* restrict pf,
+        const double* restrict pfs, double* restrict f4, long jlim)
+{
+    long k;
+    for (k = k0; k < k1; k++) {
+        int i = row[k], j = nbr[k];
+        double fx = pf[2 * (k - k0)], fy = pf[2 * (k - k0) + 1], fs = pfs[k - k0];
+        gs_v4 fj = {fx, fy, fs, 0.0}, fi = {-fx, -fy, fs, 0.0}, a, b;
+        if (j < jlim) {
+            __builtin_memcpy(&a, f4 + 4 * j, sizeof a);
+            a = a + fj;
+            __builtin_memcpy(f4 + 4 * j, &a, sizeof a);
+        }
+        __builtin_memcpy(&b, f4 + 4 * i, sizeof b);
+        b = b + fi;
+        __builtin_memcpy(f4 + 4 * i, &b, sizeof b);
+    }
+}
+#else
+static void gs_scatter_fr_own(long k0, long k1, const int* row, const int* nbr,
+                              const double* pf, const double* pfs, double* f4,
+                              long jlim)
+{
+    long k;
+    for (k = k0; k < k1; k++) {
+        int i = row[k], j = nbr[k];
+        const double* f = pf + 2 * (k - k0);
+        if (j < jlim) {
+            f4[4 * j] += f[0];
+            f4[4 * j + 1] += f[1];
+            f4[4 * j + 2] += pfs[k - k0];
+        }
+        f4[4 * i] -= f[0];
+        f4[4 * i + 1] -= f[1];
+        f4[4 * i + 2] += pfs[k - k0];
+    }
+}
+#endif
+
+/* steps B and C; returns this thread's contacts */
+static double gs_fr_own(Sys* s, double dt, long p0, long p1, const gs_xin* x)
+{
+    double buf[2 * GS_BLK], bufs[GS_BLK], nco = 0.0;
+    double* f4 = s->f4;
+    long a, k, kb, k1 = s->start[p1];
+    memset(f4 + 4 * p0, 0, 4 * (p1 - p0) * sizeof(double));
+    for (a = x->base; a < x->base + x->n; a++) {
+        long q = s->xk[a];
+        long j = s->nbr[q];
+        f4[4 * j] += s->pf[2 * q];
+        f4[4 * j + 1] += s->pf[2 * q + 1];
+        f4[4 * j + 2] += s->pfs[q];
+    }
+    for (k = s->start[p0]; k < k1; k = kb) {
+        kb = k + GS_BLK < k1 ? k + GS_BLK : k1;
+        nco += gs_pairs_fr(k, kb, s->pos, s->vel, s->omr, s->prs, s->prow, s->nbr,
+                           s->offx, s->offy, s->kn, s->etan, s->kt, s->etat, s->mu, dt,
+                           s->hist, buf, bufs, s->pov, s->pyt);
+        gs_scatter_fr_own(k, kb, s->prow, s->nbr, buf, bufs, f4, p1);
+    }
+    gs_unpack_fr(p1 - p0, f4 + 4 * p0, s->rad + p0, s->frc + 2 * p0, s->trq + p0);
+    return nco;
+}
+
 static inline double gs_need_lim(const Sys* s)
 {
     double g = s->rmax_cur - s->rmax_ref;
@@ -503,7 +538,6 @@ void gs_forces_par(Sys* s, int mode, double dt)
     {
         int t = gs_tid(), nt = gs_nteam(), ls = 0;
         long n = s->n, p0 = n * t / nt, p1 = n * (t + 1) / nt;
-        long m = s->npairs, k0 = m * t / nt, k1 = m * (t + 1) / nt;
         __atomic_store_n(&tm.bar.n, nt, __ATOMIC_RELAXED);
         if (mode == 2)
             gs_times(p1 - p0, s->omg + p0, s->rad + p0, s->omr + p0);
@@ -511,11 +545,12 @@ void gs_forces_par(Sys* s, int mode, double dt)
             memset(s->trq + p0, 0, (p1 - p0) * sizeof(double));
         gs_bar_wait(&tm.bar, &ls);
         if (mode == 2) {
-            tm.slot[t].v[0] = gs_pairs_team_fr(s, dt, k0, k1);
+            gs_xin x = {0, 0, 0, 0};
+            gs_fr_outgoing(s, dt, p0, p1, &x);
             gs_bar_wait(&tm.bar, &ls);
-            gs_gather_range(s, p0, p1);
+            tm.slot[t].v[0] = gs_fr_own(s, dt, p0, p1, &x);
         } else {
-            gs_xin x = {0, 0, 0};
+            gs_xin x = {0, 0, 0, 0};
             tm.slot[t].v[0] = gs_forces_own(s, mode == 1, p0, p1, &x);
         }
         gs_bar_wait(&tm.bar, &ls);   /* every slot written before thread 0 sums */
@@ -559,10 +594,10 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
         int t = gs_tid(), nt = gs_nteam(), ls = 0, st = GS_ST_OK, res = resume;
         int fr = (mode == 2);
         long n = s->n, p0 = n * t / nt, p1 = n * (t + 1) / nt, np = p1 - p0, dn = *done;
-        long m = 0, k0 = 0, k1 = 0, i;
+        long k0 = 0, k1 = 0, i;
         double h = 0.5 * dt, c2 = 1.0 / (1.0 + h * gam), tol2 = tol * tol;
         double vtol2 = vtol * vtol, dmean = s->dmean, m2, am2, vm2, mx[2];
-        gs_xin xin = {0, 0, 0};
+        gs_xin xin = {0, 0, 0, 0};
         __atomic_store_n(&tm.bar.n, nt, __ATOMIC_RELAXED);
         while (dn < nsteps) {
             double waited = 0.0, t_step = gs_now();
@@ -592,31 +627,24 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
                     break;
             }
             res = 0;
+            /* this thread's rows (the list may have been rebuilt) */
+            k0 = s->start[p0];
+            k1 = s->start[p1];
             if (fr) {
-                if (m != s->npairs || k1 == 0) {
-                    m = s->npairs;
-                    k0 = m * t / nt;
-                    k1 = m * (t + 1) / nt;
-                }
-                tm.slot[t].v[1] = gs_pairs_team_fr(s, dt, k0, k1);
+                gs_fr_outgoing(s, dt, p0, p1, &xin);
                 gs_bar_timed(&tm.bar, &ls, &waited);
-                if (prep && t == 0)
-                    gs_pair_sums(s, mode);
-                gs_gather_range(s, p0, p1);
+                tm.slot[t].v[1] = gs_fr_own(s, dt, p0, p1, &xin);
             } else {
-                /* this thread's rows (the list may have been rebuilt) */
-                k0 = s->start[p0];
-                k1 = s->start[p1];
                 tm.slot[t].v[1] = gs_forces_own(s, mode == 1, p0, p1, &xin);
-                /* the damped law reads partners' velocities, which their owners'
-                   kick2 changes; the overlap sum in list order needs every pair's
-                   overlap.  Pure springs (mode 0) read positions only, and those
-                   move after the step's last barrier. */
-                if (prep || mode == 1)
-                    gs_bar_timed(&tm.bar, &ls, &waited);
-                if (prep && t == 0)
-                    gs_pair_sums(s, mode);
             }
+            /* the damped and frictional laws read partners' velocities, which their
+               owners' kick2 changes; the overlap sum in list order needs every pair's
+               overlap.  Pure springs (mode 0) read positions only, and those move
+               after the step's last barrier. */
+            if (prep || mode != 0)
+                gs_bar_timed(&tm.bar, &ls, &waited);
+            if (prep && t == 0)
+                gs_pair_sums(s, mode);
             gs_kick2(np, h, c2, s->vel + 2 * p0, s->frc + 2 * p0, s->invm + p0, mx);
             if (fr)
                 gs_spin_kick2(np, h, c2, s->omg + p0, s->trq + p0, s->invI + p0,
@@ -761,7 +789,7 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
     {
         int t = gs_tid(), nt = gs_nteam(), ls = 0, st = GS_ST_OK, res = resume;
         long n = s->n, p0 = n * t / nt, p1 = n * (t + 1) / nt;
-        gs_xin xin = {0, 0, 0};
+        gs_xin xin = {0, 0, 0, 0};
         FireCtl c = *f;   /* every thread keeps the same copy of the state */
         double dt = c.dt, alpha = c.alpha;
         double P = 0.0, fn2 = 0.0, vn2, c1, c2, am2, m2, tol2 = tol * tol;
