@@ -208,3 +208,36 @@ def test_progress_bar_and_quiet(tmp_path, capsys):
     run_sweep(tasks, demo_task, tmp_path / "b", executor="serial", progress=True)
     cap = capsys.readouterr()
     assert "total=" in cap.out + cap.err and "2/2" in cap.err
+
+
+def _worker_threads(task, inputs):
+    from granstoch._core._engine import auto_threads
+    return {"omp": os.environ.get("OMP_NUM_THREADS"), "auto": auto_threads(1 << 20)}
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_getaffinity"), reason="no affinity mask")
+def test_pool_workers_share_the_cores(monkeypatch):
+    """W workers on C cores: each worker's engines default to C // W threads (at least
+    1), through OMP_NUM_THREADS, unless the user set it."""
+    from granstoch.workflow.executors import PoolRunner
+    cores = len(os.sched_getaffinity(0))
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    for workers in (1, 2, cores + 1):
+        r = PoolRunner(workers)
+        try:
+            res, err, _ = r.submit(_worker_threads, None, {}).result(timeout=60)
+        finally:
+            r.close()
+        assert err is None
+        share = max(1, cores // workers)
+        assert res["omp"] == str(share), workers
+        # the engine's default follows the share (one thread where the pool's parent
+        # ran OpenMP threads before forking: see test_threads)
+        assert res["auto"] in (1, min(64, share)), workers
+    monkeypatch.setenv("OMP_NUM_THREADS", "7")
+    r = PoolRunner(2)
+    try:
+        res, err, _ = r.submit(_worker_threads, None, {}).result(timeout=60)
+    finally:
+        r.close()
+    assert res["omp"] == "7"           # the user's setting wins

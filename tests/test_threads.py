@@ -9,6 +9,8 @@ FIRE's lane sums are formed by every thread from per-particle terms.  So the res
 close, for 1, 2 and 3 threads, with the team forced ("fixed") and with the timed choice
 ("auto"), and two runs with the same count must agree too.
 """
+import os
+
 import numpy as np
 import pytest
 
@@ -181,6 +183,43 @@ def test_team_by_particle_range_equal_for_many_ranges(policy, mode):
     for k in range(1, 4):
         assert all(np.array_equal(a, b) for a, b in zip(forces[0], forces[k])), k
         assert all(np.array_equal(a, b) for a, b in zip(states[0], states[k])), k
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="no fork")
+def test_forked_child_of_a_threaded_process_runs_one_thread(policy):
+    """GNU OpenMP's thread pool does not survive fork(): a child entering a parallel
+    region after its parent used one hangs.  The engine runs such a child on one thread
+    (warning once): it finishes, with the bits of the parent's 2-thread run."""
+    policy("fixed")
+    e = _engine(1500, 2, seed=8)
+    e.compute_forces(0)
+    e.md(50, 0.02, 0.0, 0)            # the parent has now run a team
+    ref = np.array(e.positions)
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:                      # child: never return into pytest
+        code = 1
+        try:
+            import warnings
+            with warnings.catch_warnings(record=True) as rec:
+                warnings.simplefilter("always")
+                c = _engine(1500, 2, seed=8)
+                c.compute_forces(0)
+                c.md(50, 0.02, 0.0, 0)
+            ok = (c.nthreads == 1 and np.array_equal(np.array(c.positions), ref)
+                  and any("forked" in str(x.message) for x in rec))
+            code = 0 if ok else 3
+        finally:
+            os.write(w, bytes([code]))
+            os._exit(0)
+    os.close(w)
+    import select
+    ready, _, _ = select.select([r], [], [], 60)
+    if not ready:
+        os.kill(pid, 9)
+    os.waitpid(pid, 0)
+    assert ready, "the forked child hung"
+    assert os.read(r, 1) == bytes([0])
 
 
 def test_auto_policy_records_rates(policy):

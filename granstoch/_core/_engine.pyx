@@ -785,9 +785,13 @@ def set_thread_policy(policy):
     return old
 
 
-#: Below this many particles ``threads=None`` means one thread: a step is then too
-#: short (< ~50 us) for a split to pay for its barriers on every machine measured.
-AUTO_MIN_PARTICLES = 16384
+#: Below this many particles ``threads=None`` means one thread, and above it at most one
+#: thread per this many particles: on the 2-core machine of benchmarks/README.md the
+#: team of 2 already pays at N = 4096 (MD 1.27x, a FIRE re-relaxation 1.02x, a
+#: preparation 1.18x; 1.65x / 1.32x / 1.38x at N = 8192), and a team of 16 on 4096
+#: particles would mostly wait at its barriers.
+AUTO_MIN_PARTICLES = 4096
+PARTICLES_PER_THREAD = 2048
 _OMP = None
 
 
@@ -820,8 +824,9 @@ def auto_threads(long n):
     Returns
     -------
     int
-        1 below :data:`AUTO_MIN_PARTICLES`, else :func:`usable_cores` (at most 64).
-        The blocks still run with one thread whenever that is measured faster (see
+        1 below :data:`AUTO_MIN_PARTICLES`, else :func:`usable_cores`, at most one
+        thread per :data:`PARTICLES_PER_THREAD` particles and at most 64.  The blocks
+        still run with one thread whenever that is measured faster (see
         :func:`set_thread_policy`), and results are the same for every count.
     """
     global _OMP
@@ -831,7 +836,7 @@ def auto_threads(long n):
         _OMP = bool(openmp_enabled())
     if not _OMP:
         return 1
-    return min(64, usable_cores())
+    return max(1, min(64, usable_cores(), n // PARTICLES_PER_THREAD))
 
 
 def resolve_threads(threads, long n):
@@ -979,7 +984,7 @@ cdef class Engine:
         self.cnext = np.zeros(n, dtype=np.intc)
         self.ccell = np.zeros(n, dtype=np.intc)
         self.cpk = np.zeros(3 * n)
-        self.nthreads = min(64, max(1, int(nthreads)))
+        self.nthreads = _team_size(min(64, max(1, int(nthreads))))
         self.s.n = n
         self.s.L = box
         self.s.skin = skin
@@ -1579,10 +1584,48 @@ cdef class Engine:
         return _readonly_view(self.invI) if self.s.frictional else None
 
 
+# pid of the process whose OpenMP runtime started its thread pool (0: none yet).  GNU
+# libgomp's pool does not survive fork(): a child that enters a parallel region after
+# its parent used one waits forever (measured: a forked sweep worker hung on its first
+# 2-thread region).  Such a child runs every engine on one thread instead -- the same
+# bits, since results do not depend on the thread count.
+_omp_pid = 0
+_omp_warned = False
+
+
+def _team_ok():
+    """False in a forked child of a process that used OpenMP threads."""
+    return _omp_pid == 0 or _omp_pid == os.getpid()
+
+
+def _team_size(int nthreads):
+    """``nthreads``, or 1 (with one RuntimeWarning per process) where a team cannot
+    run (:func:`_team_ok`); marks this process as a user of OpenMP threads."""
+    global _omp_pid, _omp_warned
+    if nthreads <= 1:
+        return 1
+    if not _team_ok():
+        if not _omp_warned:
+            _omp_warned = True
+            import warnings
+            warnings.warn(f"this process was forked from one that had used OpenMP "
+                          f"threads (pid {_omp_pid}): GNU OpenMP cannot start threads "
+                          f"here, so the engine runs on one thread (the same results); "
+                          f"use a 'forkserver' or 'spawn' multiprocessing context for "
+                          f"threaded workers", RuntimeWarning, stacklevel=3)
+        return 1
+    _omp_pid = os.getpid()
+    return nthreads
+
+
 def openmp_enabled():
     """True when the extension was compiled with OpenMP."""
+    global _omp_pid
     cdef int k = 0
     cdef int t
+    if not _team_ok():
+        return True          # the parent ran threads; a region here would hang
+    _omp_pid = os.getpid()
     for t in prange(2, num_threads=2, nogil=True):
         k += threadid()
     return k > 0

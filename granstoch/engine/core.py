@@ -265,7 +265,7 @@ class Engine:
     packing : Packing
         Positions, velocities, masses, radii, spins, springs and scene (contact law).
     threads : int or None
-        OpenMP threads, >= 1 (None: one thread below 16384 particles, the usable cores above; the same bits for every count).
+        OpenMP threads, >= 1 (None: one thread below 4096 particles, above that the usable cores, at most one per 2048 particles; the same bits for every count).
     skin : float, optional
         Verlet skin [sigma_bar], > 0 (default 0.2 mean diameters).
     frictional : bool, optional

@@ -47,7 +47,7 @@ def evaluate_forces(packing: Packing,
     ----------
     packing : Packing
     threads : int or None
-        OpenMP threads (None: one thread below 16384 particles, the usable cores above; the same bits for every count).
+        OpenMP threads (None: one thread below 4096 particles, above that the usable cores, at most one per 2048 particles; the same bits for every count).
 
     Returns
     -------

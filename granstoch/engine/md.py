@@ -65,7 +65,7 @@ def run_nve(packing: Packing, n_steps: int, dt: Optional[float] = None, threads:
         smallest particle mass (``scene.dt_limit(min(packing.masses))``, dashpots
         included) raises UnstableTimeStepError.
     threads : int or None
-        OpenMP threads (None: one thread below 16384 particles, the usable cores above; the same bits for every count).
+        OpenMP threads (None: one thread below 4096 particles, above that the usable cores, at most one per 2048 particles; the same bits for every count).
     sample_every : int, optional
         Steps between energy samples (default n_steps // 10, at least 1: each sample
         ends a block of kernel steps, costs a serial energy sum and a finiteness check,

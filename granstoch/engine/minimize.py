@@ -232,7 +232,7 @@ class FIRE:
         The MD time step [time] (default ``scene.dt_eff``); must not exceed the stability
         limit for the smallest particle mass.
     threads : int or None
-        OpenMP threads (None: one thread below 16384 particles, the usable cores above; the same bits for every count).
+        OpenMP threads (None: one thread below 4096 particles, above that the usable cores, at most one per 2048 particles; the same bits for every count).
     block : int
         Iterations per nogil call.
     skin : float, optional

@@ -235,8 +235,8 @@ def prepare(scene: Scene, x_target: Optional[float] = None, *, method: str = "fi
     max_steps : int
         Step budget of each relaxation ("fire") or of the whole run ("rescale").
     threads : int or None
-        OpenMP threads (None: one thread below 16384 particles, the usable cores
-        above; the same bits for every count).
+        OpenMP threads (None: one thread below 4096 particles, above that the usable
+        cores, at most one per 2048 particles; the same bits for every count).
     phi_start : float, optional
         "fire": area fraction of the random start (default see module doc);
         "rescale": area fraction of the random sequential placement (default 0.4).

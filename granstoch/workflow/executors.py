@@ -24,6 +24,14 @@ from .workers import call_task, worker_init
 __all__ = ["Runner", "SerialRunner", "PoolRunner", "ExecutorRunner", "make_runner"]
 
 
+def _usable_cpus() -> int:
+    """CPUs this process may run on (its affinity mask, else ``os.cpu_count()``)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
 class Runner:
     """Uniform submit / wait / close over the executors (base class: serial semantics).
 
@@ -63,16 +71,24 @@ class PoolRunner(Runner):
         Worker processes.
     handles : sequence of (int, int, int)
         Descriptors the workers must close (the store's lock).
+
+    Attributes
+    ----------
+    threads : int
+        OpenMP threads per worker: the usable cores divided among the workers (at
+        least 1), set as ``OMP_NUM_THREADS`` in each worker unless already set.
     """
 
     def __init__(self, workers: int, handles: Sequence[Tuple[int, int, int]] = ()):
         self.workers = workers
+        self.threads = max(1, _usable_cpus() // workers)
         ctx = multiprocessing.get_context()
         parent = None if ctx.get_start_method() == "forkserver" else os.getpid()
         self._before = set(multiprocessing.active_children())
         self._ex = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
                                           initializer=worker_init,
-                                          initargs=(parent, tuple(handles)))
+                                          initargs=(parent, tuple(handles), 0.5,
+                                                    self.threads))
 
     def submit(self, fn: Callable, task: Any, inputs: dict) -> cf.Future:
         return self._ex.submit(call_task, fn, task, inputs)

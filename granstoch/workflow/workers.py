@@ -11,7 +11,11 @@ with a lock that a child can hold, block the resume.  :func:`worker_init` theref
   ``prctl`` call),
 * closes the descriptors the worker inherited from its owner (the store's lock file), and
 * ignores SIGINT: Ctrl-C is handled by the owner, which stops the pool in order (so a
-  terminal's Ctrl-C does not print one traceback per worker).
+  terminal's Ctrl-C does not print one traceback per worker), and
+* takes its share of the cores for OpenMP (``OMP_NUM_THREADS``, unless the user set it):
+  with W workers on C cores each task's engine gets C // W threads by default, so a pool
+  of one-thread workers is not oversubscribed by engines that would each take every core
+  (the engine's ``threads=None`` reads ``OMP_NUM_THREADS``).
 """
 
 from __future__ import annotations
@@ -64,7 +68,7 @@ def _watch_parent(ppid: int, period: float) -> None:
 
 
 def worker_init(expected_parent: Optional[int], handles: Sequence[Tuple[int, int, int]],
-                period: float = 0.5) -> None:
+                period: float = 0.5, threads: Optional[int] = None) -> None:
     """Initializer of every pool worker (see the module docstring).
 
     Parameters
@@ -76,7 +80,12 @@ def worker_init(expected_parent: Optional[int], handles: Sequence[Tuple[int, int
         Inherited descriptors to close (``Store.inherited_handles()``).
     period : float
         Watchdog polling period [s].
+    threads : int, optional
+        OpenMP threads of this worker's tasks: sets ``OMP_NUM_THREADS`` when the
+        environment does not set it already.
     """
+    if threads is not None and not os.environ.get("OMP_NUM_THREADS"):
+        os.environ["OMP_NUM_THREADS"] = str(max(1, int(threads)))
     close_inherited(handles)
     try:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
