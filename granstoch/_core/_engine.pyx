@@ -1646,9 +1646,12 @@ def cell_order(const double[:, ::1] pos, double box, long nc):
         for i in range(n):
             cx = <long>floor(pos[i, 0] / box * dnc)
             cy = <long>floor(pos[i, 1] / box * dnc)
-            cx = ((cx % nc) + nc) % nc
-            cy = ((cy % nc) + nc) % nc
-            if cy % 2 != 0:
+            # (positions are mostly inside the box: skip the two integer divisions)
+            if cx < 0 or cx >= nc:
+                cx = ((cx % nc) + nc) % nc
+            if cy < 0 or cy >= nc:
+                cy = ((cy % nc) + nc) % nc
+            if cy & 1:
                 cx = nc - 1 - cx
             c = cy * nc + cx
             key[i] = c
