@@ -231,9 +231,10 @@ def test_pool_workers_share_the_cores(monkeypatch):
         assert err is None
         share = max(1, cores // workers)
         assert res["omp"] == str(share), workers
-        # the engine's default follows the share (one thread where the pool's parent
-        # ran OpenMP threads before forking: see test_threads)
-        assert res["auto"] in (1, min(64, share)), workers
+        # the engine's default follows the share (auto_threads(2**20): the cap of one
+        # thread per 2048 particles does not bind)
+        from granstoch._core._engine import openmp_enabled
+        assert res["auto"] == (min(64, share) if openmp_enabled() else 1), workers
     monkeypatch.setenv("OMP_NUM_THREADS", "7")
     r = PoolRunner(2)
     try:

@@ -1,10 +1,9 @@
 """Multi-threaded engine: every thread count gives the one-thread bits.
 
 The team kernels (granstoch/_core/gs_threads.h) give every thread a range of particles
-whose forces it computes alone (law without springs: the pairs of earlier rows that end
-there, then its own rows), or share the pair loop out by pair index and let every
-particle gather its own pair forces (frictional law), in the order of the one-thread
-scatter;
+whose forces it computes alone, in the order of the one-thread scatter: the pairs of
+earlier rows that end there (recomputed without springs; with springs evaluated by
+their owner before a barrier), then its own rows;
 FIRE's lane sums are formed by every thread from per-particle terms.  So the results must be *equal*, not
 close, for 1, 2 and 3 threads, with the team forced ("fixed") and with the timed choice
 ("auto"), and two runs with the same count must agree too.
@@ -15,8 +14,9 @@ import numpy as np
 import pytest
 
 import granstoch as gs
-from granstoch._core._engine import (AUTO_MIN_PARTICLES, Engine, auto_threads,
-                                     openmp_enabled, resolve_threads, set_thread_policy)
+from granstoch._core._engine import (AUTO_MIN_PARTICLES, PARTICLES_PER_THREAD, Engine,
+                                     auto_threads, openmp_enabled, resolve_threads,
+                                     set_thread_policy, usable_cores)
 
 pytestmark = pytest.mark.skipif(not openmp_enabled(), reason="built without OpenMP")
 
@@ -141,28 +141,33 @@ def test_fire_from_random_in_a_team_with_a_ragged_lane_tail(policy):
     assert _same(part[0].packing, part[1].packing)
 
 
-def test_rescaling_kernel_in_a_team(policy):
+@pytest.mark.parametrize("mode", [0, 1])
+def test_rescaling_kernel_in_a_team(policy, mode):
     """The radius-rescaling protocol (overlap sum in list order on thread 0, radii
-    rescaled by every thread) gives the one-thread bits."""
+    rescaled by every thread, pair radii by each thread's rows) gives the one-thread
+    bits, with pure springs and with the damped law, for 2 and 3 threads."""
     policy("fixed")
     out = []
-    for t in (1, 2):
+    for t in (1, 2, 3):
         e = _engine(500, t, seed=2)
-        e.compute_forces(1)
-        st, done = e.rescale_md(100, 0.02, 0.0, 1, 1e-9, 5e-3, 2.0, 1e-9)
+        e.compute_forces(mode)
+        st, done = e.rescale_md(100, 0.02, 0.0, mode, 1e-9, 5e-3, 2.0, 1e-9)
         assert done == 100
         out.append((np.array(e.positions), np.array(e.radii), e.mean_diameter))
-    assert np.array_equal(out[0][0], out[1][0]) and np.array_equal(out[0][1], out[1][1])
-    assert out[0][2] == out[1][2]
+    for k in (1, 2):
+        assert np.array_equal(out[0][0], out[k][0]) and np.array_equal(out[0][1], out[k][1])
+        assert out[0][2] == out[k][2]
+    assert not np.array_equal(out[0][1], _engine(500, 1, seed=2).radii)   # rescaled
 
 
 @pytest.mark.parametrize("mode", [0, 1, 2])
 def test_team_by_particle_range_equal_for_many_ranges(policy, mode):
-    """Pure springs (0), the damped law (1) and the frictional law (2): with up to 5
-    threads on 2000 particles most ranges are a few cell rows deep, so many pairs cross
-    from one thread's rows to another's particles (also through the periodic wrap);
-    forces alone and hot MD through list builds give the one-thread bits (springs and
-    spins included)."""
+    """Pure springs (0), the damped law (1) and the frictional law (2), 1 to 5 threads
+    on 2000 particles: the raw engine keeps the random index order of its input, so
+    almost every pair crosses from one thread's rows to another's particles (the
+    spatially ordered case, few crossing pairs and the periodic wrap, is the packing
+    tests above); forces alone (the team under "fixed") and hot MD through list builds
+    give the one-thread bits (springs and spins included)."""
     policy("fixed")
     mu = 0.5 if mode == 2 else 0.0
     forces, states = [], []
@@ -189,12 +194,17 @@ def test_team_by_particle_range_equal_for_many_ranges(policy, mode):
 def test_forked_child_of_a_threaded_process_runs_one_thread(policy):
     """GNU OpenMP's thread pool does not survive fork(): a child entering a parallel
     region after its parent used one hangs.  The engine runs such a child on one thread
-    (warning once): it finishes, with the bits of the parent's 2-thread run."""
+    (warning once for engines built there; an engine the parent built runs its blocks
+    on one thread too): both finish, with the bits of the parent's runs."""
     policy("fixed")
     e = _engine(1500, 2, seed=8)
     e.compute_forces(0)
     e.md(50, 0.02, 0.0, 0)            # the parent has now run a team
     ref = np.array(e.positions)
+    s = _engine(1500, 1, seed=8)
+    s.compute_forces(0)
+    s.md(70, 0.02, 0.0, 0)
+    ref70 = np.array(s.positions)
     r, w = os.pipe()
     pid = os.fork()
     if pid == 0:                      # child: never return into pytest
@@ -206,8 +216,11 @@ def test_forked_child_of_a_threaded_process_runs_one_thread(policy):
                 c = _engine(1500, 2, seed=8)
                 c.compute_forces(0)
                 c.md(50, 0.02, 0.0, 0)
+            # and the parent's own 2-thread engine, used here, runs on one thread
+            e.md(20, 0.02, 0.0, 0)
             ok = (c.nthreads == 1 and np.array_equal(np.array(c.positions), ref)
-                  and any("forked" in str(x.message) for x in rec))
+                  and any("forked" in str(x.message) for x in rec)
+                  and np.array_equal(np.array(e.positions), ref70))
             code = 0 if ok else 3
         finally:
             os.write(w, bytes([code]))
@@ -255,7 +268,9 @@ def test_thread_arguments():
     with pytest.raises(ValueError, match="policy"):
         set_thread_policy("fast")
     assert auto_threads(AUTO_MIN_PARTICLES - 1) == 1
-    assert auto_threads(AUTO_MIN_PARTICLES) >= 1
+    cores = min(64, usable_cores())
+    for n in (AUTO_MIN_PARTICLES, 3 * PARTICLES_PER_THREAD, 1 << 20):
+        assert auto_threads(n) == max(1, min(cores, n // PARTICLES_PER_THREAD)), n
     assert resolve_threads(None, 10) == 1
     assert resolve_threads(3, 10) == 3
     with pytest.raises(ValueError, match="threads"):

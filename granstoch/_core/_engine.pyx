@@ -63,7 +63,6 @@ see benchmarks/README.md)
 """
 
 cimport cython
-from cython.parallel cimport prange, threadid
 from libc.math cimport sqrt, floor, fabs
 from libc.string cimport memcpy, memset
 
@@ -198,6 +197,7 @@ cdef extern from "gs_threads.h":
         long steps1[2]
         long stepsT[2]
         int serial_only
+        long team_pid
 
     ctypedef struct FireCtl:
         # state, carried from block to block
@@ -224,6 +224,7 @@ cdef extern from "gs_threads.h":
     void gs_transpose(long n, long m, const int* nbr, int* tstart, int* tk,
                       int* fill) noexcept nogil
     void gs_forces_par(Sys* s, int mode, double dt) noexcept nogil
+    int gs_team_here(const Sys* s) noexcept nogil
     int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int conv,
                         double tol, double vtol, int prep, double xt, double lam,
                         double rtol, long* done, int resume, gs_build_fn build,
@@ -464,8 +465,7 @@ cdef int _build_list(Sys* s) noexcept nogil:
             s.offy[k] = s.sh[2 * k + 1] * L
     gs_pair_radii(cnt, s.prow, s.nbr, s.rad, s.prs)
     if s.nthr > 1:
-        # the transposed list (the frictional team's gathers; the incoming pairs of
-        # the team without springs)
+        # the transposed list (from which the team collects its incoming pairs)
         gs_transpose(n, cnt, s.nbr, s.tstart, s.tk, s.tfill)
     s.rmax_ref = rmax
     s.rmax_cur = rmax
@@ -490,6 +490,10 @@ cdef bint need_rebuild(Sys* s, double m2) noexcept nogil:
 
 
 # ------------------------------------------------------------------------- forces
+# 1: engines with nthreads > 1 always run the team (set_thread_policy)
+cdef int _fixed_policy = 0
+
+
 cdef void _zero_buffers(Sys* s) noexcept nogil:
     """Frictionless modes: zero the force buffers (and the torques of a frictional
     engine, which the frictionless law leaves at zero)."""
@@ -547,8 +551,10 @@ cdef inline void _sums(Sys* s) noexcept nogil:
 cdef void _forces(Sys* s, int mode, double dt) noexcept nogil:
     cdef long n = s.n
     cdef double acc[4]
-    if s.nthr > 1 and not s.serial_only and 0.0 < s.estT[0] < s.est1[0]:
-        # the team (gs_threads.h), with the one-thread bits
+    if (gs_team_here(s) and not s.serial_only
+            and (_fixed_policy or 0.0 < s.estT[0] < s.est1[0])):
+        # the team (gs_threads.h), with the one-thread bits: always with the policy
+        # "fixed", else when the timed blocks measured it faster
         gs_forces_par(s, mode, dt)
         return
     if mode == 2:
@@ -755,7 +761,6 @@ cdef int fire_block(Sys* s, long until, double tol, FireCtl* f, int resume) noex
 
 # thread-count policy of the multi-threaded engines: 0 = "auto" (timed chunks, one
 # thread or the team, whichever is faster), 1 = "fixed" (always the team)
-cdef int _fixed_policy = 0
 # measured seconds per particle-step, kept across engines of the same size and team:
 # {(threads, N.bit_length()): (est1 md, est1 fire, estT md, estT fire, since md, fire)}
 _RATES = {}
@@ -860,10 +865,10 @@ cdef int run_md(Sys* s, long nsteps, double dt, double gam, int mode, int conv,
                 long* done, int resume) noexcept nogil:
     """md_block / rescale_block (``prep``) with one thread, or in timed chunks with one
     thread or the team (gs_threads.h)."""
-    if s.nthr > 1 and _fixed_policy:
+    if gs_team_here(s) and _fixed_policy:
         return gs_md_block_par(s, nsteps, dt, gam, mode, conv, tol, vtol, prep, xt, lam,
                                rtol, done, resume, build, 0)
-    if s.nthr > 1:
+    if gs_team_here(s):
         return gs_md_adaptive(s, nsteps, dt, gam, mode, conv, tol, vtol, prep, xt, lam,
                               rtol, done, resume, _md_serial, build)
     return _md_serial(s, nsteps, dt, gam, mode, conv, tol, vtol, prep, xt, lam, rtol, done,
@@ -872,9 +877,9 @@ cdef int run_md(Sys* s, long nsteps, double dt, double gam, int mode, int conv,
 
 cdef int run_fire(Sys* s, long until, double tol, FireCtl* f, int resume) noexcept nogil:
     """fire_block with one thread, or in timed chunks with one thread or the team."""
-    if s.nthr > 1 and _fixed_policy:
+    if gs_team_here(s) and _fixed_policy:
         return gs_fire_block_par(s, until, tol, f, resume, build, 0)
-    if s.nthr > 1:
+    if gs_team_here(s):
         return gs_fire_adaptive(s, until, tol, f, resume, fire_block, build)
     return fire_block(s, until, tol, f, resume)
 
@@ -941,7 +946,11 @@ cdef class Engine:
     skin : float
         Verlet skin [sigma_bar].
     nthreads : int
-        OpenMP threads of the force loop (1: no per-thread buffers).
+        OpenMP threads of the engine's blocks (1: no team buffers).  In a process
+        forked from one that ran OpenMP threads the engine gets 1 (with a
+        RuntimeWarning; GNU OpenMP cannot start threads there), and an engine used in
+        another process than the one that built it runs its blocks on one thread; the
+        results are the same.
     omegas : (N,) or None
     hist_pairs (K, 2) int, hist_springs (K, 2) float, or None: tangential springs to
         load into the list (matched by pair on the minimum image).
@@ -995,6 +1004,7 @@ cdef class Engine:
         self.s.mu = mu
         self.s.frictional = 1 if frictional else 0
         self.s.nthr = self.nthreads
+        self.s.team_pid = os.getpid()
         self.s.nbuilds = 0
         self.s.npairs = 0
         self.s.sums_dirty = 0
@@ -1049,9 +1059,9 @@ cdef class Engine:
         self.prow = np.empty(cap, dtype=np.intc)
         self.offx = np.empty(cap)
         self.offy = np.empty(cap)
-        # per-pair forces: only the frictional team's gathers read them (one thread,
-        # and each thread of a team for the law without springs, scatters each block
-        # from an L1 buffer: gs_forces_nf, gs_forces_own)
+        # per-pair forces: only the frictional team's outgoing pairs use them (one
+        # thread, and each thread of a team, scatters each block from an L1 buffer:
+        # gs_forces_nf, gs_forces_own, gs_fr_own)
         team = self.nthreads > 1
         self.pf = np.empty(2 * cap if team and self.s.frictional else 2)
         self.prs = np.empty(cap)
@@ -1602,8 +1612,8 @@ def _team_size(int nthreads):
     """``nthreads``, or 1 (with one RuntimeWarning per process) where a team cannot
     run (:func:`_team_ok`); marks this process as a user of OpenMP threads."""
     global _omp_pid, _omp_warned
-    if nthreads <= 1:
-        return 1
+    if nthreads <= 1 or not GS_HAVE_OPENMP:
+        return 1 if nthreads <= 1 else nthreads
     if not _team_ok():
         if not _omp_warned:
             _omp_warned = True
@@ -1618,17 +1628,21 @@ def _team_size(int nthreads):
     return nthreads
 
 
+cdef extern from *:
+    """
+    #ifdef _OPENMP
+    #define GS_HAVE_OPENMP 1
+    #else
+    #define GS_HAVE_OPENMP 0
+    #endif
+    """
+    int GS_HAVE_OPENMP
+
+
 def openmp_enabled():
-    """True when the extension was compiled with OpenMP."""
-    global _omp_pid
-    cdef int k = 0
-    cdef int t
-    if not _team_ok():
-        return True          # the parent ran threads; a region here would hang
-    _omp_pid = os.getpid()
-    for t in prange(2, num_threads=2, nogil=True):
-        k += threadid()
-    return k > 0
+    """True when the extension was compiled with OpenMP (a compile-time fact: asking
+    starts no threads, so it is safe in a forked child)."""
+    return bool(GS_HAVE_OPENMP)
 
 
 def cell_order(const double[:, ::1] pos, double box, long nc):

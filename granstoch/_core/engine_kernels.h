@@ -5,9 +5,9 @@
 
    One flat, branch-free, SIMD loop over the listed pairs writes the pair forces into
    a buffer; a second scalar pass scatters them onto the particles in the same order as
-   a row-by-row loop would (one thread, and each thread of a team for the law without
-   springs: block by block through a small buffer, see gs_forces_nf and gs_forces_own
-   in gs_threads.h; the frictional team: the whole list, gathered per particle), so
+   a row-by-row loop would (one thread, and each thread of a team on its range of
+   rows: block by block through a small buffer, see gs_forces_nf here and
+   gs_forces_own / gs_fr_own in gs_threads.h), so
    the forces are bit-for-bit those of the scalar kernel (no FMA contraction:
    -ffp-contract=off; vector sqrt and division are correctly rounded like the scalar
    ones).  On x86-64 with GCC the loops are compiled for AVX-512, AVX2 and baseline,

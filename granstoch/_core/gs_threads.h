@@ -8,7 +8,7 @@
    * One OpenMP parallel region per block of steps (md, FIRE) or per force evaluation;
      inside it the passes are work-shared by hand (static ranges) and separated by a
      spinning barrier of our own (gs_bar_wait: atomics, pause, then sched_yield), so a
-     step costs three or four barriers of well under a microsecond on idle cores and
+     step costs two to five barriers of well under a microsecond on idle cores and
      never a futex sleep: the libgomp wait policy only matters at region entry.
    * Contact law without springs (modes 0/1, MD and FIRE): every thread owns a range
      of particles and their rows of the half list, and computes their forces alone:
@@ -16,10 +16,9 @@
      with the one-thread blocked pair loop and scatter (gs_forces_own, below).  No
      per-pair buffer, no barrier between the pair loop and the particle passes.
    * Frictional law (mode 2: the springs of a pair are advanced once, by one thread):
-     after the flat pair loop (split by pair index) every particle gathers its own
-     pair forces, first those of the pairs where it is the partner j (ascending pair
-     index, from the transposed list tstart / tk built with the list), then its own
-     row (as i, with the opposite sign).
+     the same ranges, but a thread's pairs whose partner belongs to a later thread are
+     evaluated first into per-pair buffers (springs put back), and after a barrier the
+     receiving thread adds them before its own rows (gs_fr_outgoing, gs_fr_own).
    * Both add a particle's pair forces in the order of the serial scatter, so the
      forces are bit-for-bit those of the one-thread kernel, for any thread count.
    * FIRE's sums over particles use 8 fixed lanes (particle q in lane q % 8, one
@@ -39,6 +38,7 @@
 #include <string.h>
 #include <sched.h>
 #include <time.h>
+#include <unistd.h>
 #include "engine_kernels.h"
 #ifdef _OPENMP
 #include <omp.h>
@@ -124,7 +124,16 @@ typedef struct gs_sys {
        standalone force evaluation shares the pair loop out when the team is faster,
        which would make the one-thread timing a hybrid of both) */
     int serial_only;
+    /* the process that built this engine: GNU OpenMP cannot start a team in a forked
+       child of a process that ran one, so another process runs it on one thread */
+    long team_pid;
 } Sys;
+
+/* 1 if this engine's team may run here (threads > 1, and this is its own process) */
+static inline int gs_team_here(const Sys* s)
+{
+    return s->nthr > 1 && s->team_pid == (long)getpid();
+}
 
 /* FIRE 2.0 state, carried from block to block, and parameters */
 typedef struct {
@@ -252,10 +261,10 @@ static void gs_transpose(long n, long m, const int* restrict nbr, int* restrict 
 }
 
 /* ------------------------------------------ frictionless forces by particle range
-   The contact-law modes 0/1 (no spring history) need neither the per-pair buffer nor
-   the gather: thread t owns particles p0..p1-1 and the rows of the half list that
-   start there (pairs start[p0] .. start[p1]); a partner j is never an earlier row
-   (j > i, j == i for a tiny box's own image).  The thread
+   The contact-law modes 0/1 (no spring history) need no per-pair buffer: thread t
+   owns particles p0..p1-1 and the rows of the half list that start there (pairs
+   start[p0] .. start[p1]); a partner is never an earlier row (the list holds j > i
+   only, images included).  The thread
      1. zeroes its particles' forces,
      2. adds the pairs of earlier rows whose partner is one of its particles ("incoming",
         a few near the range's first cell row and, through the periodic wrap, its
@@ -490,12 +499,18 @@ static inline double gs_need_lim(const Sys* s)
     return 0.5 * s->skin - (g > 0.0 ? g : 0.0);
 }
 
-static inline int gs_need_rebuild(const Sys* s, double m2)
+/* a rebuild is due once a particle moved beyond lim since the last build (m2: the
+   largest squared displacement) */
+static inline int gs_rebuild_past(double lim, double m2)
 {
-    double lim = gs_need_lim(s);
     if (lim <= 0.0)
         return 1;
     return m2 > lim * lim;
+}
+
+static inline int gs_need_rebuild(const Sys* s, double m2)
+{
+    return gs_rebuild_past(gs_need_lim(s), m2);
 }
 
 #define GS_ST_OK 0
@@ -684,8 +699,9 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
                 if (t == 0)
                     s->rmax_cur *= fac;
                 gs_pair_radii(k1 - k0, s->prow + k0, s->nbr + k0, s->rad, s->prs + k0);
-                /* the next pair loop reads only this thread's prs: no barrier; the
-                   next barrier orders rmax_cur before need_rebuild */
+                /* the next force pass reads other threads' prs too (incoming and
+                   outgoing pairs), after the next step's first barrier, which also
+                   orders rmax_cur before need_rebuild: no barrier here */
             } else if (conv && am2 < tol2 && vm2 < vtol2) {
                 st = GS_ST_CONVERGED;
                 break;
@@ -709,7 +725,7 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
    team computes every per-particle term on its own contiguous range of particles into
    ftmp, and after a barrier every thread forms the lane sums of the whole array (the
    same chains, hence the one-thread bits, and no further barrier).  The per-particle
-   updates thus stay on the ranges whose forces the thread gathered: before, the team
+   updates thus stay on the ranges whose forces the thread computed: before, the team
    updated the particles of its lanes (q % 8), so every cache line of the state moved
    between the cores at every iteration and 2 threads ran FIRE slower than 1 (N =
    32768, 2000 iterations: 1.25 s against 0.86 s). */
@@ -784,12 +800,14 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
 {
     gs_team tm;
     FireCtl out = *f;
+    double lim0 = gs_need_lim(s);   /* read before any thread can build */
     memset(&tm, 0, sizeof tm);
     #pragma omp parallel num_threads(s->nthr)
     {
         int t = gs_tid(), nt = gs_nteam(), ls = 0, st = GS_ST_OK, res = resume;
         long n = s->n, p0 = n * t / nt, p1 = n * (t + 1) / nt;
         gs_xin xin = {0, 0, 0, 0};
+        double lim = lim0;
         FireCtl c = *f;   /* every thread keeps the same copy of the state */
         double dt = c.dt, alpha = c.alpha;
         double P = 0.0, fn2 = 0.0, vn2, c1, c2, am2, m2, tol2 = tol * tol;
@@ -850,13 +868,17 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
                 gs_bar_timed(&tm.bar, &ls, &waited);
                 m2 = gs_max_slots(&tm, nt, 0);
             }
-            if (res || gs_need_rebuild(s, m2)) {
+            /* every thread takes the same decision from the same m2 and its own copy
+               of the limit (taken while nobody builds: thread 0's build rewrites
+               rmax_ref / rmax_cur, which gs_need_rebuild reads) */
+            if (res || gs_rebuild_past(lim, m2)) {
                 if (t == 0)
                     tm.st = build(s);
                 gs_bar_wait(&tm.bar, &ls);
                 st = tm.st;
                 if (st != GS_ST_OK)
                     break;
+                lim = gs_need_lim(s);
             }
             res = 0;
             /* this thread's forces, then their terms (no barrier between: a

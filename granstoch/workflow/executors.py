@@ -81,7 +81,7 @@ class PoolRunner(Runner):
 
     def __init__(self, workers: int, handles: Sequence[Tuple[int, int, int]] = ()):
         self.workers = workers
-        self.threads = max(1, _usable_cpus() // workers)
+        self.threads = max(1, _usable_cpus() // max(1, workers))
         ctx = multiprocessing.get_context()
         parent = None if ctx.get_start_method() == "forkserver" else os.getpid()
         self._before = set(multiprocessing.active_children())
