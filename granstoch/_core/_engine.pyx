@@ -551,8 +551,8 @@ cdef inline void _sums(Sys* s) noexcept nogil:
 cdef void _forces(Sys* s, int mode, double dt) noexcept nogil:
     cdef long n = s.n
     cdef double acc[4]
-    if (gs_team_here(s) and not s.serial_only
-            and (_fixed_policy or 0.0 < s.estT[0] < s.est1[0])):
+    if (s.nthr > 1 and not s.serial_only
+            and (_fixed_policy or 0.0 < s.estT[0] < s.est1[0]) and gs_team_here(s)):
         # the team (gs_threads.h), with the one-thread bits: always with the policy
         # "fixed", else when the timed blocks measured it faster
         gs_forces_par(s, mode, dt)
