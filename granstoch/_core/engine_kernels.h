@@ -22,6 +22,7 @@
 #ifndef GRANSTOCH_ENGINE_KERNELS_H
 #define GRANSTOCH_ENGINE_KERNELS_H
 
+#include <limits.h>
 #include <math.h>
 #if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
 #define GS_CLONES __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
@@ -156,20 +157,24 @@ GS_CLONES static double gs_pairs_fr(long k0, long k1, const double* restrict pos
 /* scatter of pair forces (pf relative to k0) onto the particles, pair after pair in
    list order: fb[j] += f, fb[i] -= f (the order, hence the bits, of a plain row-by-row
    loop); the (x, y) pair moves as one 128-bit vector, which halves the loads and
-   stores */
+   stores.  Partners j >= jlim are left out (a team thread's partners that belong to a
+   later thread, which adds them itself; one thread passes LONG_MAX). */
 #if defined(__GNUC__)
 typedef double gs_v2 __attribute__((vector_size(16)));
 static void gs_scatter(long k0, long k1, const int* restrict row,
-        const int* restrict nbr, const double* restrict pf, double* restrict fb)
+        const int* restrict nbr, const double* restrict pf, double* restrict fb,
+        long jlim)
 {
     long k;
     for (k = k0; k < k1; k++) {
         gs_v2 f, a, b;
         int i = row[k], j = nbr[k];
         __builtin_memcpy(&f, pf + 2 * (k - k0), sizeof f);
-        __builtin_memcpy(&a, fb + 2 * j, sizeof a);
-        a = a + f;
-        __builtin_memcpy(fb + 2 * j, &a, sizeof a);
+        if (j < jlim) {
+            __builtin_memcpy(&a, fb + 2 * j, sizeof a);
+            a = a + f;
+            __builtin_memcpy(fb + 2 * j, &a, sizeof a);
+        }
         __builtin_memcpy(&b, fb + 2 * i, sizeof b);
         b = b - f;
         __builtin_memcpy(fb + 2 * i, &b, sizeof b);
@@ -177,14 +182,16 @@ static void gs_scatter(long k0, long k1, const int* restrict row,
 }
 #else
 static void gs_scatter(long k0, long k1, const int* row, const int* nbr,
-                       const double* pf, double* fb)
+                       const double* pf, double* fb, long jlim)
 {
     long k;
     for (k = k0; k < k1; k++) {
         int i = row[k], j = nbr[k];
         const double* f = pf + 2 * (k - k0);
-        fb[2 * j] += f[0];
-        fb[2 * j + 1] += f[1];
+        if (j < jlim) {
+            fb[2 * j] += f[0];
+            fb[2 * j + 1] += f[1];
+        }
         fb[2 * i] -= f[0];
         fb[2 * i + 1] -= f[1];
     }
@@ -194,21 +201,24 @@ static void gs_scatter(long k0, long k1, const int* row, const int* nbr,
 /* frictional scatter: force and the pair's f_t . t in one 4-wide accumulator per
    particle, f4[4i .. 4i + 3] = (F_x, F_y, sum of f_t . t, unused); the torque is
    T_i = -R_i * f4[4i + 2] (both partners of a pair get -R f_t . t).  The force
-   components get the adds of gs_scatter in the same order (a + (-f) == a - f). */
+   components get the adds of gs_scatter in the same order (a + (-f) == a - f);
+   partners j >= jlim left out as there. */
 #if defined(__GNUC__)
 typedef double gs_v4 __attribute__((vector_size(32)));
 GS_CLONES static void gs_scatter_fr(long k0, long k1, const int* restrict row,
         const int* restrict nbr, const double* restrict pf,
-        const double* restrict pfs, double* restrict f4)
+        const double* restrict pfs, double* restrict f4, long jlim)
 {
     long k;
     for (k = k0; k < k1; k++) {
         int i = row[k], j = nbr[k];
         double fx = pf[2 * (k - k0)], fy = pf[2 * (k - k0) + 1], fs = pfs[k - k0];
         gs_v4 fj = {fx, fy, fs, 0.0}, fi = {-fx, -fy, fs, 0.0}, a, b;
-        __builtin_memcpy(&a, f4 + 4 * j, sizeof a);
-        a = a + fj;
-        __builtin_memcpy(f4 + 4 * j, &a, sizeof a);
+        if (j < jlim) {
+            __builtin_memcpy(&a, f4 + 4 * j, sizeof a);
+            a = a + fj;
+            __builtin_memcpy(f4 + 4 * j, &a, sizeof a);
+        }
         __builtin_memcpy(&b, f4 + 4 * i, sizeof b);
         b = b + fi;
         __builtin_memcpy(f4 + 4 * i, &b, sizeof b);
@@ -216,15 +226,17 @@ GS_CLONES static void gs_scatter_fr(long k0, long k1, const int* restrict row,
 }
 #else
 static void gs_scatter_fr(long k0, long k1, const int* row, const int* nbr,
-                          const double* pf, const double* pfs, double* f4)
+                          const double* pf, const double* pfs, double* f4, long jlim)
 {
     long k;
     for (k = k0; k < k1; k++) {
         int i = row[k], j = nbr[k];
         const double* f = pf + 2 * (k - k0);
-        f4[4 * j] += f[0];
-        f4[4 * j + 1] += f[1];
-        f4[4 * j + 2] += pfs[k - k0];
+        if (j < jlim) {
+            f4[4 * j] += f[0];
+            f4[4 * j + 1] += f[1];
+            f4[4 * j + 2] += pfs[k - k0];
+        }
         f4[4 * i] -= f[0];
         f4[4 * i + 1] -= f[1];
         f4[4 * i + 2] += pfs[k - k0];
@@ -249,7 +261,7 @@ static double gs_forces_nf(long k0, long k1, const double* pos, const double* ve
         kb = k + GS_BLK < k1 ? k + GS_BLK : k1;
         nco += gs_pairs_nf(k, kb, pos, vel, prs, row, nbr, ox, oy, kn, etan, damped,
                            buf, pov);
-        gs_scatter(k, kb, row, nbr, buf, fb);
+        gs_scatter(k, kb, row, nbr, buf, fb, LONG_MAX);
     }
     return nco;
 }
@@ -267,7 +279,7 @@ static double gs_forces_fr(long k0, long k1, const double* pos, const double* ve
         kb = k + GS_BLK < k1 ? k + GS_BLK : k1;
         nco += gs_pairs_fr(k, kb, pos, vel, omr, prs, row, nbr, ox, oy, kn, etan, kt,
                            etat, mu, dt, hist, buf, bufs, pov, pyt);
-        gs_scatter_fr(k, kb, row, nbr, buf, bufs, f4);
+        gs_scatter_fr(k, kb, row, nbr, buf, bufs, f4, LONG_MAX);
     }
     return nco;
 }

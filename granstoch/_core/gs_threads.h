@@ -334,45 +334,6 @@ static void gs_xin_update(const Sys* s, long p0, long p1, gs_xin* x)
     }
 }
 
-/* the partner-limited scatter of step 3 (fb[j] only for j < jlim) */
-#if defined(__GNUC__)
-static void gs_scatter_own(long k0, long k1, const int* restrict row,
-        const int* restrict nbr, const double* restrict pf, double* restrict fb,
-        long jlim)
-{
-    long k;
-    for (k = k0; k < k1; k++) {
-        gs_v2 f, a, b;
-        int i = row[k], j = nbr[k];
-        __builtin_memcpy(&f, pf + 2 * (k - k0), sizeof f);
-        if (j < jlim) {
-            __builtin_memcpy(&a, fb + 2 * j, sizeof a);
-            a = a + f;
-            __builtin_memcpy(fb + 2 * j, &a, sizeof a);
-        }
-        __builtin_memcpy(&b, fb + 2 * i, sizeof b);
-        b = b - f;
-        __builtin_memcpy(fb + 2 * i, &b, sizeof b);
-    }
-}
-#else
-static void gs_scatter_own(long k0, long k1, const int* row, const int* nbr,
-                           const double* pf, double* fb, long jlim)
-{
-    long k;
-    for (k = k0; k < k1; k++) {
-        int i = row[k], j = nbr[k];
-        const double* f = pf + 2 * (k - k0);
-        if (j < jlim) {
-            fb[2 * j] += f[0];
-            fb[2 * j + 1] += f[1];
-        }
-        fb[2 * i] -= f[0];
-        fb[2 * i + 1] -= f[1];
-    }
-}
-#endif
-
 /* forces of modes 0/1 on particles p0..p1-1 into s->frc (steps 1-3 above); pair
    loop over this thread's rows; returns its contacts */
 static double gs_forces_own(Sys* s, int damped, long p0, long p1, gs_xin* x)
@@ -393,7 +354,7 @@ static double gs_forces_own(Sys* s, int damped, long p0, long p1, gs_xin* x)
         kb = k + GS_BLK < k1 ? k + GS_BLK : k1;
         nco += gs_pairs_nf(k, kb, s->pos, s->vel, s->prs, s->prow, s->nbr, s->offx,
                            s->offy, s->kn, s->etan, damped, buf, s->pov);
-        gs_scatter_own(k, kb, s->prow, s->nbr, buf, fb, p1);
+        gs_scatter(k, kb, s->prow, s->nbr, buf, fb, p1);
     }
     return nco;
 }
@@ -426,48 +387,6 @@ static void gs_fr_outgoing(Sys* s, double dt, long p0, long p1, gs_xin* x)
     }
 }
 
-/* the frictional scatter of step C (f4[j] only for j < jlim) */
-#if defined(__GNUC__)
-static void gs_scatter_fr_own(long k0, long k1, const int* restrict row,
-        const int* restrict nbr, const double* restrict pf,
-        const double* restrict pfs, double* restrict f4, long jlim)
-{
-    long k;
-    for (k = k0; k < k1; k++) {
-        int i = row[k], j = nbr[k];
-        double fx = pf[2 * (k - k0)], fy = pf[2 * (k - k0) + 1], fs = pfs[k - k0];
-        gs_v4 fj = {fx, fy, fs, 0.0}, fi = {-fx, -fy, fs, 0.0}, a, b;
-        if (j < jlim) {
-            __builtin_memcpy(&a, f4 + 4 * j, sizeof a);
-            a = a + fj;
-            __builtin_memcpy(f4 + 4 * j, &a, sizeof a);
-        }
-        __builtin_memcpy(&b, f4 + 4 * i, sizeof b);
-        b = b + fi;
-        __builtin_memcpy(f4 + 4 * i, &b, sizeof b);
-    }
-}
-#else
-static void gs_scatter_fr_own(long k0, long k1, const int* row, const int* nbr,
-                              const double* pf, const double* pfs, double* f4,
-                              long jlim)
-{
-    long k;
-    for (k = k0; k < k1; k++) {
-        int i = row[k], j = nbr[k];
-        const double* f = pf + 2 * (k - k0);
-        if (j < jlim) {
-            f4[4 * j] += f[0];
-            f4[4 * j + 1] += f[1];
-            f4[4 * j + 2] += pfs[k - k0];
-        }
-        f4[4 * i] -= f[0];
-        f4[4 * i + 1] -= f[1];
-        f4[4 * i + 2] += pfs[k - k0];
-    }
-}
-#endif
-
 /* steps B and C; returns this thread's contacts */
 static double gs_fr_own(Sys* s, double dt, long p0, long p1, const gs_xin* x)
 {
@@ -487,7 +406,7 @@ static double gs_fr_own(Sys* s, double dt, long p0, long p1, const gs_xin* x)
         nco += gs_pairs_fr(k, kb, s->pos, s->vel, s->omr, s->prs, s->prow, s->nbr,
                            s->offx, s->offy, s->kn, s->etan, s->kt, s->etat, s->mu, dt,
                            s->hist, buf, bufs, s->pov, s->pyt);
-        gs_scatter_fr_own(k, kb, s->prow, s->nbr, buf, bufs, f4, p1);
+        gs_scatter_fr(k, kb, s->prow, s->nbr, buf, bufs, f4, p1);
     }
     gs_unpack_fr(p1 - p0, f4 + 4 * p0, s->rad + p0, s->frc + 2 * p0, s->trq + p0);
     return nco;
