@@ -242,3 +242,21 @@ def test_pool_workers_share_the_cores(monkeypatch):
     finally:
         r.close()
     assert res["omp"] == "7"           # the user's setting wins
+
+
+def test_dask_local_cluster_workers_share_the_cores(monkeypatch):
+    """executor="dask" starts a LocalCluster whose worker processes get their share of
+    the cores for OpenMP, as the process pool's do (distributed itself sets
+    OMP_NUM_THREADS=1 in its workers: one worker must get every core)."""
+    pytest.importorskip("distributed")
+    from granstoch.workflow.executors import _usable_cpus, make_runner
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    r = make_runner("dask", workers=1)
+    try:
+        fut = r.submit(lambda task, inputs: {"omp": os.environ.get("OMP_NUM_THREADS")},
+                       None, {})
+        res, err, _ = fut.result(timeout=120)
+    finally:
+        r.close()
+    assert err is None
+    assert res["omp"] == str(_usable_cpus())

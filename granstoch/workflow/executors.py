@@ -7,8 +7,10 @@
     Runs tasks in the calling process (debugging, tiny sweeps, tests).
 ``"dask"``
     A ``dask.distributed`` cluster (optional extra ``pip install "dask[distributed]"``):
-    ``"dask"`` for a :class:`distributed.LocalCluster`, ``"dask://host:port"`` (or
-    ``"tcp://..."``) for a running scheduler, or a ``distributed.Client``.
+    ``"dask"`` for a :class:`distributed.LocalCluster` (its worker processes get
+    ``OMP_NUM_THREADS`` = cores // workers unless set, as the process pool's),
+    ``"dask://host:port"`` (or ``"tcp://..."``) for a running scheduler, or a
+    ``distributed.Client``.
 Any :class:`concurrent.futures.Executor` instance works as well.
 """
 
@@ -158,8 +160,12 @@ def _dask_runner(executor: str, workers: int) -> ExecutorRunner:
     except ImportError as exc:  # pragma: no cover - optional extra
         raise ImportError('executor="dask" needs: pip install "dask[distributed]"') from exc
     if executor == "dask":
+        # each worker process its share of the cores for OpenMP, as in PoolRunner
+        env = ({} if os.environ.get("OMP_NUM_THREADS")
+               else {"OMP_NUM_THREADS": str(max(1, _usable_cpus() // max(1, workers)))})
         cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1,
-                                           processes=True, dashboard_address=None)
+                                           processes=True, dashboard_address=None,
+                                           env=env)
         return ExecutorRunner(distributed.Client(cluster), workers, own=True,
                               cluster=cluster)
     client = distributed.Client(executor.replace("dask://", "tcp://"))
