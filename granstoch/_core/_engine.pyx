@@ -797,7 +797,6 @@ def set_thread_policy(policy):
 #: particles would mostly wait at its barriers.
 AUTO_MIN_PARTICLES = 4096
 PARTICLES_PER_THREAD = 2048
-_OMP = None
 
 
 def usable_cores():
@@ -834,12 +833,7 @@ def auto_threads(long n):
         still run with one thread whenever that is measured faster (see
         :func:`set_thread_policy`), and results are the same for every count.
     """
-    global _OMP
-    if n < AUTO_MIN_PARTICLES:
-        return 1
-    if _OMP is None:
-        _OMP = bool(openmp_enabled())
-    if not _OMP:
+    if n < AUTO_MIN_PARTICLES or not GS_HAVE_OPENMP:
         return 1
     return max(1, min(64, usable_cores(), n // PARTICLES_PER_THREAD))
 
