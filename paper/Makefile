@@ -39,7 +39,7 @@ RUN = PYTHONPATH=$(CURDIR)/..:$$PYTHONPATH OPENBLAS_NUM_THREADS=1 OMP_NUM_THREAD
 quick:
 	@start=$$(date +%s); \
 	$(RUN) scripts/run.py --mode quick --scenes $(SCENES) --store $(OUT)/quick/store --workers $(WORKERS) -q && \
-	$(RUN) scripts/table2.py --store $(OUT)/quick/store --out $(OUT)/quick --figures $(OUT)/quick/figures && \
+	$(RUN) scripts/table2.py --store $(OUT)/quick/store --out $(OUT)/quick --figures $(OUT)/quick/figures --workers $(WORKERS) && \
 	echo "QUICK run finished in $$(( $$(date +%s) - start )) s; outputs in paper/$(OUT)/quick"
 
 # FRICTIONLESS_PREP=all: BN / PN take every packing of BL / PL (frictionless-prepared, as
@@ -49,16 +49,16 @@ FP_ARG = $(if $(FRICTIONLESS_PREP),--frictionless-preparation $(FRICTIONLESS_PRE
 
 table2:
 	$(RUN) scripts/run.py --mode full --scenes $(SCENES) --store $(OUT)/store --workers $(WORKERS) $(FP_ARG)
-	$(RUN) scripts/table2.py --store $(OUT)/store --out $(OUT)
+	$(RUN) scripts/table2.py --store $(OUT)/store --out $(OUT) --workers $(WORKERS)
 
 table2-original:
 	$(RUN) scripts/run.py --mode paper --scenes $(SCENES) --store $(OUT)/original/store --workers $(WORKERS)
-	$(RUN) scripts/table2.py --store $(OUT)/original/store --out $(OUT)/original
+	$(RUN) scripts/table2.py --store $(OUT)/original/store --out $(OUT)/original --workers $(WORKERS)
 
 table2-original-quick:
 	@start=$$(date +%s); \
 	$(RUN) scripts/run.py --mode paper-quick --scenes $(SCENES) --store $(OUT)/original-quick/store --workers $(WORKERS) -q && \
-	$(RUN) scripts/table2.py --store $(OUT)/original-quick/store --out $(OUT)/original-quick && \
+	$(RUN) scripts/table2.py --store $(OUT)/original-quick/store --out $(OUT)/original-quick --workers $(WORKERS) && \
 	echo "paper's protocol (QUICK) finished in $$(( $$(date +%s) - start )) s; outputs in paper/$(OUT)/original-quick"
 
 attribution-quick:

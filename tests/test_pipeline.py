@@ -231,3 +231,27 @@ def test_config_and_completeness_reach_the_table(tiny_run, tmp_path):
     js = json.load(open(files["json"]))
     assert js["analysis_config"]["max_sample_width_ratio"] == 1.0
     assert js["completeness"]["complete"] is False
+
+
+def test_parallel_analysis_equals_serial(tmp_path):
+    """analyse_store(workers=2): every scene in its own process, the same numbers."""
+    sys.path.insert(0, SCRIPTS)
+    try:
+        import run
+    finally:
+        sys.path.remove(SCRIPTS)
+    store = str(tmp_path / "store")
+    run.main(["--mode", "tiny", "--scenes", "PL,BL", "--store", store, "--executor",
+              "serial", "-q"])
+    an = gs.analyse_store(store)
+    an2 = gs.analyse_store(store, workers=2)
+    assert list(an2["scenes"]) == list(an["scenes"]) == ["PL", "BL"]
+    a = gs.write_table2(an, tmp_path / "serial")
+    b = gs.write_table2(an2, tmp_path / "parallel")
+    assert open(a["csv"]).read() == open(b["csv"]).read()
+    ja, jb = json.load(open(a["json"])), json.load(open(b["json"]))
+    for j in (ja, jb):
+        j["timing"].pop("fit_s")
+    assert ja == jb
+    with pytest.raises(ValueError, match="workers"):
+        gs.analyse_store(store, workers=0)

@@ -174,6 +174,22 @@ def test_q_gaussian_ml_matches_scipy_t_fit(q, V):
     assert f.ks < 0.03
 
 
+@pytest.mark.parametrize("n", [3000, 12000])
+def test_q_gaussian_ks_distance_and_pvalue(n):
+    """The KS distance against the fitted law (recomputed with scipy's t cdf) and its
+    p-value: exact distribution up to KS_EXACT_MAX samples, Kolmogorov's limit above."""
+    from granstoch.model.qgaussian import KS_EXACT_MAX
+    x = stats.t(4.0, scale=0.5).rvs(size=n, random_state=np.random.default_rng(9))
+    f = fit_q_gaussian(x, n_boot=0)
+    F = stats.t(f.nu, loc=f.loc, scale=f.V).cdf(np.sort(x))
+    i = np.arange(1, n + 1)
+    D = max(np.max(i / n - F), np.max(F - (i - 1) / n))
+    assert f.ks == pytest.approx(D, rel=1e-9)
+    p = stats.kstwo.sf(D, n) if n <= KS_EXACT_MAX else stats.kstwobign.sf(D * np.sqrt(n))
+    assert f.ks_pvalue == pytest.approx(p, rel=1e-6)
+    assert (n <= KS_EXACT_MAX) == (n == 3000)
+
+
 def test_q_gaussian_on_gaussian_data_and_bootstrap_seed():
     x = np.random.default_rng(6).normal(0, 0.7, 4000)
     f = fit_q_gaussian(x, n_boot=10, rng=3)

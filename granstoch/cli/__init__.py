@@ -217,6 +217,8 @@ def _add_sweep_table(sub) -> None:
     p.add_argument("--allow-incomplete", action="store_true",
                    help="tabulate an incomplete store anyway, labelled INCOMPLETE with "
                         "the task counts")
+    p.add_argument("--workers", type=_positive_int, default=1,
+                   help="processes for the fits, one scene each (default 1)")
     p = sub.add_parser("status", formatter_class=_HelpFormatter,
                        help="how many tasks of a store are complete and intact")
     p.add_argument("--store", required=True, help="store directory of a sweep")
@@ -408,7 +410,7 @@ def _cmd_table2(args: argparse.Namespace) -> int:
         print(f"granstoch: warning: {inv.describe()}; the table is labelled INCOMPLETE",
               file=sys.stderr)
     print(f"[table2] analysing {len(inv.complete)} tasks", file=sys.stderr)
-    an = analyse_store(st, design)
+    an = analyse_store(st, design, workers=args.workers)
     out = args.out or os.path.join(args.store, "out")
     os.makedirs(out, exist_ok=True)
     paths = write_table2(an, out)

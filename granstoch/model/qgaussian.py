@@ -29,6 +29,12 @@ __all__ = ["NU_GAUSS", "nu_from_q", "q_from_nu", "check_q", "check_gamma", "chec
 
 #: Above this number of degrees of freedom the q-Gaussian is replaced by the normal law.
 NU_GAUSS = 1e6
+# Largest sample for the exact Kolmogorov-Smirnov p-value (scipy.stats.kstwo).  Above it
+# the asymptotic distribution (kstwobign): at n = 24576 the exact one cost 12-21 ms per
+# fit for distances 0.01-0.1 (more than the fit itself, and 18 s of a full Table 2
+# analysis) and the two agree to 1 % at p = 0.015; at n <= 5000 the exact one costs
+# at most ~3.5 ms.
+KS_EXACT_MAX = 5000
 
 
 def nu_from_q(q) -> np.ndarray:
@@ -220,8 +226,9 @@ class QFit:
     delta_aic : float
         AIC_gauss - AIC_q (> 0 favours the q-Gaussian; one extra parameter).
     ks, ks_pvalue : float
-        Kolmogorov-Smirnov distance to the fitted cdf and its asymptotic p-value
-        (optimistic since parameters were fitted).
+        Kolmogorov-Smirnov distance to the fitted cdf and its p-value (optimistic since
+        parameters were fitted): from the exact distribution of the distance for n <=
+        ``KS_EXACT_MAX`` samples, from Kolmogorov's asymptotic one above.
     n : int
         Number of samples.
     at_gauss_bound : bool
@@ -357,7 +364,8 @@ def fit_q_gaussian(samples, loc: Optional[float] = 0.0, n_boot: int = 200,
     else:
         mg, sg = float(loc), float(np.sqrt(np.mean((x - loc) ** 2)))
     llg = float(np.sum(stats.norm.logpdf(x, mg, sg)))
-    ks = stats.kstest(x, lambda z: std_cdf((z - mu) / V, nu))
+    ks = stats.kstest(x, lambda z: std_cdf((z - mu) / V, nu),
+                      method="exact" if x.size <= KS_EXACT_MAX else "asymp")
     ci = {}
     if n_boot > 0:
         qs, Vs = np.empty(n_boot), np.empty(n_boot)

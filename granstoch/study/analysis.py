@@ -19,8 +19,10 @@ from a store and returns one frozen :class:`StudyAnalysis`:
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import dataclasses
 import json
+import multiprocessing
 import time
 import types
 from typing import Any, Dict, List, Mapping, Optional, Tuple
@@ -29,6 +31,7 @@ import numpy as np
 
 from ..engine.jamming import estimate_phi_j
 from ..model.statistics import fit_scaling
+from ..validation import check_int
 from ..workflow.store import Store
 from .config import AnalysisConfig
 from .design import SaitohDesign
@@ -377,27 +380,42 @@ class StudyAnalysis:
 
 
 # ------------------------------------------------------------------------ the driver
-def _read_store(st: Store, design: SaitohDesign) -> Tuple[dict, dict, dict, dict, dict]:
+def _read_keys(st: Store, keys: List[str]) -> List[Tuple[dict, dict]]:
+    """(task, record) of each key, in the order given."""
+    return [(json.loads(rec["_meta"]["task"]), rec) for rec in map(st.read, keys)]
+
+
+def _totals(rows: List[Tuple[dict, dict, float]]) -> Tuple[dict, dict]:
+    """Stage seconds and task wall seconds summed over (task, timing, wall) rows, in
+    their order (so a parallel read sums the same floats in the same order)."""
     timing = {"prepare_s": 0.0, "compress_s": 0.0, "triangulate_s": 0.0}
     task_wall: Dict[str, float] = {}
+    for t, stages, wall in rows:
+        for k, v in stages.items():
+            timing[k] = timing.get(k, 0.0) + float(v)
+        task_wall[t["kind"]] = task_wall.get(t["kind"], 0.0) + wall
+    return timing, task_wall
+
+
+def _by_scene(records: List[Tuple[dict, dict]]) -> Tuple[dict, dict]:
     preps: Dict[str, list] = {}
     comps: Dict[str, list] = {}
-    wanted = {t.key: t.kind for t in design.tasks()}
-    present = [k for k in st.keys() if k in wanted]
-    for key in present:
-        rec = st.read(key)
-        t = json.loads(rec["_meta"]["task"])
-        for k, v in rec.get("timing", {}).items():
-            timing[k] = timing.get(k, 0.0) + float(v)
-        task_wall[t["kind"]] = task_wall.get(t["kind"], 0.0) + float(rec["_meta"]["wall_s"])
+    for t, rec in records:
         (preps if t["kind"] == "prepare" else comps).setdefault(t["scene"]["name"], []).append(
             (t, rec))
+    return preps, comps
+
+
+def _timing_row(t: dict, rec: dict) -> Tuple[dict, dict, float]:
+    return t, dict(rec.get("timing", {})), float(rec["_meta"]["wall_s"])
+
+
+def _completeness(wanted: Dict[str, str], present: List[str]) -> dict:
     missing: Dict[str, int] = {}
     for k in set(wanted) - set(present):
         missing[wanted[k]] = missing.get(wanted[k], 0) + 1
-    completeness = {"complete": not missing, "expected": len(wanted), "present": len(present),
-                    "missing": missing}
-    return preps, comps, timing, task_wall, completeness
+    return {"complete": not missing, "expected": len(wanted), "present": len(present),
+            "missing": missing}
 
 
 def _analyse_scene(scene: Any, preps: list, comps: list, config: AnalysisConfig
@@ -416,6 +434,51 @@ def _analyse_scene(scene: Any, preps: list, comps: list, config: AnalysisConfig
         checks=_measurement_checks(list(selection.steps), selection))
 
 
+def _scene_worker(path: str, keys: List[str], scene: Any, config: AnalysisConfig
+                  ) -> Tuple[list, Optional[dict]]:
+    """In a worker process: read one scene's task files and analyse it.  Returns the
+    timing rows of ``keys`` and the SceneAnalysis fields (plain dicts for its two
+    mappings, which do not pickle), or None if the scene has no preparations."""
+    with Store(path, mode="r") as st:
+        records = _read_keys(st, keys)
+    rows = [_timing_row(t, rec) for t, rec in records]
+    preps, comps = _by_scene(records)
+    if scene.name not in preps:
+        return rows, None
+    sa = _analyse_scene(scene, preps[scene.name], comps.get(scene.name, []), config)
+    fields = {f.name: getattr(sa, f.name) for f in dataclasses.fields(sa)}
+    fields.update(estimates=dict(sa.estimates), per_distance=dict(sa.per_distance))
+    return rows, fields
+
+
+def _analyse_parallel(st: Store, design: SaitohDesign, config: AnalysisConfig,
+                      present: List[str], workers: int) -> Tuple[dict, list]:
+    """Scenes analysed in ``workers`` processes, each reading its own task files; the
+    largest scenes (particles x task files) are started first."""
+    scene_of = {t.key: t.scene.name for t in design.tasks()}
+    keys: Dict[str, List[str]] = {sc.name: [] for sc in design.scenes}
+    for k in present:
+        keys.setdefault(scene_of[k], []).append(k)
+    order = sorted((sc for sc in design.scenes if keys[sc.name]),
+                   key=lambda sc: -sc.n * len(keys[sc.name]))
+    ctx = multiprocessing.get_context()
+    with cf.ProcessPoolExecutor(max_workers=min(workers, len(order)), mp_context=ctx) as ex:
+        futures = {sc.name: ex.submit(_scene_worker, st.path, keys[sc.name], sc, config)
+                   for sc in order}
+        done = {name: f.result() for name, f in futures.items()}
+    row_of = {}
+    for name, (rows, _) in done.items():
+        row_of.update(zip(keys[name], rows))
+    scenes = {}
+    for sc in design.scenes:
+        fields = done[sc.name][1] if sc.name in done else None
+        if fields is not None:
+            fields.update(estimates=types.MappingProxyType(fields["estimates"]),
+                          per_distance=types.MappingProxyType(fields["per_distance"]))
+            scenes[sc.name] = SceneAnalysis(**fields)
+    return scenes, [row_of[k] for k in present]
+
+
 def _config_of(st: Store, design: SaitohDesign, config: Optional[AnalysisConfig],
                overrides: dict) -> AnalysisConfig:
     if config is None:
@@ -431,7 +494,7 @@ def _config_of(st: Store, design: SaitohDesign, config: Optional[AnalysisConfig]
 
 def analyse_store(store: Any, design: Optional[SaitohDesign] = None,
                   config: Optional[AnalysisConfig] = None, *, n_boot: Optional[int] = None,
-                  min_edges: Optional[int] = None) -> StudyAnalysis:
+                  min_edges: Optional[int] = None, workers: int = 1) -> StudyAnalysis:
     """Fit everything Table 2 reports, for every scene of a study store.
 
     Parameters
@@ -445,6 +508,10 @@ def analyse_store(store: Any, design: Optional[SaitohDesign] = None,
         :meth:`AnalysisConfig.for_design` of the design.
     n_boot, min_edges : int, optional
         Shortcuts that override the same fields of ``config`` (old keywords).
+    workers : int
+        Processes (default 1: this one).  With more, the scenes are analysed in
+        parallel, each worker reading its own scene's task files; the result is the same
+        as with one (the same fits on the same data).
 
     Returns
     -------
@@ -455,9 +522,19 @@ def analyse_store(store: Any, design: Optional[SaitohDesign] = None,
     if design is None:
         design = SaitohDesign.from_dict(st.manifest["config"]["design"])
     config = _config_of(st, design, config, {"n_boot": n_boot, "min_edges": min_edges})
-    preps, comps, timing, task_wall, completeness = _read_store(st, design)
-    scenes = {sc.name: _analyse_scene(sc, preps[sc.name], comps.get(sc.name, []), config)
-              for sc in design.scenes if sc.name in preps}
+    workers = check_int("workers", workers, 1)
+    wanted = {t.key: t.kind for t in design.tasks()}
+    present = [k for k in st.keys() if k in wanted]
+    if workers > 1 and len(design.scenes) > 1:
+        scenes, rows = _analyse_parallel(st, design, config, present, workers)
+    else:
+        records = _read_keys(st, present)
+        rows = [_timing_row(t, rec) for t, rec in records]
+        preps, comps = _by_scene(records)
+        scenes = {sc.name: _analyse_scene(sc, preps[sc.name], comps.get(sc.name, []), config)
+                  for sc in design.scenes if sc.name in preps}
+    timing, task_wall = _totals(rows)
+    completeness = _completeness(wanted, present)
     timing["fit_s"] = time.perf_counter() - t0
     return StudyAnalysis(design=design, config=config, label=design.label,
                          scenes=types.MappingProxyType(scenes), timing=timing,

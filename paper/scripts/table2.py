@@ -1,7 +1,7 @@
 """Fit a store and write Table 2 (md, csv), analysis.json and timing.md; print them.
 
     python paper/scripts/table2.py --store paper/out/quick/store --out paper/out/quick \
-        [--config analysis.json] [--figures paper/out/quick/figures]
+        [--config analysis.json] [--figures paper/out/quick/figures] [--workers 2]
 
 The analysis configuration (every threshold of step selection and fitting) is the one
 recorded in the store, or ``granstoch.AnalysisConfig.for_design(design)``; ``--config``
@@ -31,9 +31,11 @@ def main(argv=None):
     ap.add_argument("--out", required=True)
     ap.add_argument("--config", help="JSON file with the analysis configuration")
     ap.add_argument("--figures", help="also draw the figures into this folder")
+    ap.add_argument("--workers", type=int, default=1,
+                    help="processes for the fits, one scene each (default 1)")
     args = ap.parse_args(argv)
     config = load_config(args.config) if args.config else None
-    an = gs.analyse_store(args.store, config=config)
+    an = gs.analyse_store(args.store, config=config, workers=args.workers)
     paths = gs.write_table2(an, args.out)
     with open(paths["md"]) as fh:
         print(fh.read())
@@ -43,7 +45,8 @@ def main(argv=None):
         sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
         import figures  # noqa: E402 -- sibling script
 
-        figures.main(["--store", args.store, "--out", args.figures], analysis=an)
+        figures.main(["--store", args.store, "--out", args.figures,
+                      "--workers", str(args.workers)], analysis=an)
     return an
 
 
