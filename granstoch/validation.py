@@ -12,7 +12,7 @@ from typing import Optional, Union
 import numpy as np
 
 __all__ = ["check_int", "check_positive", "check_open_unit", "check_threads", "as_rng",
-           "readonly", "freeze", "RandomLike"]
+           "readonly", "freeze", "ReadOnlyPickle", "RandomLike"]
 
 #: What every random argument accepts (numpy's ``default_rng`` convention).
 RandomLike = Union[None, int, np.random.Generator, np.random.SeedSequence]
@@ -97,3 +97,18 @@ def freeze(*arrays: np.ndarray):
     for a in arrays:
         a.setflags(write=False)
     return arrays[0] if len(arrays) == 1 else arrays
+
+
+class ReadOnlyPickle:
+    """Mixin for objects whose arrays are read-only: they stay so through pickling
+    (process pools, dask), which numpy does not do by itself.  Arrays directly in the
+    instance dictionary, or in a tuple there, are frozen again on unpickling."""
+
+    __slots__ = ()
+
+    def __setstate__(self, state):
+        for name, value in state.items():
+            for a in (value if isinstance(value, tuple) else (value,)):
+                if isinstance(a, np.ndarray):
+                    a.setflags(write=False)
+            object.__setattr__(self, name, value)

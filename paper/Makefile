@@ -69,11 +69,11 @@ attribution:
 	$(RUN) scripts/attribution.py --scale full --scenes $(ATTRIBUTION_SCENES) --out $(OUT)/attribution --workers $(WORKERS)
 
 figures:
-	$(RUN) scripts/figures.py --store $(OUT)/store --out $(OUT)/figures
+	$(RUN) scripts/figures.py --store $(OUT)/store --out $(OUT)/figures --workers $(WORKERS)
 
 tiny:
 	$(RUN) scripts/run.py --mode tiny --store $(OUT)/tiny/store --workers $(WORKERS) -q
-	$(RUN) scripts/table2.py --store $(OUT)/tiny/store --out $(OUT)/tiny --figures $(OUT)/tiny/figures
+	$(RUN) scripts/table2.py --store $(OUT)/tiny/store --out $(OUT)/tiny --figures $(OUT)/tiny/figures --workers $(WORKERS)
 
 # q_s, V_s, B_s and run time at relaxation tolerances 1e-6 (the paper's) and 1e-10 (ours),
 # QUICK scale; the 1e-10 sweep is the quick store (shared with `make quick`)

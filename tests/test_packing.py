@@ -182,3 +182,20 @@ def test_from_npz_and_lammps_data(tmp_path):
     (tmp_path / "e.data").write_text("\n".join(lines[:5] + lines[8:]) + "\n")
     with pytest.raises(ValueError, match="box lines"):
         Packing.from_lammps_data(tmp_path / "e.data")
+
+
+def test_arrays_stay_read_only_through_pickling():
+    """A packing sent to a worker process (pickled) is as read-only as the original;
+    numpy alone gives writeable arrays back."""
+    import pickle
+    rng = np.random.default_rng(0)
+    p = Packing(rng.uniform(0, 10, (20, 2)), np.full(20, 0.5), 10.0,
+                scene=Scene.preset("PN", n=20), omegas=np.zeros(20),
+                history=(np.array([[0, 1]]), np.array([[1e-3, 0.0]])))
+    q = pickle.loads(pickle.dumps(p))
+    bare = np.zeros(2)
+    bare.setflags(write=False)
+    assert pickle.loads(pickle.dumps(bare)).flags.writeable    # what the mixin mends
+    for a, b in zip((p.positions, p.radii, p.velocities, p.omegas, *p.history),
+                    (q.positions, q.radii, q.velocities, q.omegas, *q.history)):
+        assert np.array_equal(a, b) and not b.flags.writeable

@@ -178,6 +178,30 @@ def test_figures_written_and_consistent(tiny_run):
     assert meta["shown"]["fig2c_g1"]["PL"]["n"] == 6  # 2 samples x 3 packings
 
 
+def test_figures_drawn_in_parallel_are_the_same(tiny_run, tmp_path):
+    """figures.py --workers 2 (forked workers, one figure each): the same PNG bytes and
+    the same figures.json entries, in the same order, as the one-process run."""
+    out, store, an, design = tiny_run
+    sys.path.insert(0, SCRIPTS)
+    try:
+        import figures
+    finally:
+        sys.path.remove(SCRIPTS)
+    figures.main(["--store", store, "--out", str(tmp_path), "--workers", "2"], analysis=an)
+    one = json.load(open(out / "figures" / "figures.json"))
+    two = json.load(open(tmp_path / "figures.json"))
+    assert list(two["files"]) == list(one["files"]) and two["label"] == one["label"]
+
+    def no_times(d):      # wall-clock entries (names ending in _s) differ run to run
+        if isinstance(d, dict):
+            return {k: no_times(v) for k, v in d.items() if not k.endswith("_s")}
+        return [no_times(v) for v in d] if isinstance(d, list) else d
+    assert json.dumps(no_times(two["shown"])) == json.dumps(no_times(one["shown"]))
+    for name, files in one["files"].items():
+        png = [f for f in files if f.endswith(".png")][0]
+        assert (tmp_path / png).read_bytes() == (out / "figures" / png).read_bytes(), name
+
+
 def test_g1_of_a_square_lattice():
     """g1 of a square lattice: 2N pairs at r = a / (2R), ideal count by hand."""
     sys.path.insert(0, SCRIPTS)
@@ -252,6 +276,10 @@ def test_parallel_analysis_equals_serial(tmp_path):
     ja, jb = json.load(open(a["json"])), json.load(open(b["json"]))
     for j in (ja, jb):
         j["timing"].pop("fit_s")
-    assert ja == jb
+    assert json.dumps(ja) == json.dumps(jb)
+    # the records came back through pickling: still read-only, as in one process
+    for name in ("PL", "BL"):
+        tr = an2["scenes"][name].steps[0].transitions
+        assert not tr.xi.flags.writeable and not tr.kind.flags.writeable
     with pytest.raises(ValueError, match="workers"):
         gs.analyse_store(store, workers=0)

@@ -185,8 +185,10 @@ def test_q_gaussian_ks_distance_and_pvalue(n):
     i = np.arange(1, n + 1)
     D = max(np.max(i / n - F), np.max(F - (i - 1) / n))
     assert f.ks == pytest.approx(D, rel=1e-9)
-    p = stats.kstwo.sf(D, n) if n <= KS_EXACT_MAX else stats.kstwobign.sf(D * np.sqrt(n))
+    exact = stats.kstwo.sf(D, n)
+    p = exact if n <= KS_EXACT_MAX else stats.kstwobign.sf(D * np.sqrt(n))
     assert f.ks_pvalue == pytest.approx(p, rel=1e-6)
+    assert f.ks_pvalue == pytest.approx(exact, rel=0.02)   # the limit is close above it
     assert (n <= KS_EXACT_MAX) == (n == 3000)
 
 

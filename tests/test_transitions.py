@@ -393,3 +393,12 @@ def test_records_from_arrays_save_and_load(tmp_path):
     back = Transitions.load(tmp_path / "s.h5", group="/")
     np.testing.assert_equal(back.to_tree(), syn.to_tree())
     assert back.edges is None and back.max_displacement == 0.3
+
+
+def test_record_stays_read_only_through_pickling():
+    import pickle
+    t = Transitions.from_arrays(np.array([0.1, -0.2, 0.3]), np.array([0.2, -0.1, 0.1]))
+    u = pickle.loads(pickle.dumps(t))
+    for name in ("xi", "xi_after", "kind", "flipped"):
+        assert np.array_equal(getattr(u, name), getattr(t, name))
+        assert not getattr(u, name).flags.writeable, name

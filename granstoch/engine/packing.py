@@ -19,7 +19,7 @@ from scipy.spatial import cKDTree
 
 from .. import fileio
 from ..errors import FileFormatError
-from ..validation import freeze, readonly
+from ..validation import ReadOnlyPickle, freeze, readonly
 from .core import Engine
 from .scene import Scene
 
@@ -84,7 +84,7 @@ class Contacts(tuple):
     shift = property(lambda self: self[2])
 
 
-class Packing:
+class Packing(ReadOnlyPickle):
     """Positions, radii and dynamic state of N disks in an L x L periodic box.
 
     Parameters

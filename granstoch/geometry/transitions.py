@@ -23,7 +23,6 @@ x' <= 0), CV = 2 (x > 0, x' <= 0), VC = 3 (x <= 0, x' > 0). An edge is ``flipped
 (:meth:`Transitions.from_compression`), synthetic ones (:meth:`Transitions.from_arrays`)
 and what a store task holds (:meth:`Transitions.to_tree` / :meth:`Transitions.from_tree`).
 """
-
 from __future__ import annotations
 
 import dataclasses
@@ -37,6 +36,7 @@ import numpy as np
 
 from .. import fileio
 from ..errors import FileFormatError
+from ..validation import ReadOnlyPickle
 from .triangulation import Triangulation, edge_codes
 
 __all__ = ["EdgeKind", "Transitions", "CC", "VV", "CV", "VC", "KIND_NAMES", "kind_codes"]
@@ -184,7 +184,7 @@ def _gamma_of(dphi, phi, phi_j):
 
 
 @dataclasses.dataclass(frozen=True, eq=False, kw_only=True, repr=False)
-class Transitions:
+class Transitions(ReadOnlyPickle):
     """Per-edge overlaps before/after one compression step and their classification.
 
     Build with :meth:`from_compression` (a measured step), :meth:`from_arrays` (synthetic or

@@ -29,11 +29,12 @@ __all__ = ["NU_GAUSS", "nu_from_q", "q_from_nu", "check_q", "check_gamma", "chec
 
 #: Above this number of degrees of freedom the q-Gaussian is replaced by the normal law.
 NU_GAUSS = 1e6
-# Largest sample for the exact Kolmogorov-Smirnov p-value (scipy.stats.kstwo).  Above it
-# the asymptotic distribution (kstwobign): at n = 24576 the exact one cost 12-21 ms per
-# fit for distances 0.01-0.1 (more than the fit itself, and 18 s of a full Table 2
-# analysis) and the two agree to 1 % at p = 0.015; at n <= 5000 the exact one costs
-# at most ~3.5 ms.
+#: Largest sample for the exact Kolmogorov-Smirnov p-value of a fit (scipy.stats.kstwo);
+#: above it Kolmogorov's asymptotic distribution (kstwobign).  The exact one cost 12-21
+#: ms per fit at n = 24576 for distances 0.01-0.1 (more than the fit itself: 18 s of a
+#: full Table 2 analysis) and at most ~3.5 ms up to 5000 samples; just above 5000 the
+#: asymptotic p-value is 0.7 % higher at p = 0.5, 1.5 % at p = 0.015 and 3 % at p = 1e-6
+#: (0.3-1.2 % at n = 24576).
 KS_EXACT_MAX = 5000
 
 
@@ -228,7 +229,7 @@ class QFit:
     ks, ks_pvalue : float
         Kolmogorov-Smirnov distance to the fitted cdf and its p-value (optimistic since
         parameters were fitted): from the exact distribution of the distance for n <=
-        ``KS_EXACT_MAX`` samples, from Kolmogorov's asymptotic one above.
+        ``KS_EXACT_MAX`` = 5000 samples, from Kolmogorov's asymptotic one above.
     n : int
         Number of samples.
     at_gauss_bound : bool

@@ -23,6 +23,7 @@ import concurrent.futures as cf
 import dataclasses
 import json
 import multiprocessing
+import os
 import time
 import types
 from typing import Any, Dict, List, Mapping, Optional, Tuple
@@ -33,6 +34,7 @@ from ..engine.jamming import estimate_phi_j
 from ..model.statistics import fit_scaling
 from ..validation import check_int
 from ..workflow.store import Store
+from ..workflow.workers import worker_init
 from .config import AnalysisConfig
 from .design import SaitohDesign
 from .estimators import (BranchEstimates, CollapseDiagnostic, collapse_diagnostic,
@@ -454,7 +456,9 @@ def _scene_worker(path: str, keys: List[str], scene: Any, config: AnalysisConfig
 def _analyse_parallel(st: Store, design: SaitohDesign, config: AnalysisConfig,
                       present: List[str], workers: int) -> Tuple[dict, list]:
     """Scenes analysed in ``workers`` processes, each reading its own task files; the
-    largest scenes (particles x task files) are started first."""
+    largest scenes (particles x task files) are started first.  The workers are the
+    sweep's (:func:`~granstoch.workflow.workers.worker_init`: they die with this
+    process and do not hold the store's lock); the first failure cancels the rest."""
     scene_of = {t.key: t.scene.name for t in design.tasks()}
     keys: Dict[str, List[str]] = {sc.name: [] for sc in design.scenes}
     for k in present:
@@ -462,10 +466,18 @@ def _analyse_parallel(st: Store, design: SaitohDesign, config: AnalysisConfig,
     order = sorted((sc for sc in design.scenes if keys[sc.name]),
                    key=lambda sc: -sc.n * len(keys[sc.name]))
     ctx = multiprocessing.get_context()
-    with cf.ProcessPoolExecutor(max_workers=min(workers, len(order)), mp_context=ctx) as ex:
+    parent = None if ctx.get_start_method() == "forkserver" else os.getpid()
+    ex = cf.ProcessPoolExecutor(max_workers=min(workers, len(order)), mp_context=ctx,
+                                initializer=worker_init,
+                                initargs=(parent, st.inherited_handles(), 0.5, None))
+    try:
         futures = {sc.name: ex.submit(_scene_worker, st.path, keys[sc.name], sc, config)
                    for sc in order}
         done = {name: f.result() for name, f in futures.items()}
+    except BaseException:
+        ex.shutdown(wait=False, cancel_futures=True)
+        raise
+    ex.shutdown(wait=True)
     row_of = {}
     for name, (rows, _) in done.items():
         row_of.update(zip(keys[name], rows))
@@ -508,10 +520,10 @@ def analyse_store(store: Any, design: Optional[SaitohDesign] = None,
         :meth:`AnalysisConfig.for_design` of the design.
     n_boot, min_edges : int, optional
         Shortcuts that override the same fields of ``config`` (old keywords).
-    workers : int
+    workers : int, optional
         Processes (default 1: this one).  With more, the scenes are analysed in
-        parallel, each worker reading its own scene's task files; the result is the same
-        as with one (the same fits on the same data).
+        parallel, each worker opening the store by its path and reading its own scene's
+        task files; the result is the same as with one (the same fits on the same data).
 
     Returns
     -------
@@ -525,7 +537,7 @@ def analyse_store(store: Any, design: Optional[SaitohDesign] = None,
     workers = check_int("workers", workers, 1)
     wanted = {t.key: t.kind for t in design.tasks()}
     present = [k for k in st.keys() if k in wanted]
-    if workers > 1 and len(design.scenes) > 1:
+    if workers > 1 and len(design.scenes) > 1 and present:
         scenes, rows = _analyse_parallel(st, design, config, present, workers)
     else:
         records = _read_keys(st, present)

@@ -13,9 +13,8 @@ The analysis object is read only through the accessors of ``view.py`` (``scenes`
 change of its shape is absorbed there.
 """
 import argparse
-import concurrent.futures as cf
+import functools
 import json
-import multiprocessing as mp
 import os
 import sys
 import time
@@ -27,6 +26,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import forked  # noqa: E402
 import style  # noqa: E402
 from measures import G1_BIN, first_peak_g1, power_fit  # noqa: E402,F401
 from view import (F, amplitude_A, gamma_ranges, kept_steps, packings,  # noqa: E402
@@ -558,55 +558,40 @@ def _write_prediction_md(an, sa, out, label, kernel, t_fit, train, how, grid, ro
         fh.write("\n".join(lines) + "\n")
 
 
-# (figure function, its arguments after ``an``), most expensive first: with several
-# workers the pool takes them in this order
-def _jobs(store, out, label):
-    return ([(fig4, (out, label)), (fig_prediction, (store, out, label))]
-            + [(fig_cpd, (name, num if num else "6-8ref", out, label))
-               for num, name in ((0, "BL"), (6, "BN"), (7, "PL"), (8, "PN"))]
-            + [(fig2, (store, out, label)), (fig1, (store, out, label)),
-               (fig3, (out, label))])
-
-
-SERIAL_ORDER = (7, 6, 8, 0, 3, 4, 5, 2, 1)   # fig1, fig2, fig3, fig4, CPDs, prediction
-_AN = None      # the analysis, inherited by forked workers (it does not pickle)
-
-
-def _draw(k, store, out, label):
-    """Draw job ``k`` of :func:`_jobs`; returns its (index, shown) entries."""
-    fn, args = _jobs(store, out, label)[k]
+def _job(fn, an, *args):
+    """One figure: fn(an, *args, index[, shown]); returns its (index, shown) entries."""
     index, shown = {}, {}
-    fn(_AN, *args, index, *((shown,) if fn not in (fig1, fig3, fig4) else ()))
+    fn(an, *args, index, *(() if fn in (fig1, fig3, fig4) else (shown,)))
     return index, shown
 
 
 def main(argv=None, analysis=None):
-    global _AN
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--store", required=True, help="sweep store (directory)")
     ap.add_argument("--out", required=True, help="output folder of the figures")
-    ap.add_argument("--workers", type=int, default=1,
-                    help="processes drawing figures in parallel (default 1)")
+    ap.add_argument("--workers", type=forked.positive_int, default=1,
+                    help="processes fitting the scenes and drawing the figures (default 1)")
     args = ap.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
     style.use()
     t0 = time.perf_counter()
-    _AN = an = analysis if analysis is not None else gs.analyse_store(args.store)
+    an = analysis if analysis is not None else gs.analyse_store(args.store,
+                                                                workers=args.workers)
     label = run_label(an)
-    n_jobs = len(_jobs(args.store, args.out, label))
-    if args.workers > 1 and "fork" in mp.get_all_start_methods():
-        with cf.ProcessPoolExecutor(min(args.workers, n_jobs),
-                                    mp_context=mp.get_context("fork")) as ex:
-            same = [args.store] * n_jobs, [args.out] * n_jobs, [label] * n_jobs
-            parts = list(ex.map(_draw, range(n_jobs), *same))
-    else:
-        parts = [_draw(k, args.store, args.out, label) for k in range(n_jobs)]
-    # merged in the order of the one-process run (figures.json lists them so)
+    st, out = args.store, args.out
+    specs = ([(fig1, (st, out, label)), (fig2, (st, out, label)), (fig3, (out, label)),
+              (fig4, (out, label))]
+             + [(fig_cpd, (name, num or "6-8ref", out, label))
+                for num, name in ((6, "BN"), (7, "PL"), (8, "PN"), (0, "BL"))]
+             + [(fig_prediction, (st, out, label))])
+    jobs = [functools.partial(_job, fn, an, *a) for fn, a in specs]
+    # in parallel the slowest first: fig4, the prediction, the CPDs, then the rest
+    parts = forked.run_jobs(jobs, args.workers, first=(3, 8, 7, 4, 5, 6, 1, 0, 2))
     index, shown = {}, {}
-    for k in SERIAL_ORDER:
-        index.update(parts[k][0])
-        shown.update(parts[k][1])
+    for ix, sh in parts:
+        index.update(ix)
+        shown.update(sh)
     meta = {"label": label, "files": index, "shown": shown,
             "q": {n: dict(zip(("q_c", "q_v"), (q_fit(a, "c")[0], q_fit(a, "v")[0])))
                   for n, a in scenes(an).items()},

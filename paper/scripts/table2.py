@@ -16,6 +16,9 @@ import sys
 
 import granstoch as gs  # public names only (tests/test_pipeline.py checks)
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import forked  # noqa: E402 -- sibling script
+
 
 def load_config(path):
     """An AnalysisConfig from a JSON file (fields, or analysis.json's analysis_config)."""
@@ -31,7 +34,7 @@ def main(argv=None):
     ap.add_argument("--out", required=True)
     ap.add_argument("--config", help="JSON file with the analysis configuration")
     ap.add_argument("--figures", help="also draw the figures into this folder")
-    ap.add_argument("--workers", type=int, default=1,
+    ap.add_argument("--workers", type=forked.positive_int, default=1,
                     help="processes for the fits, one scene each (default 1)")
     args = ap.parse_args(argv)
     config = load_config(args.config) if args.config else None
@@ -42,8 +45,7 @@ def main(argv=None):
     with open(paths["timing"]) as fh:
         print(fh.read())
     if args.figures:
-        sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-        import figures  # noqa: E402 -- sibling script
+        import figures  # noqa: E402 -- sibling script (its folder is on sys.path)
 
         figures.main(["--store", args.store, "--out", args.figures,
                       "--workers", str(args.workers)], analysis=an)
