@@ -120,6 +120,28 @@ def test_list_overflow_inside_a_team_block(policy):
     assert engines[0].n_builds == engines[1].n_builds
 
 
+@pytest.mark.parametrize("mode, gam", [(0, 0.0), (1, 0.0), (1, 0.3)])
+def test_fused_md_block_equals_step_by_step(policy, mode, gam):
+    """Plain MD runs a step's second half kick and the next step's kick and drift as
+    one pass (one thread and the team); the same steps taken one call at a time (each
+    call ends with its own kick, nothing fused) give the same bits, through list builds
+    and a list overflow inside the block."""
+    policy("fixed")
+    ref = _engine(600, 1, v=0.3)
+    ref.compute_forces(mode)
+    for _ in range(200):
+        assert ref.md(1, 0.02, gam, mode) == (0, 1)
+    assert ref.n_builds > 2
+    for t in (1, 2, 3):
+        e = _engine(600, t, v=0.3)
+        e.reserve(e.n_pairs)           # no spare slot: the first growth overflows
+        e.compute_forces(mode)
+        assert e.md(200, 0.02, gam, mode) == (0, 200), t
+        for name in ("positions", "velocities", "force"):
+            assert np.array_equal(getattr(e, name), getattr(ref, name)), (t, name)
+        assert e.n_builds == ref.n_builds
+
+
 def test_fire_from_random_in_a_team_with_a_ragged_lane_tail(policy):
     """FIRE from overlapping random positions (many P <= 0 resets and list builds), N
     not a multiple of the 8 summation lanes and not of the thread count: the team's

@@ -95,6 +95,9 @@ cdef extern from "engine_kernels.h":
                          const double* ref) noexcept nogil
     void gs_kick2(long n, double h, double c2, double* vel, const double* frc,
                   const double* invm, double* out) noexcept nogil
+    double gs_kick2_drift(long n, double h, double c2, double dt, double gam,
+                          double* vel, const double* frc, const double* invm, double* pos,
+                          const double* ref, double* out) noexcept nogil
     void gs_times(long n, const double* a, const double* b, double* out) noexcept nogil
     void gs_spin_kick(long n, double h, double gam, double* omg, const double* trq,
                       const double* invI) noexcept nogil
@@ -630,6 +633,8 @@ cdef int md_block(Sys* s, long nsteps, double dt, double gam, int mode, int conv
     """
     cdef int st
     cdef double am2 = 0.0, vm2 = 0.0, tol2 = tol * tol, vtol2 = vtol * vtol
+    if not conv and mode != 2:
+        return _md_block_fused(s, nsteps, dt, gam, mode, done, resume)
     while done[0] < nsteps:
         st = vv_step(s, dt, gam, mode, resume, &am2, &vm2)
         resume = 0
@@ -641,6 +646,36 @@ cdef int md_block(Sys* s, long nsteps, double dt, double gam, int mode, int conv
         if conv and am2 < tol2 and vm2 < vtol2:
             return ST_CONVERGED
     return ST_OK
+
+
+cdef int _md_block_fused(Sys* s, long nsteps, double dt, double gam, int mode, long* done,
+                         int resume) noexcept nogil:
+    """md_block for plain frictionless MD (no stopping test): the second half kick of a
+    step and the first half of the next run as one pass (gs_kick2_drift), the same bits
+    as vv_step after vv_step; the block's last step ends with its own kick.  As there,
+    OVERFLOW interrupts a step after its drift (re-enter with ``resume`` = 1).  A
+    non-finite step is reported after the next drift (the state is lost either way)."""
+    cdef long n = s.n
+    cdef int st
+    cdef double h = 0.5 * dt, c2 = 1.0 / (1.0 + h * gam), m2 = 0.0
+    cdef double mx[2]
+    if done[0] >= nsteps:
+        return ST_OK
+    if not resume:
+        m2 = gs_kick_drift(n, h, dt, gam, s.vel, s.frc, s.invm, s.pos, s.ref)
+    while True:
+        st = rebuild_if_needed(s, m2, resume)
+        resume = 0
+        if st != ST_OK:
+            return st
+        compute_forces(s, mode, dt)
+        done[0] += 1
+        if done[0] >= nsteps:
+            gs_kick2(n, h, c2, s.vel, s.frc, s.invm, mx)
+            return ST_OK if (mx[0] < 1e300 and mx[1] < 1e300) else ST_NONFINITE
+        m2 = gs_kick2_drift(n, h, c2, dt, gam, s.vel, s.frc, s.invm, s.pos, s.ref, mx)
+        if not (mx[0] < 1e300 and mx[1] < 1e300):
+            return ST_NONFINITE
 
 
 cdef int rescale_block(Sys* s, long nsteps, double dt, double gam, int mode, double tol,

@@ -397,6 +397,46 @@ GS_CLONES static void gs_kick2(long n, double h, double c2, double* restrict vel
     out[1] = vm2;
 }
 
+/* The second half kick of one step and the first half (kick, drift) of the next in one
+   pass: per particle the operations of gs_kick2 and then of gs_kick_drift, in that
+   order, so the bits of the two passes (a ~ F/m is formed once: both passes form the
+   same product).  out[0], out[1]: max |a|^2, max |v|^2 of the finished step, as
+   gs_kick2; returns the next step's largest squared displacement since the build.
+   Plain MD only: nothing may be tested between the two halves. */
+GS_CLONES static double gs_kick2_drift(long n, double h, double c2, double dt, double gam,
+        double* restrict vel, const double* restrict frc, const double* restrict invm,
+        double* restrict pos, const double* restrict ref, double* out)
+{
+    double am2 = 0.0, vm2 = 0.0, m2 = 0.0;
+    long i;
+    #pragma omp simd reduction(max:am2, vm2, m2)
+    for (i = 0; i < n; i++) {
+        double ax = frc[2 * i] * invm[i];
+        double ay = frc[2 * i + 1] * invm[i];
+        double vx = (vel[2 * i] + h * ax) * c2;
+        double vy = (vel[2 * i + 1] + h * ay) * c2;
+        double a2 = ax * ax + ay * ay;
+        am2 = a2 > am2 ? a2 : am2;
+        double v2 = vx * vx + vy * vy;
+        vm2 = v2 > vm2 ? v2 : vm2;
+        double ux = vx + h * (ax - gam * vx);
+        double uy = vy + h * (ay - gam * vy);
+        double x = pos[2 * i] + dt * ux;
+        double y = pos[2 * i + 1] + dt * uy;
+        vel[2 * i] = ux;
+        vel[2 * i + 1] = uy;
+        pos[2 * i] = x;
+        pos[2 * i + 1] = y;
+        double dx = x - ref[2 * i];
+        double dy = y - ref[2 * i + 1];
+        double d2 = dx * dx + dy * dy;
+        m2 = d2 > m2 ? d2 : m2;
+    }
+    out[0] = am2;
+    out[1] = vm2;
+    return m2;
+}
+
 /* FIRE helpers.  Sums over particles use GS_LANES fixed accumulators (particle i
    goes to lane i % GS_LANES, the lanes are added in a fixed tree at the end): the
    loops vectorise without any reassociation by the compiler, so every ISA clone

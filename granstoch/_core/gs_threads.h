@@ -530,13 +530,19 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
         long n = s->n, p0 = n * t / nt, p1 = n * (t + 1) / nt, np = p1 - p0, dn = *done;
         long k0 = 0, k1 = 0, i;
         double h = 0.5 * dt, c2 = 1.0 / (1.0 + h * gam), tol2 = tol * tol;
-        double vtol2 = vtol * vtol, dmean = s->dmean, m2, am2, vm2, mx[2];
+        double vtol2 = vtol * vtol, dmean = s->dmean, m2, am2, vm2, mx[2], m2n = 0.0;
+        /* plain frictionless MD (no test between steps): the second half kick of a step
+           and the first half of the next in one pass (gs_kick2_drift, the bits of the
+           two passes); the step's end-of-step barrier is then the next step's first */
+        int fuse = !conv && !prep && !fr, drifted = 0, stop_next = 0, fz;
         gs_xin xin = {0, 0, 0, 0};
         __atomic_store_n(&tm.bar.n, nt, __ATOMIC_RELAXED);
         while (dn < nsteps) {
             double waited = 0.0, t_step = gs_now();
             m2 = 0.0;
-            if (!res) {
+            if (drifted) {
+                m2 = m2n;
+            } else if (!res) {
                 m2 = gs_kick_drift(np, h, dt, gam, s->vel + 2 * p0, s->frc + 2 * p0,
                                    s->invm + p0, s->pos + 2 * p0, s->ref + 2 * p0);
                 if (fr)
@@ -549,6 +555,23 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
             tm.slot[t].v[0] = m2;
             gs_bar_timed(&tm.bar, &ls, &waited);
             m2 = gs_max_slots(&tm, nt, 0);
+            if (drifted) {
+                /* the end of the step the fused pass finished (slots 1-4 of that pass) */
+                drifted = 0;
+                am2 = gs_max_slots(&tm, nt, 2);
+                vm2 = gs_max_slots(&tm, nt, 3);
+                if (t == 0) {
+                    s->ncont = (long)gs_sum_slots(&tm, nt, 1);
+                    s->last_mode = mode;
+                    s->sums_dirty = 1;
+                }
+                if (!(am2 < 1e300 && vm2 < 1e300)) {
+                    st = GS_ST_NONFINITE;
+                    break;
+                }
+                /* a slow step: end the chunk after this one (its drift is done) */
+                stop_next = bail && gs_max_slots(&tm, nt, 4) > 0.0;
+            }
             /* the rebuild test on thread 0 alone, broadcast through tm.st: every thread
                then takes the same branch (and the same number of barriers) */
             if (t == 0)
@@ -575,10 +598,23 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
                owners' kick2 changes; the overlap sum in list order needs every pair's
                overlap.  Pure springs (mode 0) read positions only, and those move
                after the step's last barrier. */
-            if (prep || mode != 0)
+            /* (the fused pass moves positions, which the others' force passes read:
+               it needs this barrier for pure springs too) */
+            fz = fuse && !stop_next && dn + 1 < nsteps;
+            if (prep || mode != 0 || fz)
                 gs_bar_timed(&tm.bar, &ls, &waited);
             if (prep && t == 0)
                 gs_pair_sums(s, mode);
+            if (fz) {
+                m2n = gs_kick2_drift(np, h, c2, dt, gam, s->vel + 2 * p0, s->frc + 2 * p0,
+                                     s->invm + p0, s->pos + 2 * p0, s->ref + 2 * p0, mx);
+                tm.slot[t].v[2] = mx[0];
+                tm.slot[t].v[3] = mx[1];
+                tm.slot[t].v[4] = dn > *done ? gs_slow(waited, t_step) : 0.0;
+                dn++;
+                drifted = 1;
+                continue;
+            }
             gs_kick2(np, h, c2, s->vel + 2 * p0, s->frc + 2 * p0, s->invm + p0, mx);
             if (fr)
                 gs_spin_kick2(np, h, c2, s->omg + p0, s->trq + p0, s->invI + p0,
@@ -625,7 +661,7 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
                 st = GS_ST_CONVERGED;
                 break;
             }
-            if (bail && gs_max_slots(&tm, nt, 4) > 0.0)
+            if (stop_next || (bail && gs_max_slots(&tm, nt, 4) > 0.0))
                 break;      /* the step is complete: end the chunk here */
         }
         if (t == 0) {
