@@ -95,6 +95,15 @@ cdef extern from "engine_kernels.h":
                          const double* ref) noexcept nogil
     void gs_kick2(long n, double h, double c2, double* vel, const double* frc,
                   const double* invm, double* out) noexcept nogil
+    double gs_kick_drift_fr(long n, double h, double dt, double gam, double* vel,
+                            const double* frc, const double* invm, double* pos,
+                            const double* ref, double* omg, const double* trq,
+                            const double* invI, const double* rad,
+                            double* omr) noexcept nogil
+    void gs_unpack_kick2_fr(long n, double h, double c2, const double* f4,
+                            const double* rad, double* frc, double* trq, double* vel,
+                            const double* invm, double* omg, const double* invI,
+                            double* out) noexcept nogil
     double gs_kick2_drift(long n, double h, double c2, double dt, double gam,
                           double* vel, const double* frc, const double* invm, double* pos,
                           const double* ref, double* out) noexcept nogil
@@ -551,24 +560,39 @@ cdef inline void _sums(Sys* s) noexcept nogil:
         _pair_sums(s, s.last_mode)
 
 
+cdef inline bint _team_forces(Sys* s) noexcept nogil:
+    """True where a standalone force evaluation runs on the team (gs_threads.h, with the
+    one-thread bits): always with the policy "fixed", else when the timed blocks
+    measured it faster; never inside a one-thread chunk."""
+    return (s.nthr > 1 and not s.serial_only
+            and (_fixed_policy or 0.0 < s.estT[0] < s.est1[0]) and gs_team_here(s))
+
+
+cdef void _fr_pairs(Sys* s, double dt) noexcept nogil:
+    """One thread, frictional law: the pair loop into the (N, 4) accumulators, which the
+    caller unpacks (gs_unpack_fr, or the fused second half kick); omr must be current."""
+    cdef double acc[4]
+    memset(s.f4, 0, 4 * s.n * sizeof(double))
+    _rows_frictional(s, 0, s.n, s.f4, dt, acc)
+    s.ncont = <long>acc[2]
+    s.last_mode = 2
+    s.sums_dirty = 1
+
+
 cdef void _forces(Sys* s, int mode, double dt) noexcept nogil:
     cdef long n = s.n
     cdef double acc[4]
-    if (s.nthr > 1 and not s.serial_only
-            and (_fixed_policy or 0.0 < s.estT[0] < s.est1[0]) and gs_team_here(s)):
-        # the team (gs_threads.h), with the one-thread bits: always with the policy
-        # "fixed", else when the timed blocks measured it faster
+    if _team_forces(s):
         gs_forces_par(s, mode, dt)
         return
     if mode == 2:
         # omega_i R_i once per particle (the pair loop then gathers no radii)
         gs_times(n, s.omg, s.rad, s.omr)
-        memset(s.f4, 0, 4 * n * sizeof(double))
-        _rows_frictional(s, 0, n, s.f4, dt, acc)
+        _fr_pairs(s, dt)
         gs_unpack_fr(n, s.f4, s.rad, s.frc, s.trq)
-    else:
-        _zero_buffers(s)
-        _rows_frictionless(s, 0, n, s.frc, mode == 1, acc)
+        return
+    _zero_buffers(s)
+    _rows_frictionless(s, 0, n, s.frc, mode == 1, acc)
     s.ncont = <long>acc[2]
     # the overlap sums are taken on demand from the per-pair buffers (_sums)
     s.last_mode = mode
@@ -605,20 +629,32 @@ cdef inline int vv_step(Sys* s, double dt, double gam, int mode, int resume, dou
     cdef long n = s.n
     cdef int st
     cdef bint fr = (mode == 2)
-    cdef double h = 0.5 * dt, c2, m2 = 0.0
+    cdef bint fused = fr and not _team_forces(s)
+    cdef double h = 0.5 * dt, c2 = 1.0 / (1.0 + h * gam), m2 = 0.0
     cdef double mx[2]
     if not resume:
-        m2 = gs_kick_drift(n, h, dt, gam, s.vel, s.frc, s.invm, s.pos, s.ref)
-        if fr:
-            gs_spin_kick(n, h, gam, s.omg, s.trq, s.invI)
+        if fused:
+            # kick, drift, spin kick and omega R in one pass (gs_kick_drift_fr)
+            m2 = gs_kick_drift_fr(n, h, dt, gam, s.vel, s.frc, s.invm, s.pos, s.ref,
+                                  s.omg, s.trq, s.invI, s.rad, s.omr)
+        else:
+            m2 = gs_kick_drift(n, h, dt, gam, s.vel, s.frc, s.invm, s.pos, s.ref)
+            if fr:
+                gs_spin_kick(n, h, gam, s.omg, s.trq, s.invI)
     st = rebuild_if_needed(s, m2, resume)
     if st != ST_OK:
         return st
-    compute_forces(s, mode, dt)
-    c2 = 1.0 / (1.0 + h * gam)
-    gs_kick2(n, h, c2, s.vel, s.frc, s.invm, mx)
-    if fr:
-        gs_spin_kick2(n, h, c2, s.omg, s.trq, s.invI, s.rad, mx)
+    if fused:
+        if resume:
+            gs_times(n, s.omg, s.rad, s.omr)     # (the same values)
+        _fr_pairs(s, dt)
+        gs_unpack_kick2_fr(n, h, c2, s.f4, s.rad, s.frc, s.trq, s.vel, s.invm, s.omg,
+                           s.invI, mx)
+    else:
+        compute_forces(s, mode, dt)
+        gs_kick2(n, h, c2, s.vel, s.frc, s.invm, mx)
+        if fr:
+            gs_spin_kick2(n, h, c2, s.omg, s.trq, s.invI, s.rad, mx)
     am2[0] = mx[0]
     vm2[0] = mx[1]
     return ST_OK

@@ -397,6 +397,76 @@ GS_CLONES static void gs_kick2(long n, double h, double c2, double* restrict vel
     out[1] = vm2;
 }
 
+/* Frictional velocity Verlet, one pass per half step.  First half: per particle the
+   operations of gs_kick_drift, gs_spin_kick and of gs_times for omr = omega R (which the
+   force pass reads), in that order; returns the largest squared displacement since
+   the build.  Second half: those of gs_unpack_fr, gs_kick2 and gs_spin_kick2 (out[0],
+   out[1] as they leave them).  The bits of the separate passes. */
+GS_CLONES static double gs_kick_drift_fr(long n, double h, double dt, double gam,
+        double* restrict vel, const double* restrict frc, const double* restrict invm,
+        double* restrict pos, const double* restrict ref, double* restrict omg,
+        const double* restrict trq, const double* restrict invI,
+        const double* restrict rad, double* restrict omr)
+{
+    double m2 = 0.0;
+    long i;
+    #pragma omp simd reduction(max:m2)
+    for (i = 0; i < n; i++) {
+        double vx = vel[2 * i] + h * (frc[2 * i] * invm[i] - gam * vel[2 * i]);
+        double vy = vel[2 * i + 1] + h * (frc[2 * i + 1] * invm[i] - gam * vel[2 * i + 1]);
+        double x = pos[2 * i] + dt * vx;
+        double y = pos[2 * i + 1] + dt * vy;
+        vel[2 * i] = vx;
+        vel[2 * i + 1] = vy;
+        pos[2 * i] = x;
+        pos[2 * i + 1] = y;
+        double dx = x - ref[2 * i];
+        double dy = y - ref[2 * i + 1];
+        double d2 = dx * dx + dy * dy;
+        m2 = d2 > m2 ? d2 : m2;
+        double w = omg[i] + h * (trq[i] * invI[i] - gam * omg[i]);
+        omg[i] = w;
+        omr[i] = w * rad[i];
+    }
+    return m2;
+}
+
+GS_CLONES static void gs_unpack_kick2_fr(long n, double h, double c2,
+        const double* restrict f4, const double* restrict rad, double* restrict frc,
+        double* restrict trq, double* restrict vel, const double* restrict invm,
+        double* restrict omg, const double* restrict invI, double* out)
+{
+    double am2 = 0.0, vm2 = 0.0;
+    long i;
+    #pragma omp simd reduction(max:am2, vm2)
+    for (i = 0; i < n; i++) {
+        double fx = f4[4 * i], fy = f4[4 * i + 1];
+        double ti = -(rad[i] * f4[4 * i + 2]);
+        frc[2 * i] = fx;
+        frc[2 * i + 1] = fy;
+        trq[i] = ti;
+        double ax = fx * invm[i];
+        double ay = fy * invm[i];
+        double vx = (vel[2 * i] + h * ax) * c2;
+        double vy = (vel[2 * i + 1] + h * ay) * c2;
+        vel[2 * i] = vx;
+        vel[2 * i + 1] = vy;
+        double a2 = ax * ax + ay * ay;
+        am2 = a2 > am2 ? a2 : am2;
+        double v2 = vx * vx + vy * vy;
+        vm2 = v2 > vm2 ? v2 : vm2;
+        double w = (omg[i] + h * ti * invI[i]) * c2;
+        double ri = rad[i];
+        omg[i] = w;
+        double b2 = ri * ri * ti * ti * invI[i] * invI[i];
+        am2 = b2 > am2 ? b2 : am2;
+        double u2 = ri * ri * w * w;
+        vm2 = u2 > vm2 ? u2 : vm2;
+    }
+    out[0] = am2;
+    out[1] = vm2;
+}
+
 /* The second half kick of one step and the first half (kick, drift) of the next in one
    pass: per particle the operations of gs_kick2 and then of gs_kick_drift, in that
    order, so the bits of the two passes (a ~ F/m is formed once: both passes form the
