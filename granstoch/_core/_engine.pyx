@@ -100,12 +100,12 @@ cdef extern from "engine_kernels.h":
                             const double* ref, double* omg, const double* trq,
                             const double* invI, const double* rad,
                             double* omr) noexcept nogil
-    void gs_unpack_kick2_fr(long n, double h, double c2, const double* f4,
+    void gs_unpack_kick2_fr(long n, double h, double c2, double* f4,
                             const double* rad, double* frc, double* trq, double* vel,
                             const double* invm, double* omg, const double* invI,
                             double* out) noexcept nogil
     double gs_kick2_drift(long n, double h, double c2, double dt, double gam,
-                          double* vel, const double* frc, const double* invm, double* pos,
+                          double* vel, double* frc, const double* invm, double* pos,
                           const double* ref, double* out) noexcept nogil
     void gs_times(long n, const double* a, const double* b, double* out) noexcept nogil
     void gs_spin_kick(long n, double h, double gam, double* omg, const double* trq,
@@ -568,11 +568,13 @@ cdef inline bint _team_forces(Sys* s) noexcept nogil:
             and (_fixed_policy or 0.0 < s.estT[0] < s.est1[0]) and gs_team_here(s))
 
 
-cdef void _fr_pairs(Sys* s, double dt) noexcept nogil:
+cdef void _fr_pairs(Sys* s, double dt, bint clean=False) noexcept nogil:
     """One thread, frictional law: the pair loop into the (N, 4) accumulators, which the
-    caller unpacks (gs_unpack_fr, or the fused second half kick); omr must be current."""
+    caller unpacks (gs_unpack_fr, or the fused second half kick); omr must be current.
+    ``clean``: the accumulators are zero already (the fused kick left them so)."""
     cdef double acc[4]
-    memset(s.f4, 0, 4 * s.n * sizeof(double))
+    if not clean:
+        memset(s.f4, 0, 4 * s.n * sizeof(double))
     _rows_frictional(s, 0, s.n, s.f4, dt, acc)
     s.ncont = <long>acc[2]
     s.last_mode = 2
@@ -599,6 +601,18 @@ cdef void _forces(Sys* s, int mode, double dt) noexcept nogil:
     s.sums_dirty = 1
 
 
+cdef void _forces_nf_clean(Sys* s, int mode) noexcept nogil:
+    """One thread, frictionless law, into force buffers that gs_kick2_drift left zero
+    (the torques of a frictional engine are zeroed here)."""
+    cdef double acc[4]
+    if s.frictional:
+        memset(s.trq, 0, s.n * sizeof(double))
+    _rows_frictionless(s, 0, s.n, s.frc, mode == 1, acc)
+    s.ncont = <long>acc[2]
+    s.last_mode = mode
+    s.sums_dirty = 1
+
+
 cdef inline void forces_frictionless(Sys* s, bint damped) noexcept nogil:
     _forces(s, 1 if damped else 0, 0.0)
 
@@ -617,14 +631,16 @@ cdef inline int rebuild_if_needed(Sys* s, double m2, bint resume) noexcept nogil
 
 # -------------------------------------------------------------------- integrators
 cdef inline int vv_step(Sys* s, double dt, double gam, int mode, int resume, double* am2,
-                        double* vm2) noexcept nogil:
+                        double* vm2, bint* clean) noexcept nogil:
     """One velocity-Verlet step with contact forces (mode) and background damping ``gam``.
 
     Background damping is integrated semi-implicitly in the second half kick
     (v <- (v + dt/2 a) / (1 + gam dt/2)), so any gam >= 0 is stable.  On return
     ``am2`` / ``vm2`` hold max |F/m|^2 and max |v|^2 (frictional: also (R alpha)^2 and
     (R omega)^2).  Status ST_OK, or ST_OVERFLOW with the step interrupted after the drift:
-    re-enter with ``resume`` = 1 to rebuild and finish it.
+    re-enter with ``resume`` = 1 to rebuild and finish it.  ``clean``: in, the
+    frictional accumulators are zero (the previous step of the same block left them
+    so); out, whether this step did.
     """
     cdef long n = s.n
     cdef int st
@@ -647,10 +663,12 @@ cdef inline int vv_step(Sys* s, double dt, double gam, int mode, int resume, dou
     if fused:
         if resume:
             gs_times(n, s.omg, s.rad, s.omr)     # (the same values)
-        _fr_pairs(s, dt)
+        _fr_pairs(s, dt, clean[0] and not resume)
         gs_unpack_kick2_fr(n, h, c2, s.f4, s.rad, s.frc, s.trq, s.vel, s.invm, s.omg,
                            s.invI, mx)
+        clean[0] = True
     else:
+        clean[0] = False
         compute_forces(s, mode, dt)
         gs_kick2(n, h, c2, s.vel, s.frc, s.invm, mx)
         if fr:
@@ -669,10 +687,11 @@ cdef int md_block(Sys* s, long nsteps, double dt, double gam, int mode, int conv
     """
     cdef int st
     cdef double am2 = 0.0, vm2 = 0.0, tol2 = tol * tol, vtol2 = vtol * vtol
+    cdef bint clean = False
     if not conv and mode != 2:
         return _md_block_fused(s, nsteps, dt, gam, mode, done, resume)
     while done[0] < nsteps:
-        st = vv_step(s, dt, gam, mode, resume, &am2, &vm2)
+        st = vv_step(s, dt, gam, mode, resume, &am2, &vm2, &clean)
         resume = 0
         if st != ST_OK:
             return st
@@ -695,6 +714,7 @@ cdef int _md_block_fused(Sys* s, long nsteps, double dt, double gam, int mode, l
     cdef int st
     cdef double h = 0.5 * dt, c2 = 1.0 / (1.0 + h * gam), m2 = 0.0
     cdef double mx[2]
+    cdef bint clean = False      # gs_kick2_drift zeroed the forces
     if done[0] >= nsteps:
         return ST_OK
     if not resume:
@@ -704,12 +724,16 @@ cdef int _md_block_fused(Sys* s, long nsteps, double dt, double gam, int mode, l
         resume = 0
         if st != ST_OK:
             return st
-        compute_forces(s, mode, dt)
+        if clean and not _team_forces(s):
+            _forces_nf_clean(s, mode)
+        else:
+            compute_forces(s, mode, dt)
         done[0] += 1
         if done[0] >= nsteps:
             gs_kick2(n, h, c2, s.vel, s.frc, s.invm, mx)
             return ST_OK if (mx[0] < 1e300 and mx[1] < 1e300) else ST_NONFINITE
         m2 = gs_kick2_drift(n, h, c2, dt, gam, s.vel, s.frc, s.invm, s.pos, s.ref, mx)
+        clean = True
         if not (mx[0] < 1e300 and mx[1] < 1e300):
             return ST_NONFINITE
 
@@ -727,8 +751,9 @@ cdef int rescale_block(Sys* s, long nsteps, double dt, double gam, int mode, dou
     cdef long n = s.n, i
     cdef int st
     cdef double am2 = 0.0, vm2 = 0.0, xm, fac, tol2 = tol * tol
+    cdef bint clean = False
     while done[0] < nsteps:
-        st = vv_step(s, dt, gam, mode, resume, &am2, &vm2)
+        st = vv_step(s, dt, gam, mode, resume, &am2, &vm2, &clean)
         resume = 0
         if st != ST_OK:
             return st

@@ -401,7 +401,8 @@ GS_CLONES static void gs_kick2(long n, double h, double c2, double* restrict vel
    operations of gs_kick_drift, gs_spin_kick and of gs_times for omr = omega R (which the
    force pass reads), in that order; returns the largest squared displacement since
    the build.  Second half: those of gs_unpack_fr, gs_kick2 and gs_spin_kick2 (out[0],
-   out[1] as they leave them).  The bits of the separate passes. */
+   out[1] as they leave them), and the accumulators zeroed for the next force pass.
+   The bits of the separate passes. */
 GS_CLONES static double gs_kick_drift_fr(long n, double h, double dt, double gam,
         double* restrict vel, const double* restrict frc, const double* restrict invm,
         double* restrict pos, const double* restrict ref, double* restrict omg,
@@ -432,7 +433,7 @@ GS_CLONES static double gs_kick_drift_fr(long n, double h, double dt, double gam
 }
 
 GS_CLONES static void gs_unpack_kick2_fr(long n, double h, double c2,
-        const double* restrict f4, const double* restrict rad, double* restrict frc,
+        double* restrict f4, const double* restrict rad, double* restrict frc,
         double* restrict trq, double* restrict vel, const double* restrict invm,
         double* restrict omg, const double* restrict invI, double* out)
 {
@@ -442,6 +443,10 @@ GS_CLONES static void gs_unpack_kick2_fr(long n, double h, double c2,
     for (i = 0; i < n; i++) {
         double fx = f4[4 * i], fy = f4[4 * i + 1];
         double ti = -(rad[i] * f4[4 * i + 2]);
+        f4[4 * i] = 0.0;           /* the accumulators, zeroed for the next pass */
+        f4[4 * i + 1] = 0.0;
+        f4[4 * i + 2] = 0.0;
+        f4[4 * i + 3] = 0.0;
         frc[2 * i] = fx;
         frc[2 * i + 1] = fy;
         trq[i] = ti;
@@ -472,9 +477,10 @@ GS_CLONES static void gs_unpack_kick2_fr(long n, double h, double c2,
    order, so the bits of the two passes (a ~ F/m is formed once: both passes form the
    same product).  out[0], out[1]: max |a|^2, max |v|^2 of the finished step, as
    gs_kick2; returns the next step's largest squared displacement since the build.
-   Plain MD only: nothing may be tested between the two halves. */
+   The forces are zeroed once read (the next force pass accumulates into them without
+   a memset).  Plain MD only: nothing may be tested between the two halves. */
 GS_CLONES static double gs_kick2_drift(long n, double h, double c2, double dt, double gam,
-        double* restrict vel, const double* restrict frc, const double* restrict invm,
+        double* restrict vel, double* restrict frc, const double* restrict invm,
         double* restrict pos, const double* restrict ref, double* out)
 {
     double am2 = 0.0, vm2 = 0.0, m2 = 0.0;
@@ -483,6 +489,8 @@ GS_CLONES static double gs_kick2_drift(long n, double h, double c2, double dt, d
     for (i = 0; i < n; i++) {
         double ax = frc[2 * i] * invm[i];
         double ay = frc[2 * i + 1] * invm[i];
+        frc[2 * i] = 0.0;          /* read for the last time: zeroed for the next pass */
+        frc[2 * i + 1] = 0.0;
         double vx = (vel[2 * i] + h * ax) * c2;
         double vy = (vel[2 * i + 1] + h * ay) * c2;
         double a2 = ax * ax + ay * ay;
