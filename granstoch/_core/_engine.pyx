@@ -117,7 +117,7 @@ cdef extern from "engine_kernels.h":
     double gs_fire_kick(long n, double dt, double* vel, const double* frc,
                         const double* invm) noexcept nogil
     double gs_fire_move(long n, double c1, double c2, double dt, double* vel,
-                        const double* frc, double* pos, const double* ref) noexcept nogil
+                        double* frc, double* pos, const double* ref) noexcept nogil
 
 
 cdef enum:
@@ -784,6 +784,7 @@ cdef int fire_block(Sys* s, long until, double tol, FireCtl* f, int resume) noex
     cdef double alpha0 = f.alpha0, falpha = f.f_alpha
     cdef long ndelay = f.n_delay, nnegmax = f.n_neg_max
     cdef double sums[2]
+    cdef bint clean = False     # gs_fire_move zeroed the forces
     dt = f.dt
     alpha = f.alpha
     P = 0.0
@@ -828,6 +829,7 @@ cdef int fire_block(Sys* s, long until, double tol, FireCtl* f, int resume) noex
                 c1 = 1.0
                 c2 = 0.0
             m2 = gs_fire_move(n, c1, c2, dt, s.vel, s.frc, s.pos, s.ref)
+            clean = True
             if dt > f.dt_largest:
                 f.dt_largest = dt
         st = rebuild_if_needed(s, m2, resume)
@@ -836,7 +838,10 @@ cdef int fire_block(Sys* s, long until, double tol, FireCtl* f, int resume) noex
             f.dt = dt
             f.alpha = alpha
             return st
-        forces_frictionless(s, False)
+        if clean and not _team_forces(s):
+            _forces_nf_clean(s, 0)
+        else:
+            forces_frictionless(s, False)
         f.iteration += 1
         am2 = gs_fire_terms(n, s.frc, s.vel, s.invm, sums)
         P = sums[0]

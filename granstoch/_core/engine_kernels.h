@@ -583,9 +583,11 @@ GS_CLONES static double gs_fire_kick(long n, double dt, double* restrict vel,
     return gs_lanes_total(sv);
 }
 
-/* FIRE mixing and drift; returns the largest squared displacement since the build */
+/* FIRE mixing and drift; returns the largest squared displacement since the build.
+   The forces are zeroed once read (the next force pass accumulates into them without
+   a memset). */
 GS_CLONES static double gs_fire_move(long n, double c1, double c2, double dt,
-        double* restrict vel, const double* restrict frc, double* restrict pos,
+        double* restrict vel, double* restrict frc, double* restrict pos,
         const double* restrict ref)
 {
     double m2 = 0.0;
@@ -594,6 +596,8 @@ GS_CLONES static double gs_fire_move(long n, double c1, double c2, double dt,
     for (i = 0; i < n; i++) {
         double vx = c1 * vel[2 * i] + c2 * frc[2 * i];
         double vy = c1 * vel[2 * i + 1] + c2 * frc[2 * i + 1];
+        frc[2 * i] = 0.0;
+        frc[2 * i + 1] = 0.0;
         vel[2 * i] = vx;
         vel[2 * i + 1] = vy;
         double x = pos[2 * i] + dt * vx;
