@@ -335,14 +335,16 @@ static void gs_xin_update(const Sys* s, long p0, long p1, gs_xin* x)
 }
 
 /* forces of modes 0/1 on particles p0..p1-1 into s->frc (steps 1-3 above); pair
-   loop over this thread's rows; returns its contacts */
-static double gs_forces_own(Sys* s, int damped, long p0, long p1, gs_xin* x)
+   loop over this thread's rows; returns its contacts.  ``clean``: this thread's part
+   of s->frc is zero already (its fused kick or FIRE move left it so) */
+static double gs_forces_own(Sys* s, int damped, long p0, long p1, gs_xin* x, int clean)
 {
     double buf[2 * GS_BLK], f[2], nco = 0.0;
     double* fb = s->frc;
     long a, k, kb, k1 = s->start[p1];
     gs_xin_update(s, p0, p1, x);
-    memset(fb + 2 * p0, 0, 2 * (p1 - p0) * sizeof(double));
+    if (!clean)
+        memset(fb + 2 * p0, 0, 2 * (p1 - p0) * sizeof(double));
     for (a = x->base; a < x->base + x->n; a++) {
         long q = s->xk[a];
         int j = s->nbr[q];
@@ -485,7 +487,7 @@ void gs_forces_par(Sys* s, int mode, double dt)
             tm.slot[t].v[0] = gs_fr_own(s, dt, p0, p1, &x);
         } else {
             gs_xin x = {0, 0, 0, 0};
-            tm.slot[t].v[0] = gs_forces_own(s, mode == 1, p0, p1, &x);
+            tm.slot[t].v[0] = gs_forces_own(s, mode == 1, p0, p1, &x, 0);
         }
         gs_bar_wait(&tm.bar, &ls);   /* every slot written before thread 0 sums */
         if (t == 0)
@@ -534,7 +536,7 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
         /* plain frictionless MD (no test between steps): the second half kick of a step
            and the first half of the next in one pass (gs_kick2_drift, the bits of the
            two passes); the step's end-of-step barrier is then the next step's first */
-        int fuse = !conv && !prep && !fr, drifted = 0, stop_next = 0, fz;
+        int fuse = !conv && !prep && !fr, drifted = 0, stop_next = 0, fz, clean = 0;
         gs_xin xin = {0, 0, 0, 0};
         __atomic_store_n(&tm.bar.n, nt, __ATOMIC_RELAXED);
         while (dn < nsteps) {
@@ -592,7 +594,8 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
                 gs_bar_timed(&tm.bar, &ls, &waited);
                 tm.slot[t].v[1] = gs_fr_own(s, dt, p0, p1, &xin);
             } else {
-                tm.slot[t].v[1] = gs_forces_own(s, mode == 1, p0, p1, &xin);
+                tm.slot[t].v[1] = gs_forces_own(s, mode == 1, p0, p1, &xin, clean);
+                clean = 0;
             }
             /* the damped and frictional laws read partners' velocities, which their
                owners' kick2 changes; the overlap sum in list order needs every pair's
@@ -613,6 +616,7 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
                 tm.slot[t].v[4] = dn > *done ? gs_slow(waited, t_step) : 0.0;
                 dn++;
                 drifted = 1;
+                clean = 1;          /* gs_kick2_drift zeroed this thread's forces */
                 continue;
             }
             gs_kick2(np, h, c2, s->vel + 2 * p0, s->frc + 2 * p0, s->invm + p0, mx);
@@ -766,6 +770,7 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
         FireCtl c = *f;   /* every thread keeps the same copy of the state */
         double dt = c.dt, alpha = c.alpha;
         double P = 0.0, fn2 = 0.0, vn2, c1, c2, am2, m2, tol2 = tol * tol;
+        int clean = 0;      /* gs_fire_move zeroed this thread's forces */
         /* per-particle terms: F.v, |F|^2, |v|^2 (three arrays: a thread may still be
            forming the lane sums of one while a faster one writes the next) */
         double *tp = s->ftmp, *tf = s->ftmp + n, *tv = s->ftmp + 2 * n;
@@ -818,6 +823,7 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
                 tm.slot[t].v[0] = gs_fire_move(p1 - p0, c1, c2, dt, s->vel + 2 * p0,
                                                s->frc + 2 * p0, s->pos + 2 * p0,
                                                s->ref + 2 * p0);
+                clean = 1;
                 if (dt > c.dt_largest)
                     c.dt_largest = dt;
                 gs_bar_timed(&tm.bar, &ls, &waited);
@@ -838,7 +844,8 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
             res = 0;
             /* this thread's forces, then their terms (no barrier between: a
                particle's terms need only its own force and velocity) */
-            tm.slot[t].v[1] = gs_forces_own(s, 0, p0, p1, &xin);
+            tm.slot[t].v[1] = gs_forces_own(s, 0, p0, p1, &xin, clean);
+            clean = 0;
             tm.slot[t].v[2] = gs_fire_terms_range(s, p0, p1, tp, tf);
             tm.slot[t].v[3] = c.iteration > f->iteration ? gs_slow(waited, t_step) : 0.0;
             gs_bar_wait(&tm.bar, &ls);
