@@ -316,6 +316,61 @@ GS_CLONES static void gs_times(long n, const double* restrict a,
         out[i] = a[i] * b[i];
 }
 
+/* Velocity Verlet per particle i.  The passes below are built from these, so a pass
+   that fuses several of them does the same operations in the same order as the
+   separate passes (the same bits).  a = (ax, ay) is F/m, formed by the caller. */
+
+/* first half: kick (with background damping) and drift; returns the squared
+   displacement since the list build */
+static inline double gs_kd1(long i, double h, double dt, double gam, double ax, double ay,
+        double* restrict vel, double* restrict pos, const double* restrict ref)
+{
+    double vx = vel[2 * i] + h * (ax - gam * vel[2 * i]);
+    double vy = vel[2 * i + 1] + h * (ay - gam * vel[2 * i + 1]);
+    double x = pos[2 * i] + dt * vx;
+    double y = pos[2 * i + 1] + dt * vy;
+    vel[2 * i] = vx;
+    vel[2 * i + 1] = vy;
+    pos[2 * i] = x;
+    pos[2 * i + 1] = y;
+    double dx = x - ref[2 * i];
+    double dy = y - ref[2 * i + 1];
+    return dx * dx + dy * dy;
+}
+
+/* second half kick, v <- (v + h a) c2; *a2 = |a|^2, *v2 = |v|^2 */
+static inline void gs_k21(long i, double h, double c2, double ax, double ay,
+        double* restrict vel, double* a2, double* v2)
+{
+    double vx = (vel[2 * i] + h * ax) * c2;
+    double vy = (vel[2 * i + 1] + h * ay) * c2;
+    vel[2 * i] = vx;
+    vel[2 * i + 1] = vy;
+    *a2 = ax * ax + ay * ay;
+    *v2 = vx * vx + vy * vy;
+}
+
+/* spin, first half kick */
+static inline double gs_sk1(long i, double h, double gam, double* restrict omg,
+        const double* restrict trq, const double* restrict invI)
+{
+    double w = omg[i] + h * (trq[i] * invI[i] - gam * omg[i]);
+    omg[i] = w;
+    return w;
+}
+
+/* spin, second half kick; *a2 = (R alpha)^2, *v2 = (R omega)^2 */
+static inline void gs_sk21(long i, double h, double c2, double* restrict omg,
+        const double* restrict trq, const double* restrict invI,
+        const double* restrict rad, double* a2, double* v2)
+{
+    double w = (omg[i] + h * trq[i] * invI[i]) * c2;
+    double ri = rad[i];
+    omg[i] = w;
+    *a2 = ri * ri * trq[i] * trq[i] * invI[i] * invI[i];
+    *v2 = ri * ri * w * w;
+}
+
 /* spins, velocity-Verlet first half kick with background damping */
 GS_CLONES static void gs_spin_kick(long n, double h, double gam, double* restrict omg,
         const double* restrict trq, const double* restrict invI)
@@ -323,7 +378,7 @@ GS_CLONES static void gs_spin_kick(long n, double h, double gam, double* restric
     long i;
     #pragma omp simd
     for (i = 0; i < n; i++)
-        omg[i] += h * (trq[i] * invI[i] - gam * omg[i]);
+        gs_sk1(i, h, gam, omg, trq, invI);
 }
 
 /* spins, second half kick; out[0] = max(out[0], max (R alpha)^2), out[1] likewise
@@ -336,12 +391,9 @@ GS_CLONES static void gs_spin_kick2(long n, double h, double c2, double* restric
     long i;
     #pragma omp simd reduction(max:am2, vm2)
     for (i = 0; i < n; i++) {
-        double w = (omg[i] + h * trq[i] * invI[i]) * c2;
-        double ri = rad[i];
-        omg[i] = w;
-        double a2 = ri * ri * trq[i] * trq[i] * invI[i] * invI[i];
+        double a2, v2;
+        gs_sk21(i, h, c2, omg, trq, invI, rad, &a2, &v2);
         am2 = a2 > am2 ? a2 : am2;
-        double v2 = ri * ri * w * w;
         vm2 = v2 > vm2 ? v2 : vm2;
     }
     out[0] = am2;
@@ -358,17 +410,8 @@ GS_CLONES static double gs_kick_drift(long n, double h, double dt, double gam,
     long i;
     #pragma omp simd reduction(max:m2)
     for (i = 0; i < n; i++) {
-        double vx = vel[2 * i] + h * (frc[2 * i] * invm[i] - gam * vel[2 * i]);
-        double vy = vel[2 * i + 1] + h * (frc[2 * i + 1] * invm[i] - gam * vel[2 * i + 1]);
-        double x = pos[2 * i] + dt * vx;
-        double y = pos[2 * i + 1] + dt * vy;
-        vel[2 * i] = vx;
-        vel[2 * i + 1] = vy;
-        pos[2 * i] = x;
-        pos[2 * i + 1] = y;
-        double dx = x - ref[2 * i];
-        double dy = y - ref[2 * i + 1];
-        double d2 = dx * dx + dy * dy;
+        double d2 = gs_kd1(i, h, dt, gam, frc[2 * i] * invm[i], frc[2 * i + 1] * invm[i],
+                           vel, pos, ref);
         m2 = d2 > m2 ? d2 : m2;
     }
     return m2;
@@ -382,27 +425,20 @@ GS_CLONES static void gs_kick2(long n, double h, double c2, double* restrict vel
     long i;
     #pragma omp simd reduction(max:am2, vm2)
     for (i = 0; i < n; i++) {
-        double ax = frc[2 * i] * invm[i];
-        double ay = frc[2 * i + 1] * invm[i];
-        double vx = (vel[2 * i] + h * ax) * c2;
-        double vy = (vel[2 * i + 1] + h * ay) * c2;
-        vel[2 * i] = vx;
-        vel[2 * i + 1] = vy;
-        double a2 = ax * ax + ay * ay;
+        double a2, v2;
+        gs_k21(i, h, c2, frc[2 * i] * invm[i], frc[2 * i + 1] * invm[i], vel, &a2, &v2);
         am2 = a2 > am2 ? a2 : am2;
-        double v2 = vx * vx + vy * vy;
         vm2 = v2 > vm2 ? v2 : vm2;
     }
     out[0] = am2;
     out[1] = vm2;
 }
 
-/* Frictional velocity Verlet, one pass per half step.  First half: per particle the
-   operations of gs_kick_drift, gs_spin_kick and of gs_times for omr = omega R (which the
-   force pass reads), in that order; returns the largest squared displacement since
-   the build.  Second half: those of gs_unpack_fr, gs_kick2 and gs_spin_kick2 (out[0],
-   out[1] as they leave them), and the accumulators zeroed for the next force pass.
-   The bits of the separate passes. */
+/* Frictional velocity Verlet, one pass per half step.  First half: gs_kick_drift,
+   gs_spin_kick and omr = omega R (gs_times, read by the force pass) per particle;
+   returns the largest squared displacement since the build.  Second half:
+   gs_unpack_fr, gs_kick2 and gs_spin_kick2 (out[0], out[1] as they leave them), and
+   the accumulators zeroed for the next force pass. */
 GS_CLONES static double gs_kick_drift_fr(long n, double h, double dt, double gam,
         double* restrict vel, const double* restrict frc, const double* restrict invm,
         double* restrict pos, const double* restrict ref, double* restrict omg,
@@ -413,21 +449,10 @@ GS_CLONES static double gs_kick_drift_fr(long n, double h, double dt, double gam
     long i;
     #pragma omp simd reduction(max:m2)
     for (i = 0; i < n; i++) {
-        double vx = vel[2 * i] + h * (frc[2 * i] * invm[i] - gam * vel[2 * i]);
-        double vy = vel[2 * i + 1] + h * (frc[2 * i + 1] * invm[i] - gam * vel[2 * i + 1]);
-        double x = pos[2 * i] + dt * vx;
-        double y = pos[2 * i + 1] + dt * vy;
-        vel[2 * i] = vx;
-        vel[2 * i + 1] = vy;
-        pos[2 * i] = x;
-        pos[2 * i + 1] = y;
-        double dx = x - ref[2 * i];
-        double dy = y - ref[2 * i + 1];
-        double d2 = dx * dx + dy * dy;
+        double d2 = gs_kd1(i, h, dt, gam, frc[2 * i] * invm[i], frc[2 * i + 1] * invm[i],
+                           vel, pos, ref);
         m2 = d2 > m2 ? d2 : m2;
-        double w = omg[i] + h * (trq[i] * invI[i] - gam * omg[i]);
-        omg[i] = w;
-        omr[i] = w * rad[i];
+        omr[i] = gs_sk1(i, h, gam, omg, trq, invI) * rad[i];
     }
     return m2;
 }
@@ -441,31 +466,20 @@ GS_CLONES static void gs_unpack_kick2_fr(long n, double h, double c2,
     long i;
     #pragma omp simd reduction(max:am2, vm2)
     for (i = 0; i < n; i++) {
+        double a2, v2, b2, u2;
         double fx = f4[4 * i], fy = f4[4 * i + 1];
-        double ti = -(rad[i] * f4[4 * i + 2]);
-        f4[4 * i] = 0.0;           /* the accumulators, zeroed for the next pass */
+        trq[i] = -(rad[i] * f4[4 * i + 2]);
+        f4[4 * i] = 0.0;
         f4[4 * i + 1] = 0.0;
         f4[4 * i + 2] = 0.0;
         f4[4 * i + 3] = 0.0;
         frc[2 * i] = fx;
         frc[2 * i + 1] = fy;
-        trq[i] = ti;
-        double ax = fx * invm[i];
-        double ay = fy * invm[i];
-        double vx = (vel[2 * i] + h * ax) * c2;
-        double vy = (vel[2 * i + 1] + h * ay) * c2;
-        vel[2 * i] = vx;
-        vel[2 * i + 1] = vy;
-        double a2 = ax * ax + ay * ay;
+        gs_k21(i, h, c2, fx * invm[i], fy * invm[i], vel, &a2, &v2);
+        gs_sk21(i, h, c2, omg, trq, invI, rad, &b2, &u2);
         am2 = a2 > am2 ? a2 : am2;
-        double v2 = vx * vx + vy * vy;
         vm2 = v2 > vm2 ? v2 : vm2;
-        double w = (omg[i] + h * ti * invI[i]) * c2;
-        double ri = rad[i];
-        omg[i] = w;
-        double b2 = ri * ri * ti * ti * invI[i] * invI[i];
         am2 = b2 > am2 ? b2 : am2;
-        double u2 = ri * ri * w * w;
         vm2 = u2 > vm2 ? u2 : vm2;
     }
     out[0] = am2;
@@ -473,9 +487,8 @@ GS_CLONES static void gs_unpack_kick2_fr(long n, double h, double c2,
 }
 
 /* The second half kick of one step and the first half (kick, drift) of the next in one
-   pass: per particle the operations of gs_kick2 and then of gs_kick_drift, in that
-   order, so the bits of the two passes (a ~ F/m is formed once: both passes form the
-   same product).  out[0], out[1]: max |a|^2, max |v|^2 of the finished step, as
+   pass: gs_kick2 then gs_kick_drift per particle (a = F/m formed once: both passes form
+   the same product).  out[0], out[1]: max |a|^2, max |v|^2 of the finished step, as
    gs_kick2; returns the next step's largest squared displacement since the build.
    The forces are zeroed once read (the next force pass accumulates into them without
    a memset).  Plain MD only: nothing may be tested between the two halves. */
@@ -487,27 +500,15 @@ GS_CLONES static double gs_kick2_drift(long n, double h, double c2, double dt, d
     long i;
     #pragma omp simd reduction(max:am2, vm2, m2)
     for (i = 0; i < n; i++) {
+        double a2, v2;
         double ax = frc[2 * i] * invm[i];
         double ay = frc[2 * i + 1] * invm[i];
-        frc[2 * i] = 0.0;          /* read for the last time: zeroed for the next pass */
+        frc[2 * i] = 0.0;
         frc[2 * i + 1] = 0.0;
-        double vx = (vel[2 * i] + h * ax) * c2;
-        double vy = (vel[2 * i + 1] + h * ay) * c2;
-        double a2 = ax * ax + ay * ay;
+        gs_k21(i, h, c2, ax, ay, vel, &a2, &v2);
         am2 = a2 > am2 ? a2 : am2;
-        double v2 = vx * vx + vy * vy;
         vm2 = v2 > vm2 ? v2 : vm2;
-        double ux = vx + h * (ax - gam * vx);
-        double uy = vy + h * (ay - gam * vy);
-        double x = pos[2 * i] + dt * ux;
-        double y = pos[2 * i + 1] + dt * uy;
-        vel[2 * i] = ux;
-        vel[2 * i + 1] = uy;
-        pos[2 * i] = x;
-        pos[2 * i + 1] = y;
-        double dx = x - ref[2 * i];
-        double dy = y - ref[2 * i + 1];
-        double d2 = dx * dx + dy * dy;
+        double d2 = gs_kd1(i, h, dt, gam, ax, ay, vel, pos, ref);
         m2 = d2 > m2 ? d2 : m2;
     }
     out[0] = am2;
