@@ -1,4 +1,4 @@
-"""granstoch.engine.core: the spatial order of the engine's particles."""
+"""granstoch.engine.core: the spatial order of the engine's particles, springs loaded."""
 import numpy as np
 import pytest
 
@@ -25,3 +25,53 @@ def test_cell_order_is_the_stable_argsort_of_the_serpentine_key(spread):
     assert np.array_equal(perm, _argsort_reference(pos, box, nc))
     assert np.array_equal(spatial_order(pos, box, cell=box / nc), perm)
     assert np.array_equal(np.sort(perm), np.arange(len(pos)))
+
+
+def _sheared_frictional(n=400, seed=3):
+    """A dense random frictional packing after 60 MD steps: every contact has a spring,
+    some of them across the periodic boundary."""
+    from granstoch.engine.md import run_nve
+    from granstoch.engine.packing import Packing
+    from granstoch.engine.scene import Scene
+
+    rng = np.random.default_rng(seed)
+    scene = Scene.preset("BN", n=n)
+    r = np.where(np.arange(n) % 2 == 0, 0.5 / 1.2, 0.7 / 1.2)
+    box = np.sqrt(np.pi * np.sum(r ** 2) / 0.9)
+    p = Packing(rng.uniform(0, box, (n, 2)), r, box, scene=scene,
+                velocities=rng.normal(0, 1e-2, (n, 2)), omegas=np.zeros(n))
+    return run_nve(p, 60).packing
+
+
+@pytest.mark.parametrize("sort", [True, False])
+def test_springs_round_trip_through_the_engine(sort):
+    from granstoch.engine.core import Engine
+
+    p = _sheared_frictional()
+    pairs, springs = p.history
+    box = p.box
+    d = p.positions[pairs[:, 1]] - p.positions[pairs[:, 0]]
+    assert len(pairs) > 300 and np.any(np.abs(d) > box / 2)   # boundary springs too
+    # a pair far apart (not in the list) gets a spring: it is dropped, not put elsewhere
+    sep = np.linalg.norm((p.positions - p.positions[0] + box / 2) % box - box / 2, axis=1)
+    far = int(np.argmax(sep))
+    assert sep[far] > 5 and not any((pairs == [0, far]).all(1))
+    q = p.replace(history=(np.concatenate([pairs, [[0, far]]]),
+                           np.concatenate([springs, [[1e-3, -1e-3]]])))
+    got_pairs, got_springs = Engine(q, 1, sort=sort).history()
+    got = {(int(i), int(j)): tuple(y) for (i, j), y in zip(got_pairs, got_springs)}
+    want = {(int(i), int(j)): tuple(y) for (i, j), y in zip(pairs, springs)}
+    assert got == want
+
+
+def test_springs_with_bad_ids_raise():
+    from granstoch._core._engine import Engine as CoreEngine
+
+    n = 4
+    pos = np.array([[1.0, 1.0], [1.9, 1.0], [5.0, 5.0], [5.9, 5.0]])
+    args = (pos, np.zeros((n, 2)), np.full(n, 0.5), np.ones(n), 10.0, 1.0, 0.1, 0.5, 0.1,
+            0.5, True, 0.2, 1)
+    with pytest.raises(ValueError, match=r"hist_pairs must be particle ids in \[0, 4\)"):
+        CoreEngine(*args, hist_pairs=np.array([[0, 4]]), hist_springs=np.zeros((1, 2)))
+    with pytest.raises(ValueError, match="one K"):
+        CoreEngine(*args, hist_pairs=np.array([[0, 1]]), hist_springs=np.zeros((2, 2)))

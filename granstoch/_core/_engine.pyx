@@ -63,7 +63,7 @@ see benchmarks/README.md)
 """
 
 cimport cython
-from libc.math cimport sqrt, floor, fabs
+from libc.math cimport sqrt, floor, fabs, rint
 from libc.string cimport memcpy, memset
 
 import os
@@ -74,6 +74,41 @@ cimport numpy as cnp
 from ..validation import check_threads
 
 cnp.import_array()
+
+cdef extern from "gs_heap.h":
+    int gs_keep_heap(long nbytes) noexcept nogil
+
+#: MiB of freed heap the process keeps (glibc's M_TOP_PAD), set at import: engines are
+#: built and freed once per relaxation, and fresh pages cost page faults (gs_heap.h).
+#: ``GRANSTOCH_HEAP_PAD_MIB`` changes it (0: left at glibc's default); a ``MALLOC_TOP_PAD_`` of
+#: the user's own is left alone.
+HEAP_PAD_MIB = 16
+
+
+def keep_heap(mib):
+    """Keep ``mib`` MiB of freed heap in the process (glibc's M_TOP_PAD; 0: none kept).
+
+    Returns True if the C library took it (False where it is not glibc)."""
+    mib = int(mib)
+    if mib < 0 or mib > 1024:
+        raise ValueError(f"mib must be in [0, 1024], got {mib}")
+    return gs_keep_heap(mib << 20) == 1
+
+
+def _keep_heap_at_import():
+    if "MALLOC_TOP_PAD_" in os.environ:
+        return
+    raw = os.environ.get("GRANSTOCH_HEAP_PAD_MIB", "").strip()
+    try:
+        mib = HEAP_PAD_MIB if not raw else int(raw)
+    except ValueError:
+        raise ValueError(f"GRANSTOCH_HEAP_PAD_MIB must be an integer number of MiB, "
+                         f"got {raw!r}") from None
+    if mib:
+        keep_heap(mib)
+
+
+_keep_heap_at_import()
 
 # Pair and particle kernels in plain C: granstoch/_core/engine_kernels.h (read it as C).
 cdef extern from "engine_kernels.h":
@@ -1000,6 +1035,24 @@ cdef long _listed_contacts(Sys* s, double min_overlap, int* ci, int* cj) noexcep
     return c
 
 
+cdef void _match_springs(Sys* s, const cnp.int64_t* pairs, const double* y, long m) noexcept nogil:
+    """Springs y[q] of pairs (i, j) = pairs[q] into the list slot of (i, j) on the
+    minimum image of the current (wrapped) positions; pairs not listed are dropped (no
+    contact within the skin: no spring), a repeated pair keeps its last spring."""
+    cdef long q, i, j, k
+    cdef double L = s.L, imx, imy
+    for q in range(m):
+        i = pairs[2 * q]
+        j = pairs[2 * q + 1]
+        imx = -rint((s.pos[2 * j] - s.pos[2 * i]) / L)
+        imy = -rint((s.pos[2 * j + 1] - s.pos[2 * i + 1]) / L)
+        for k in range(s.start[i], s.start[i + 1]):
+            if s.nbr[k] == j and s.sh[2 * k] == imx and s.sh[2 * k + 1] == imy:
+                s.hist[2 * k] = y[2 * q]
+                s.hist[2 * k + 1] = y[2 * q + 1]
+                break
+
+
 # ------------------------------------------------------------------ Python wrapper
 def _aligned_copy(a, shape):
     """A C-contiguous float64 array of ``shape`` whose data starts on a 64-byte boundary
@@ -1305,18 +1358,21 @@ cdef class Engine:
             return
 
     cdef _load_history(self, pairs, springs):
-        # map (i, j) on the minimum image to the list slot with the same image
-        L = self.s.L
-        start = self.start
-        nbr = self.nbr
-        sh = self.sh
-        for (i, j), y in zip(pairs, springs):
-            d = self.pos[j] - self.pos[i]
-            img = -np.rint(d / L)
-            for k in range(start[i], start[i + 1]):
-                if nbr[k] == j and sh[k, 0] == img[0] and sh[k, 1] == img[1]:
-                    self.hist[k] = y
-                    break
+        # map (i, j) on the minimum image to the list slot with the same image; the
+        # loop runs in C (a frictional packing carries some 2 N springs: the former
+        # Python loop cost 60 ms at N = 8192, more than a hundred MD steps)
+        cdef const cnp.int64_t[:, ::1] pr = np.ascontiguousarray(pairs, dtype=np.int64)
+        cdef const double[:, ::1] y = np.ascontiguousarray(springs, dtype=np.float64)
+        cdef long m = pr.shape[0]
+        if y.shape[0] != m or (m and (pr.shape[1] != 2 or y.shape[1] != 2)):
+            raise ValueError(f"hist_pairs and hist_springs must be (K, 2) arrays of one K, "
+                             f"got {np.shape(pairs)} and {np.shape(springs)}")
+        if m and (np.min(pairs) < 0 or np.max(pairs) >= self.s.n):
+            raise ValueError(f"hist_pairs must be particle ids in [0, {self.s.n}), got "
+                             f"[{np.min(pairs)}, {np.max(pairs)}]")
+        if m:
+            with nogil:
+                _match_springs(&self.s, &pr[0, 0], &y[0, 0], m)
 
     cdef _check_mode(self, int mode):
         if mode not in (0, 1, 2):
