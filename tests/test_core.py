@@ -75,3 +75,53 @@ def test_springs_with_bad_ids_raise():
         CoreEngine(*args, hist_pairs=np.array([[0, 4]]), hist_springs=np.zeros((1, 2)))
     with pytest.raises(ValueError, match="one K"):
         CoreEngine(*args, hist_pairs=np.array([[0, 1]]), hist_springs=np.zeros((2, 2)))
+
+
+def _brute_list(pos, r, box, skin):
+    """Set of (i, j, sx, sy), j > i, with |x_j + s L - x_i| < R_i + R_j + skin."""
+    out = set()
+    n = len(r)
+    for i in range(n):
+        for sx in (-1, 0, 1):
+            for sy in (-1, 0, 1):
+                d = pos + np.array([sx, sy]) * box - pos[i]
+                hit = np.einsum("ij,ij->i", d, d) < (r[i] + r + skin) ** 2
+                out.update((i, int(j), sx, sy) for j in np.flatnonzero(hit) if j > i)
+    return out
+
+
+@pytest.mark.parametrize("n, phi, poly", [(300, 0.85, False), (700, 0.6, True),
+                                          (40, 0.3, False), (6, 0.5, False)])
+def test_list_build_scalar_and_simd_scan_agree_and_match_brute_force(n, phi, poly):
+    # the AVX-512 scan must give the scalar scan's list slot for slot (the force sums
+    # run in list order), and both the pairs of an O(N^2) reference
+    from granstoch._core._engine import Engine as CoreEngine, simd_scan
+
+    rng = np.random.default_rng(n)
+    r = rng.uniform(0.15, 0.5, n) if poly else np.where(np.arange(n) % 2, 0.5, 0.35)
+    box = float(np.sqrt(np.pi * np.sum(r ** 2) / phi))
+    pos = rng.uniform(0, box, (n, 2))
+    pos[: n // 10] = rng.uniform(0, 1e-9, (n // 10, 2)) % box   # near the corner
+    skin = 0.2
+    had = simd_scan()
+    lists = []
+    try:
+        for simd in (False, True):
+            simd_scan(simd)
+            e = CoreEngine(pos, np.zeros((n, 2)), r, np.ones(n), box, 1.0, 0.0, 0.0,
+                           0.0, 0.0, False, skin, 1)
+            lists.append(e.list_arrays())
+            wrapped = np.asarray(e.positions)
+    finally:
+        simd_scan(had)
+    a, b = lists
+    for k in a:
+        assert np.array_equal(a[k], b[k]), k
+    rows = np.repeat(np.arange(n), np.diff(a["start"]))
+    assert np.array_equal(a["prow"], rows)
+    assert np.array_equal(a["offx"], a["sh"][:, 0] * box)
+    assert np.array_equal(a["offy"], a["sh"][:, 1] * box)
+    got = {(int(i), int(j), int(sx), int(sy))
+           for i, j, (sx, sy) in zip(rows, a["nbr"], a["sh"])}
+    assert len(got) == len(rows) and len(rows) > 0
+    assert got == _brute_list(wrapped, r, box, skin)

@@ -290,6 +290,26 @@ cdef extern from "gs_threads.h":
 
 
 # --------------------------------------------------------------------------- list
+cdef extern from "gs_build.h":
+    int gs_scan_simd_ok() noexcept nogil
+    long gs_scan_cells(Sys* s, long nc, int* tstart, int* tnbr, i8* tsh) noexcept nogil
+    long gs_scan_cells_v4(Sys* s, long nc, int* tstart, int* tnbr, i8* tsh) noexcept nogil
+
+# 1: the list build scans candidates with AVX-512 (gs_build.h; the same list)
+cdef int _simd_scan = gs_scan_simd_ok()
+
+
+def simd_scan(enable=None):
+    """Whether list builds scan candidates with AVX-512 (the same list either way).
+
+    ``enable`` False forces the scalar loop, True restores it where the CPU has it;
+    returns the setting in force.
+    """
+    global _simd_scan
+    if enable is not None:
+        _simd_scan = gs_scan_simd_ok() if enable else 0
+    return bool(_simd_scan)
+
 cdef inline long _cell(double x, double cs, long nc) noexcept nogil:
     cdef long c = <long>(x / cs)
     if c >= nc:
@@ -297,92 +317,6 @@ cdef inline long _cell(double x, double cs, long nc) noexcept nogil:
     if c < 0:
         c = 0
     return c
-
-
-cdef inline long _scan_range(long i, long k0, long k1, int sx, int sy, double sxl,
-                             double syl, double xi, double yi, double ri, double skin,
-                             const int* cid, const double* cpk, int* tnbr, i8* tsh,
-                             long cnt, long cap) noexcept nogil:
-    cdef long k, j
-    cdef int hit
-    cdef double ddx, ddy, rc
-    if cnt + (k1 - k0) <= cap:
-        for k in range(k0, k1):
-            j = cid[k]
-            ddx = cpk[3 * k] + sxl - xi
-            ddy = cpk[3 * k + 1] + syl - yi
-            rc = ri + cpk[3 * k + 2] + skin
-            hit = (j > i) & (ddx * ddx + ddy * ddy < rc * rc)
-            tnbr[cnt] = <int>j
-            tsh[2 * cnt] = <i8>sx
-            tsh[2 * cnt + 1] = <i8>sy
-            cnt += hit
-    else:
-        for k in range(k0, k1):
-            j = cid[k]
-            ddx = cpk[3 * k] + sxl - xi
-            ddy = cpk[3 * k + 1] + syl - yi
-            rc = ri + cpk[3 * k + 2] + skin
-            if j > i and ddx * ddx + ddy * ddy < rc * rc:
-                if cnt < cap:
-                    tnbr[cnt] = <int>j
-                    tsh[2 * cnt] = <i8>sx
-                    tsh[2 * cnt + 1] = <i8>sy
-                cnt += 1
-    return cnt
-
-
-cdef long _scan_cells(Sys* s, long nc, int* tstart, int* tnbr, i8* tsh) noexcept nogil:
-    """Pairs j > i within R_i + R_j + skin over the 9 cells around each i (branch-free
-    append: every candidate is written at slot cnt, which advances only on a hit)."""
-    cdef long n = s.n, i, k0, k1, cnt = 0, cap = s.cap, cx, cy, ccx, ccy, c
-    cdef int dxc, dyc, sx, sy
-    cdef double L = s.L, skin = s.skin, xi, yi, ri, sxl, syl
-    cdef const int* cid = s.cnext
-    cdef const double* cpk = s.cpk
-    cdef const int* cend = s.chead
-    for i in range(n):
-        xi = s.wpos[2 * i]
-        yi = s.wpos[2 * i + 1]
-        ri = s.rad[i]
-        c = s.ccell[i]
-        cy = c // nc
-        cx = c - cy * nc
-        tstart[i] = <int>cnt
-        for dyc in range(-1, 2):
-            ccy = cy + dyc
-            sy = 0
-            if ccy < 0:
-                ccy += nc
-                sy = -1
-            elif ccy >= nc:
-                ccy -= nc
-                sy = 1
-            syl = sy * L
-            if cx >= 1 and cx <= nc - 2:
-                # the three cells of this row are adjacent slots of cpk: one range, sx = 0
-                c = ccy * nc + cx - 1
-                k0 = cend[c - 1] if c > 0 else 0
-                k1 = cend[c + 2]
-                cnt = _scan_range(i, k0, k1, 0, sy, 0.0, syl, xi, yi, ri, skin, cid, cpk,
-                                  tnbr, tsh, cnt, cap)
-            else:
-                for dxc in range(-1, 2):
-                    ccx = cx + dxc
-                    sx = 0
-                    if ccx < 0:
-                        ccx += nc
-                        sx = -1
-                    elif ccx >= nc:
-                        ccx -= nc
-                        sx = 1
-                    sxl = sx * L
-                    c = ccy * nc + ccx
-                    k0 = cend[c - 1] if c > 0 else 0
-                    k1 = cend[c]
-                    cnt = _scan_range(i, k0, k1, sx, sy, sxl, syl, xi, yi, ri, skin, cid,
-                                      cpk, tnbr, tsh, cnt, cap)
-    return cnt
 
 
 cdef int build(Sys* s) noexcept nogil:
@@ -441,7 +375,7 @@ cdef int _build_list(Sys* s) noexcept nogil:
         cs = L / nc
         # counting sort into cells (stable: ascending ids within a cell, the order of the
         # former linked list, hence the same list); cell c holds slots
-        # [chead[c-1], chead[c]) of cnext (ids) and cpk (packed x, y, R)
+        # [chead[c-1], chead[c]) of cnext (ids) and of cpk's x, y, R (three blocks of n)
         memset(s.chead, 0, (nc * nc + 1) * sizeof(int))
         for i in range(n):
             c = _cell(s.wpos[2 * i + 1], cs, nc) * nc + _cell(s.wpos[2 * i], cs, nc)
@@ -454,11 +388,15 @@ cdef int _build_list(Sys* s) noexcept nogil:
             a = s.chead[c]
             s.chead[c] = <int>(a + 1)
             s.cnext[a] = <int>i
-            s.cpk[3 * a] = s.wpos[2 * i]
-            s.cpk[3 * a + 1] = s.wpos[2 * i + 1]
-            s.cpk[3 * a + 2] = s.rad[i]
+            s.cpk[a] = s.wpos[2 * i]
+            s.cpk[n + a] = s.wpos[2 * i + 1]
+            s.cpk[2 * n + a] = s.rad[i]
         # now cell c ends at chead[c] and starts at chead[c - 1] (0 for c = 0)
-        cnt = _scan_cells(s, nc, tstart, tnbr, tsh)
+        # the candidate scan (gs_build.h): pairs j > i within R_i + R_j + skin
+        if _simd_scan:
+            cnt = gs_scan_cells_v4(s, nc, tstart, tnbr, tsh)
+        else:
+            cnt = gs_scan_cells(s, nc, tstart, tnbr, tsh)
     else:
         # tiny box: every pair, every one of the 9 images
         for i in range(n):
@@ -504,12 +442,14 @@ cdef int _build_list(Sys* s) noexcept nogil:
         memcpy(s.hist, s.hist2, 2 * cnt * sizeof(double))
     memcpy(s.pos, s.wpos, 2 * n * sizeof(double))
     memcpy(s.ref, s.wpos, 2 * n * sizeof(double))
-    # flat per-pair form for the SIMD force loop: row of each pair, image offset sh L
-    for i in range(n):
-        for k in range(s.start[i], s.start[i + 1]):
-            s.prow[k] = <int>i
-            s.offx[k] = s.sh[2 * k] * L
-            s.offy[k] = s.sh[2 * k + 1] * L
+    if nc < 3:
+        # flat per-pair form for the SIMD force loop: row of each pair, image offset
+        # sh L (the cell scan writes it with the rows)
+        for i in range(n):
+            for k in range(s.start[i], s.start[i + 1]):
+                s.prow[k] = <int>i
+                s.offx[k] = s.sh[2 * k] * L
+                s.offy[k] = s.sh[2 * k + 1] * L
     gs_pair_radii(cnt, s.prow, s.nbr, s.rad, s.prs)
     if s.nthr > 1:
         # the transposed list (from which the team collects its incoming pairs)
@@ -1544,6 +1484,16 @@ cdef class Engine:
         return {"md": (int(self.s.steps1[0]), int(self.s.stepsT[0])),
                 "fire": (int(self.s.steps1[1]), int(self.s.stepsT[1])),
                 "build_s": float(self.s.tbuild)}
+
+    def list_arrays(self):
+        """Copies of the neighbour list (internal ids; a diagnostic): dict of ``start``
+        (N + 1,) row offsets, ``nbr`` (P,) partners j > i, ``sh`` (P, 2) image shifts of
+        j, and the flat form of the force loops, ``prow`` (P,) rows, ``offx``, ``offy``
+        (P,) image offsets sh L [sigma_bar]."""
+        m = int(self.s.npairs)
+        return {"start": np.array(self.start), "nbr": np.array(self.nbr[:m]),
+                "sh": np.array(self.sh[:m]), "prow": np.array(self.prow[:m]),
+                "offx": np.array(self.offx[:m]), "offy": np.array(self.offy[:m])}
 
     def contact_pairs(self, double min_overlap=0.0):
         """(i, j) int64 arrays of listed pairs with overlap > min_overlap (internal ids)."""

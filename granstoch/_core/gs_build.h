@@ -1,0 +1,198 @@
+/* The candidate scan of granstoch's neighbour-list build (plain C, plus AVX-512).
+
+   For every particle i, the candidates of the 9 cells around it (ids cid[k], wrapped
+   coordinates cx[k], cy[k] and radii cr[k], cell by cell in cell order) are tested
+   with the scalar arithmetic
+       ddx = (cx + sxl) - xi,  ddy = (cy + syl) - yi,  rc = (ri + cr) + skin,
+       hit = j > i and ddx^2 + ddy^2 < rc^2,
+   and the hits are appended in candidate order: row i of the half list.  A row of
+   three cells away from the box edge is one contiguous range of candidates (sx = 0).
+   The flat per-pair form of the force loops is written with each row: prow[k] = i,
+   offx[k] = sx L, offy[k] = sy L (the partner's image offset).
+
+   gs_scan_cells_v4 runs the same tests eight candidates at a time (AVX-512 F, VL, BW:
+   masked loads, a compress of the hit ids into the row), so the list is the same,
+   slot for slot (no FMA: the build runs with -ffp-contract=off).  About six candidates
+   per range at the packings' densities: one masked pass each.  gs_scan_simd_ok() says
+   whether this CPU has it; elsewhere (other CPUs, compilers, architectures) the scalar
+   scan runs. */
+#ifndef GRANSTOCH_GS_BUILD_H
+#define GRANSTOCH_GS_BUILD_H
+
+#include "gs_threads.h"
+
+/* one range k0..k1-1 of candidates for particle i, scalar; appends at cnt, returns the
+   new count (counting beyond cap without writing, so OVERFLOW can size the list) */
+static inline long gs_range_scalar(long i, long k0, long k1, int sx, int sy, double sxl,
+        double syl, double xi, double yi, double ri, double skin, const int* cid,
+        const double* cx, const double* cy, const double* cr, int* tnbr,
+        signed char* tsh, int* prow, double* offx, double* offy, long cnt, long cap)
+{
+    long k;
+    if (cnt + (k1 - k0) <= cap) {
+        /* branch-free append: every candidate is written at slot cnt, which advances
+           only on a hit */
+        for (k = k0; k < k1; k++) {
+            long j = cid[k];
+            double ddx = cx[k] + sxl - xi;
+            double ddy = cy[k] + syl - yi;
+            double rc = ri + cr[k] + skin;
+            int hit = (j > i) & (ddx * ddx + ddy * ddy < rc * rc);
+            tnbr[cnt] = (int)j;
+            tsh[2 * cnt] = (signed char)sx;
+            tsh[2 * cnt + 1] = (signed char)sy;
+            prow[cnt] = (int)i;
+            offx[cnt] = sxl;
+            offy[cnt] = syl;
+            cnt += hit;
+        }
+    } else {
+        for (k = k0; k < k1; k++) {
+            long j = cid[k];
+            double ddx = cx[k] + sxl - xi;
+            double ddy = cy[k] + syl - yi;
+            double rc = ri + cr[k] + skin;
+            if (j > i && ddx * ddx + ddy * ddy < rc * rc) {
+                if (cnt < cap) {
+                    tnbr[cnt] = (int)j;
+                    tsh[2 * cnt] = (signed char)sx;
+                    tsh[2 * cnt + 1] = (signed char)sy;
+                    prow[cnt] = (int)i;
+                    offx[cnt] = sxl;
+                    offy[cnt] = syl;
+                }
+                cnt += 1;
+            }
+        }
+    }
+    return cnt;
+}
+
+/* The 9 cells around each particle; RANGE(i, k0, k1, sx, sy, sxl, syl) scans one range
+   and updates cnt.  cpk holds the cells' x, y, R as three blocks of n; cell c holds
+   slots [chead[c - 1], chead[c]) (0 for c = 0). */
+#define GS_SCAN_CELLS_BODY(RANGE)                                                     \
+    long n = s->n, i, k0, k1, cnt = 0, cap = s->cap, cxi, cyi, ccx, ccy, c;            \
+    int dxc, dyc, sx, sy;                                                              \
+    double L = s->L, skin = s->skin, xi, yi, ri, sxl, syl;                             \
+    const int* cid = s->cnext;                                                         \
+    const double* cx = s->cpk;                                                         \
+    const double* cy = s->cpk + n;                                                     \
+    const double* cr = s->cpk + 2 * n;                                                 \
+    const int* cend = s->chead;                                                        \
+    int* prow = s->prow;                                                               \
+    double* offx = s->offx;                                                            \
+    double* offy = s->offy;                                                            \
+    for (i = 0; i < n; i++) {                                                          \
+        xi = s->wpos[2 * i];                                                           \
+        yi = s->wpos[2 * i + 1];                                                       \
+        ri = s->rad[i];                                                                \
+        c = s->ccell[i];                                                               \
+        cyi = c / nc;                                                                  \
+        cxi = c - cyi * nc;                                                            \
+        tstart[i] = (int)cnt;                                                          \
+        for (dyc = -1; dyc < 2; dyc++) {                                               \
+            ccy = cyi + dyc;                                                           \
+            sy = 0;                                                                    \
+            if (ccy < 0) { ccy += nc; sy = -1; }                                       \
+            else if (ccy >= nc) { ccy -= nc; sy = 1; }                                 \
+            syl = sy * L;                                                              \
+            if (cxi >= 1 && cxi <= nc - 2) {                                           \
+                c = ccy * nc + cxi - 1;                                                \
+                k0 = c > 0 ? cend[c - 1] : 0;                                          \
+                k1 = cend[c + 2];                                                      \
+                RANGE(i, k0, k1, 0, sy, 0.0, syl);                                     \
+            } else {                                                                   \
+                for (dxc = -1; dxc < 2; dxc++) {                                       \
+                    ccx = cxi + dxc;                                                   \
+                    sx = 0;                                                            \
+                    if (ccx < 0) { ccx += nc; sx = -1; }                               \
+                    else if (ccx >= nc) { ccx -= nc; sx = 1; }                         \
+                    sxl = sx * L;                                                      \
+                    c = ccy * nc + ccx;                                                \
+                    k0 = c > 0 ? cend[c - 1] : 0;                                      \
+                    k1 = cend[c];                                                      \
+                    RANGE(i, k0, k1, sx, sy, sxl, syl);                                \
+                }                                                                      \
+            }                                                                          \
+        }                                                                              \
+    }                                                                                  \
+    return cnt;
+
+#define GS_RANGE_SCALAR(i_, k0_, k1_, sx_, sy_, sxl_, syl_)                            \
+    cnt = gs_range_scalar(i_, k0_, k1_, sx_, sy_, sxl_, syl_, xi, yi, ri, skin, cid,   \
+                          cx, cy, cr, tnbr, tsh, prow, offx, offy, cnt, cap)
+
+/* rows of the half list into tstart, tnbr, tsh (and s->prow, offx, offy); returns the pair count (> cap: the
+   list overflowed, nothing beyond cap written) */
+static long gs_scan_cells(Sys* s, long nc, int* tstart, int* tnbr, signed char* tsh)
+{
+    GS_SCAN_CELLS_BODY(GS_RANGE_SCALAR)
+}
+
+#if (defined(__GNUC__) || defined(__clang__)) && defined(__x86_64__)
+#include <immintrin.h>
+#define GS_HAVE_SCAN_V4 1
+
+static int gs_scan_simd_ok(void)
+{
+    __builtin_cpu_init();
+    return __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vl")
+           && __builtin_cpu_supports("avx512bw");
+}
+
+/* eight candidates a pass; the hit ids are compressed in a register and stored with
+   all eight lanes (so the caller keeps 8 free slots: cnt + 8 <= cap), the image shift
+   (sx, sy) written for eight slots as 16-bit words (little-endian: sx first) */
+#define GS_RANGE_V4(i_, k0_, k1_, sx_, sy_, sxl_, syl_)                                \
+    if (cnt + (k1_ - k0_) + 8 <= cap) {                                                \
+        const __m512d vsxl = _mm512_set1_pd(sxl_), vsyl = _mm512_set1_pd(syl_);        \
+        const __m128i pat = _mm_set1_epi16((short)((unsigned char)(sx_)                \
+                                          | ((unsigned)(unsigned char)(sy_) << 8)));   \
+        long k_;                                                                       \
+        for (k_ = k0_; k_ < k1_; k_ += 8) {                                            \
+            long m_ = k1_ - k_;                                                        \
+            __mmask8 t_ = m_ >= 8 ? (__mmask8)0xFF : (__mmask8)((1u << m_) - 1u);      \
+            __m512d ddx = _mm512_sub_pd(                                               \
+                _mm512_add_pd(_mm512_maskz_loadu_pd(t_, cx + k_), vsxl), vxi);          \
+            __m512d ddy = _mm512_sub_pd(                                               \
+                _mm512_add_pd(_mm512_maskz_loadu_pd(t_, cy + k_), vsyl), vyi);          \
+            __m512d rc = _mm512_add_pd(                                                \
+                _mm512_add_pd(vri, _mm512_maskz_loadu_pd(t_, cr + k_)), vskin);         \
+            __m512d d2 = _mm512_add_pd(_mm512_mul_pd(ddx, ddx), _mm512_mul_pd(ddy, ddy)); \
+            __mmask8 hd = _mm512_mask_cmp_pd_mask(t_, d2, _mm512_mul_pd(rc, rc),       \
+                                                  _CMP_LT_OQ);                         \
+            __m256i j_ = _mm256_maskz_loadu_epi32(t_, cid + k_);                       \
+            __mmask8 h_ = _mm256_mask_cmpgt_epi32_mask(hd, j_, vi);                    \
+            _mm256_storeu_si256((__m256i*)(tnbr + cnt),                                \
+                                _mm256_maskz_compress_epi32(h_, j_));                  \
+            _mm_storeu_si128((__m128i*)(tsh + 2 * cnt), pat);                          \
+            _mm256_storeu_si256((__m256i*)(prow + cnt), vi);                           \
+            _mm512_storeu_pd(offx + cnt, vsxl);                                        \
+            _mm512_storeu_pd(offy + cnt, vsyl);                                        \
+            cnt += __builtin_popcount((unsigned)h_);                                   \
+        }                                                                              \
+    } else {                                                                           \
+        GS_RANGE_SCALAR(i_, k0_, k1_, sx_, sy_, sxl_, syl_);                           \
+    }
+
+__attribute__((target("avx512f,avx512vl,avx512bw")))
+static long gs_scan_cells_v4(Sys* s, long nc, int* tstart, int* tnbr, signed char* tsh)
+{
+    __m512d vxi, vyi, vri, vskin;
+    __m256i vi;
+#define GS_RANGE_V4_I(i_, k0_, k1_, sx_, sy_, sxl_, syl_)                              \
+    vxi = _mm512_set1_pd(xi); vyi = _mm512_set1_pd(yi); vri = _mm512_set1_pd(ri);     \
+    vskin = _mm512_set1_pd(skin); vi = _mm256_set1_epi32((int)(i_));                   \
+    GS_RANGE_V4(i_, k0_, k1_, sx_, sy_, sxl_, syl_)
+    GS_SCAN_CELLS_BODY(GS_RANGE_V4_I)
+#undef GS_RANGE_V4_I
+}
+#else
+static int gs_scan_simd_ok(void) { return 0; }
+static long gs_scan_cells_v4(Sys* s, long nc, int* tstart, int* tnbr, signed char* tsh)
+{
+    return gs_scan_cells(s, nc, tstart, tnbr, tsh);
+}
+#endif
+#endif
