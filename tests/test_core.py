@@ -125,3 +125,26 @@ def test_list_build_scalar_and_simd_scan_agree_and_match_brute_force(n, phi, pol
            for i, j, (sx, sy) in zip(rows, a["nbr"], a["sh"])}
     assert len(got) == len(rows) and len(rows) > 0
     assert got == _brute_list(wrapped, r, box, skin)
+
+
+@pytest.mark.parametrize("min_overlap", [0.0, 0.02])
+def test_contact_pairs_match_brute_force(min_overlap):
+    # the listed contacts (the rigidity test's input) against all pairs by numpy
+    from granstoch._core._engine import Engine as CoreEngine
+
+    rng = np.random.default_rng(11)
+    n = 500
+    r = rng.uniform(0.3, 0.5, n)
+    box = float(np.sqrt(np.pi * np.sum(r ** 2) / 0.88))
+    pos = rng.uniform(0, box, (n, 2))
+    e = CoreEngine(pos, np.zeros((n, 2)), r, np.ones(n), box, 1.0, 0.0, 0.0, 0.0, 0.0,
+                   False, 0.2, 1)
+    ci, cj = e.contact_pairs(min_overlap)
+    want = set()
+    for i in range(n):
+        d = (pos - pos[i] + box / 2) % box - box / 2
+        ov = r[i] + r - np.sqrt(np.einsum("ij,ij->i", d, d))
+        want.update((i, int(j)) for j in np.flatnonzero(ov > min_overlap) if j > i)
+    got = set(zip(ci.tolist(), cj.tolist()))
+    assert len(got) == len(ci) and len(want) > 100
+    assert got == want

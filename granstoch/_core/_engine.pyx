@@ -112,6 +112,10 @@ _keep_heap_at_import()
 
 # Pair and particle kernels in plain C: granstoch/_core/engine_kernels.h (read it as C).
 cdef extern from "engine_kernels.h":
+    long gs_listed_contacts(long m, const double* pos, const double* prs,
+                            const int* row, const int* nbr, const double* ox,
+                            const double* oy, double min_ov, int* ci,
+                            int* cj) noexcept nogil
     void gs_pair_radii(long m, const int* row, const int* nbr, const double* rad,
                        double* prs) noexcept nogil
     double gs_forces_nf(long k0, long k1, const double* pos, const double* vel,
@@ -955,27 +959,14 @@ cdef int run_fire(Sys* s, long until, double tol, FireCtl* f, int resume) noexce
 
 
 cdef long _listed_contacts(Sys* s, double min_overlap, int* ci, int* cj) noexcept nogil:
-    """Listed pairs with overlap > min_overlap into ci, cj (npairs slots); their count."""
-    cdef long i, k, j, c = 0
-    cdef double dx, dy, rs, d, L = s.L
-    cdef const double* pos = s.pos
-    cdef const double* rad = s.rad
-    for i in range(s.n):
-        for k in range(s.start[i], s.start[i + 1]):
-            j = s.nbr[k]
-            dx = pos[2 * j] + s.sh[2 * k] * L - pos[2 * i]
-            dy = pos[2 * j + 1] + s.sh[2 * k + 1] * L - pos[2 * i + 1]
-            rs = rad[i] + rad[j]
-            if dx * dx + dy * dy < rs * rs:
-                d = sqrt(dx * dx + dy * dy)
-                if rs - d > min_overlap:
-                    ci[c] = <int>i
-                    cj[c] = <int>j
-                    c += 1
-    return c
+    """Listed pairs with overlap > min_overlap into ci, cj (npairs slots); their count.
+    The overlaps are those of the force loops (gs_pair_overlaps), in list order."""
+    return gs_listed_contacts(s.npairs, s.pos, s.prs, s.prow, s.nbr, s.offx, s.offy,
+                              min_overlap, ci, cj)
 
 
-cdef void _match_springs(Sys* s, const cnp.int64_t* pairs, const double* y, long m) noexcept nogil:
+cdef void _match_springs(Sys* s, const cnp.int64_t* pairs, const double* y,
+                         long m) noexcept nogil:
     """Springs y[q] of pairs (i, j) = pairs[q] into the list slot of (i, j) on the
     minimum image of the current (wrapped) positions; pairs not listed are dropped (no
     contact within the skin: no spring), a repeated pair keeps its last spring."""

@@ -306,6 +306,44 @@ static void gs_pair_radii(long m, const int* restrict row, const int* restrict n
         prs[k] = rad[row[k]] + rad[nbr[k]];
 }
 
+/* overlaps of the listed pairs k0..k1-1 into ov[k - k0] (-inf if not touching), with
+   the arithmetic of gs_pairs_nf (so a contact here is a contact there) */
+GS_CLONES static void gs_pair_overlaps(long k0, long k1, const double* restrict pos,
+        const double* restrict prs, const int* restrict row, const int* restrict nbr,
+        const double* restrict ox, const double* restrict oy, double* restrict ov)
+{
+    long k;
+    #pragma omp simd
+    for (k = k0; k < k1; k++) {
+        int i = row[k], j = nbr[k];
+        double dx = pos[2 * j] + ox[k] - pos[2 * i];
+        double dy = pos[2 * j + 1] + oy[k] - pos[2 * i + 1];
+        double d2 = dx * dx + dy * dy;
+        double rs = prs[k];
+        double d = sqrt(d2);
+        ov[k - k0] = d2 < rs * rs ? rs - d : -HUGE_VAL;
+    }
+}
+
+/* the listed pairs with overlap > min_ov, as (row, partner) into ci, cj; their count */
+static long gs_listed_contacts(long m, const double* pos, const double* prs,
+        const int* row, const int* nbr, const double* ox, const double* oy,
+        double min_ov, int* ci, int* cj)
+{
+    double buf[GS_BLK];
+    long k, kb, q, c = 0;
+    for (k = 0; k < m; k = kb) {
+        kb = k + GS_BLK < m ? k + GS_BLK : m;
+        gs_pair_overlaps(k, kb, pos, prs, row, nbr, ox, oy, buf);
+        for (q = k; q < kb; q++) {
+            ci[c] = row[q];
+            cj[c] = nbr[q];
+            c += buf[q - k] > min_ov;
+        }
+    }
+    return c;
+}
+
 /* out = a * b elementwise */
 GS_CLONES static void gs_times(long n, const double* restrict a,
         const double* restrict b, double* restrict out)
