@@ -153,6 +153,11 @@ cdef extern from "engine_kernels.h":
                        const double* invI, const double* rad, double* out) noexcept nogil
     double gs_fire_terms(long n, const double* frc, const double* vel,
                          const double* invm, double* out) noexcept nogil
+    double gs_forces_nf_fire(long n, long m, const double* pos, const double* vel,
+                             const double* prs, const int* row, const int* nbr,
+                             const double* ox, const double* oy, double kn, double* pov,
+                             double* fb, const double* invm, double* am2,
+                             double* out) noexcept nogil
     double gs_fire_kick(long n, double dt, double* vel, const double* frc,
                         const double* invm) noexcept nogil
     double gs_fire_move(long n, double c1, double c2, double dt, double* vel,
@@ -592,6 +597,18 @@ cdef void _forces_nf_clean(Sys* s, int mode) noexcept nogil:
     s.sums_dirty = 1
 
 
+cdef void _forces_nf_clean_fire(Sys* s, double* sums, double* am2) noexcept nogil:
+    """_forces_nf_clean (conservative law) with FIRE's sums taken in the same pass
+    (gs_forces_nf_fire): sums[0] = F.v, sums[1] = |F|^2, am2 = max |F/m|^2."""
+    if s.frictional:
+        memset(s.trq, 0, s.n * sizeof(double))
+    s.ncont = <long>gs_forces_nf_fire(s.n, s.start[s.n], s.pos, s.vel, s.prs, s.prow,
+                                      s.nbr, s.offx, s.offy, s.kn, s.pov, s.frc,
+                                      s.invm, am2, sums)
+    s.last_mode = 0
+    s.sums_dirty = 1
+
+
 cdef inline void forces_frictionless(Sys* s, bint damped) noexcept nogil:
     _forces(s, 1 if damped else 0, 0.0)
 
@@ -817,12 +834,13 @@ cdef int fire_block(Sys* s, long until, double tol, FireCtl* f, int resume) noex
             f.dt = dt
             f.alpha = alpha
             return st
+        f.iteration += 1
         if clean and not _team_forces(s):
-            _forces_nf_clean(s, 0)
+            # forces into the buffers gs_fire_move zeroed, FIRE's sums in the same pass
+            _forces_nf_clean_fire(s, sums, &am2)
         else:
             forces_frictionless(s, False)
-        f.iteration += 1
-        am2 = gs_fire_terms(n, s.frc, s.vel, s.invm, sums)
+            am2 = gs_fire_terms(n, s.frc, s.vel, s.invm, sums)
         P = sums[0]
         fn2 = sums[1]
         f.max_acc = sqrt(am2)

@@ -564,35 +564,89 @@ static double gs_lanes_total(const double* a)
     return ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7]));
 }
 
-/* out[0] = sum F.v, out[1] = sum |F|^2; returns max |F/m|^2 */
-GS_CLONES static double gs_fire_terms(long n, const double* restrict frc,
-        const double* restrict vel, const double* restrict invm, double* out)
+/* FIRE's sums over particles a..b-1 added into the lanes sp (F.v) and sf (|F|^2),
+   particle q into lane q % GS_LANES, in increasing q; returns max(am2, max |F/m|^2).
+   Consecutive ranges give the bits of one range (each lane is the same sequence of
+   adds), so a force pass can take the particles whose forces are complete. */
+GS_CLONES static double gs_fire_terms_part(long a, long b, const double* restrict frc,
+        const double* restrict vel, const double* restrict invm, double* restrict sp,
+        double* restrict sf, double am2)
 {
-    double am2 = 0.0, sp[GS_LANES] = {0.0}, sf[GS_LANES] = {0.0};
-    long i, l, nb = n - n % GS_LANES;
-    for (i = 0; i < nb; i += GS_LANES) {
+    long q, i, l, head = (a + GS_LANES - 1) / GS_LANES * GS_LANES;
+    if (head > b)
+        head = b;
+    for (q = a; q < head; q++) {
+        double fx = frc[2 * q], fy = frc[2 * q + 1];
+        double f2 = fx * fx + fy * fy;
+        double a2 = f2 * invm[q] * invm[q];
+        am2 = a2 > am2 ? a2 : am2;
+        sp[q % GS_LANES] += fx * vel[2 * q] + fy * vel[2 * q + 1];
+        sf[q % GS_LANES] += f2;
+    }
+    for (i = head; i + GS_LANES <= b; i += GS_LANES) {
         #pragma omp simd reduction(max:am2)
         for (l = 0; l < GS_LANES; l++) {
-            long q = i + l;
-            double fx = frc[2 * q], fy = frc[2 * q + 1];
+            long r = i + l;
+            double fx = frc[2 * r], fy = frc[2 * r + 1];
             double f2 = fx * fx + fy * fy;
-            double a2 = f2 * invm[q] * invm[q];
+            double a2 = f2 * invm[r] * invm[r];
             am2 = a2 > am2 ? a2 : am2;
-            sp[l] += fx * vel[2 * q] + fy * vel[2 * q + 1];
+            sp[l] += fx * vel[2 * r] + fy * vel[2 * r + 1];
             sf[l] += f2;
         }
     }
-    for (i = nb; i < n; i++) {
-        double fx = frc[2 * i], fy = frc[2 * i + 1];
+    for (q = i > head ? i : head; q < b; q++) {
+        double fx = frc[2 * q], fy = frc[2 * q + 1];
         double f2 = fx * fx + fy * fy;
-        double a2 = f2 * invm[i] * invm[i];
+        double a2 = f2 * invm[q] * invm[q];
         am2 = a2 > am2 ? a2 : am2;
-        sp[i - nb] += fx * vel[2 * i] + fy * vel[2 * i + 1];
-        sf[i - nb] += f2;
+        sp[q % GS_LANES] += fx * vel[2 * q] + fy * vel[2 * q + 1];
+        sf[q % GS_LANES] += f2;
     }
+    return am2;
+}
+
+/* out[0] = sum F.v, out[1] = sum |F|^2; returns max |F/m|^2 */
+static double gs_fire_terms(long n, const double* frc, const double* vel,
+        const double* invm, double* out)
+{
+    double sp[GS_LANES] = {0.0}, sf[GS_LANES] = {0.0};
+    double am2 = gs_fire_terms_part(0, n, frc, vel, invm, sp, sf, 0.0);
     out[0] = gs_lanes_total(sp);
     out[1] = gs_lanes_total(sf);
     return am2;
+}
+
+/* The one-thread frictionless force pass of a FIRE iteration (gs_forces_nf) with
+   FIRE's sums taken as the particles' forces complete: after the pairs up to slot kb,
+   every particle below row[kb] has all its pairs (rows are in order and partners lie
+   above their row), so its terms are summed while its force is still in L1.  The same
+   bits as gs_forces_nf followed by gs_fire_terms.  Returns the contacts; am2 <- max
+   |F/m|^2, out[0] = sum F.v, out[1] = sum |F|^2. */
+static double gs_forces_nf_fire(long n, long m, const double* pos, const double* vel,
+        const double* prs, const int* row, const int* nbr, const double* ox,
+        const double* oy, double kn, double* pov, double* fb, const double* invm,
+        double* am2, double* out)
+{
+    double buf[2 * GS_BLK], nco = 0.0, sp[GS_LANES] = {0.0}, sf[GS_LANES] = {0.0};
+    double a2 = 0.0;
+    long k, kb, done = 0, upto;
+    for (k = 0; k < m; k = kb) {
+        kb = k + GS_BLK < m ? k + GS_BLK : m;
+        nco += gs_pairs_nf(k, kb, pos, vel, prs, row, nbr, ox, oy, kn, 0.0, 0, buf, pov);
+        gs_scatter(k, kb, row, nbr, buf, fb, LONG_MAX);
+        upto = kb < m ? row[kb] : n;
+        if (upto > done) {
+            a2 = gs_fire_terms_part(done, upto, fb, vel, invm, sp, sf, a2);
+            done = upto;
+        }
+    }
+    if (done < n)
+        a2 = gs_fire_terms_part(done, n, fb, vel, invm, sp, sf, a2);
+    out[0] = gs_lanes_total(sp);
+    out[1] = gs_lanes_total(sf);
+    *am2 = a2;
+    return nco;
 }
 
 /* v += dt F/m; returns |v|^2 (lane sums as above) */
