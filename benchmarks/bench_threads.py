@@ -7,7 +7,9 @@ packing tiled is relaxed).  Workloads, each at every thread count, interleaved (
 1, 2, ...), medians over repeats:
 
 * ``md``: frictionless MD throughput, ``run_nve(packing, steps, threads=T)`` with
-  Gaussian velocities (std 1e-3), ns per particle-step (wall time of the call);
+  Gaussian velocities (std 1e-3), ns per particle-step of the steps (run_nve's
+  ``nve_wall_time``), and of the whole call (set-up included: at large N and few
+  steps the set-up is a large part of the call, so the per-step cost is the steps');
 * ``compress``: ``Compressor(4e-5, relaxer=FIRE(threads=T), tol=1e-6).compress`` wall
   time and FIRE iterations;
 * ``prepare``: ``prepare(Scene.preset("BL", n=N), x_target=1e-3, threads=T)`` wall time
@@ -80,11 +82,17 @@ def md_steps(n, quick):
 
 
 def time_md(p, steps, threads):
+    """(ns per particle-step of the steps alone, of the whole call): one block, no
+    energy samples in between.  The steps alone are run_nve's own ``nve_wall_time``
+    (after the engine is built and the first forces are evaluated); the call adds that
+    set-up (spatial order, list build, buffers) and the final packing, which at N =
+    2^20 with 40 steps is a third of the call."""
     from granstoch.engine.md import run_nve
     t0 = time.perf_counter()
-    # one block (no energy samples in between): the throughput of the kernel plus set-up
-    run_nve(p, steps, threads=threads, sample_every=steps)
-    return (time.perf_counter() - t0) / (steps * p.n) * 1e9
+    out = run_nve(p, steps, threads=threads, sample_every=steps)
+    call = time.perf_counter() - t0
+    per = 1e9 / (steps * p.n)
+    return out.packing.metadata["nve_wall_time"] * per, call * per
 
 
 def time_compress(p, threads):
@@ -119,11 +127,13 @@ def measure(n, threads, repeats, args):
     pm = packing_of(n, "frictionless")
     pc = packing_of(n, "damped")
     steps = md_steps(n, args.quick)
-    runs = {t: dict(md=[], cw=[], it=[], pw=[]) for t in threads}
+    runs = {t: dict(md=[], mdc=[], cw=[], it=[], pw=[]) for t in threads}
     for rep in range(repeats):
         for t in threads:
             if not args.skip_md:
-                runs[t]["md"].append(time_md(pm, steps, t))
+                st, call = time_md(pm, steps, t)
+                runs[t]["md"].append(st)
+                runs[t]["mdc"].append(call)
             if not args.skip_compress:
                 w, it = time_compress(pc, t)
                 runs[t]["cw"].append(w)
@@ -133,8 +143,12 @@ def measure(n, threads, repeats, args):
     for t in threads:
         m = runs[t]
         if m["md"]:
+            call = statistics.median(m["mdc"])
             out["md"][t] = dict(ns_per_particle_step=statistics.median(m["md"]),
-                                runs=m["md"], steps=steps)
+                                runs=m["md"], steps=steps,
+                                call_ns_per_particle_step=call, call_runs=m["mdc"],
+                                setup_s=(call - statistics.median(m["md"])) * steps * n
+                                * 1e-9)
         if m["cw"]:
             out["compress"][t] = dict(wall=statistics.median(m["cw"]), runs=m["cw"],
                                       fire_iterations=m["it"][0])
@@ -156,6 +170,10 @@ def print_row(r, threads):
         vals = " / ".join(f"{d[t][name]:.4g}" for t in threads if t in d)
         sp = " / ".join(f"{d[t1][name] / d[t][name]:.2f}x" for t in threads[1:] if t in d)
         cells.append(f"{key} {vals} {unit} ({sp})")
+        if key == "md":
+            calls = " / ".join(f"{d[t]['call_ns_per_particle_step']:.4g}" for t in threads
+                               if t in d)
+            cells.append(f"(call {calls} ns)")
     if r["compress"]:
         cells.append(f"FIRE it. {r['compress'][t1]['fire_iterations']}")
     if "fresh_fire_iterations" in r:
@@ -172,7 +190,11 @@ def plot(results, threads, path):
     for t in threads:
         md = [(r["n"], r["md"][t]["ns_per_particle_step"]) for r in results if t in r["md"]]
         if md:
-            ax[0].plot(*zip(*md), "o-", label=f"{t} thread{'s' if t > 1 else ''}")
+            ax[0].plot(*zip(*md), "o-", label=f"{t} thread{'s' if t > 1 else ''}, steps")
+        mc = [(r["n"], r["md"][t]["call_ns_per_particle_step"]) for r in results
+              if t in r["md"]]
+        if mc:
+            ax[0].plot(*zip(*mc), "x:", label=f"{t} thr., whole call")
         cw = [(r["n"], r["compress"][t]["wall"]) for r in results if t in r["compress"]]
         if cw:
             ax[1].plot(*zip(*cw), "o-", label=f"compress, {t} thr.")

@@ -1132,8 +1132,16 @@ cdef class Engine:
         self.ftmp = np.zeros(3 * n if self.nthreads > 1 else 1)
         ncell_max = max(1, int(box / (2.0 * float(self.rad.max()) + skin)))
         self.chead = np.zeros(max(9, (ncell_max + 2) ** 2), dtype=np.intc)
-        # pairs within R_i + R_j + skin: a generous first guess, corrected by OVERFLOW
-        self._alloc_list(max(64, int(6 * n)), False)
+        # pairs within R_i + R_j + skin: 1.5 times the count of uniformly placed disks,
+        # n rho pi E[(R_i + R_j + skin)^2] / 2 (2.4 per particle for the bidisperse
+        # packings near jamming, which hold 2.7), corrected by OVERFLOW.  Not more: the
+        # kernel clears every page a build touches (2 MB pages for large arrays), which
+        # for a list sized 6 N cost 40 % of an engine's set-up at N = 2^20
+        m1 = float(np.mean(self.rad))
+        m2 = float(np.mean(self.rad * self.rad))
+        est = 0.5 * n * (n / (box * box)) * np.pi * (2 * m2 + 2 * m1 * m1 + 4 * skin * m1
+                                                     + skin * skin)
+        self._alloc_list(max(64, int(1.5 * est) + 64), False)
         self._sync()
         self.build_now()
         if frictional and hist_pairs is not None and len(hist_pairs):
