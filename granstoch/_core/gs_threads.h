@@ -523,10 +523,12 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
                     long* done, int resume, gs_build_fn build, int bail)
 {
     gs_team tm;
+    double lim0 = gs_need_lim(s);   /* read before any thread can build */
     memset(&tm, 0, sizeof tm);
     tm.done = *done;
     #pragma omp parallel num_threads(s->nthr)
     {
+        double lim = lim0;
         int t = gs_tid(), nt = gs_nteam(), ls = 0, st = GS_ST_OK, res = resume;
         int fr = (mode == 2);
         long n = s->n, p0 = n * t / nt, p1 = n * (t + 1) / nt, np = p1 - p0, dn = *done;
@@ -574,16 +576,30 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
                 /* a slow step: end the chunk after this one (its drift is done) */
                 stop_next = bail && gs_max_slots(&tm, nt, 4) > 0.0;
             }
-            /* the rebuild test on thread 0 alone, broadcast through tm.st: every thread
-               then takes the same branch (and the same number of barriers) */
-            if (t == 0)
-                tm.st = (res || gs_need_rebuild(s, m2)) ? build(s) + 16 : GS_ST_OK;
-            gs_bar_wait(&tm.bar, &ls);
-            st = tm.st;
-            if (st >= 16) {
-                st -= 16;
+            if (prep) {
+                /* the rebuild test on thread 0 alone, broadcast through tm.st (the
+                   radii, hence the limit, change every step: thread 0 rescales them
+                   after the step's last barrier) */
+                if (t == 0)
+                    tm.st = (res || gs_need_rebuild(s, m2)) ? build(s) + 16 : GS_ST_OK;
+                gs_bar_wait(&tm.bar, &ls);
+                st = tm.st;
+                if (st >= 16) {
+                    st -= 16;
+                    if (st != GS_ST_OK)
+                        break;
+                }
+            } else if (res || gs_rebuild_past(lim, m2)) {
+                /* every thread takes the same decision from the same m2 and its own
+                   copy of the limit (as FIRE's team): the team waits for thread 0 only
+                   on the steps that build a list, one barrier per step fewer */
+                if (t == 0)
+                    tm.st = build(s);
+                gs_bar_wait(&tm.bar, &ls);
+                st = tm.st;
                 if (st != GS_ST_OK)
                     break;
+                lim = gs_need_lim(s);
             }
             res = 0;
             /* this thread's rows (the list may have been rebuilt) */
