@@ -94,7 +94,11 @@ def gs_scene(kind, n):
 
 
 def gs_md(pos, r, box, kind, n_steps, threads, velocities, warmup=100):
-    """ns per particle-step of granstoch.engine.md.run_nve (wall time of the call)."""
+    """ns per particle-step of granstoch.engine.md.run_nve: of its steps
+    (``ns_per_particle_step``, run_nve's own ``nve_wall_time``, as LAMMPS' timed ``run``
+    of atoms already loaded) and of the whole call (``call_ns_per_particle_step``:
+    plus loading the packing into an engine, the first list and forces, and the final
+    packing; ``setup_s`` the difference)."""
     from granstoch.engine.packing import Packing
     from granstoch.engine.md import run_nve
     scene = gs_scene(kind, len(r))
@@ -106,7 +110,11 @@ def gs_md(pos, r, box, kind, n_steps, threads, velocities, warmup=100):
     t0 = time.perf_counter()
     out, _ = run_nve(p, n_steps, threads=threads, sample_every=n_steps)
     wall = time.perf_counter() - t0
-    return dict(wall=wall, cpu=time.thread_time() - c0, steps=n_steps, ns_per_particle_step=wall / (n_steps * len(r)) * 1e9,
+    steps_wall = out.metadata["nve_wall_time"]
+    per = 1e9 / (n_steps * len(r))
+    return dict(wall=wall, cpu=time.thread_time() - c0, steps=n_steps,
+                ns_per_particle_step=steps_wall * per, call_ns_per_particle_step=wall * per,
+                setup_s=wall - steps_wall,
                 neighbour_builds=out.metadata.get("neighbour_builds"))
 
 

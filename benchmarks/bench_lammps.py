@@ -25,9 +25,15 @@ damped_dphi4e-05     Compressor(4e-5, DampedMD()) mu = 0.5       gran/hooke/hist
                                                                  fix halt, same criterion
 ===================  ==========================================  =========================
 
-All with ``fix enforce2d``.  MD throughput is in ns per particle-step (wall time of the
-run; single-thread CPU time of the calling thread (time.thread_time) as well, which other
-load on the machine disturbs less).
+All with ``fix enforce2d``.  MD throughput is in ns per particle-step of the steps: for
+granstoch run_nve's own step time (``nve_wall_time``: after the packing is loaded into an
+engine and the first forces evaluated), for LAMMPS the timed ``run N`` of atoms already
+loaded (its own per-run set-up, list and forces, included).  granstoch's whole call
+(loading, spatial order, first list, final packing) is recorded too
+(``call_ns_per_particle_step``); it matters where the steps are few (the two-core runs
+at N = 131072: 61 steps).  Single-thread CPU time of the calling thread
+(time.thread_time, the whole call) as well, which other load on the machine disturbs
+less.
 
 Usage::
 
@@ -156,7 +162,7 @@ def run_md(pos, r, box, steps, repeats, gs_threads, lammps_omp, out):
         if lm2:
             entry["lammps_omp2"] = C.summarize(lm2, ["ns_per_particle_step"])
         for th in gs_threads:
-            entry[f"granstoch_t{th}"] = C.summarize(gs[th], keys)
+            entry[f"granstoch_t{th}"] = C.summarize(gs[th], keys + ["call_ns_per_particle_step"])
             entry[f"vs_lammps_t{th}"] = _ratio_block(gs[th], lm, "ns_per_particle_step")
         entry["vs_lammps_t1_cpu"] = _ratio_block(gs[gs_threads[0]], lm,
                                                  "cpu_ns_per_particle_step")
@@ -304,10 +310,12 @@ def run_two_cores(sizes, repeats, quick, out, ranks=2):
             key = "ns_per_particle_step"
             out[f"md{ranks}_{kind}_n{n}"] = dict(
                 n=n, steps=steps, granstoch_threads=ranks, lammps_ranks=ranks,
-                granstoch=C.summarize(gs, [key]), lammps=C.summarize(lm, [key]),
+                granstoch=C.summarize(gs, [key, "call_ns_per_particle_step"]),
+                lammps=C.summarize(lm, [key]),
                 speedup=_ratio_block(gs, lm, key))
             e = out[f"md{ranks}_{kind}_n{n}"]
-            C.log(f"  granstoch {e['granstoch'][key]:.1f} ns, LAMMPS "
+            C.log(f"  granstoch {e['granstoch'][key]:.1f} ns (whole call "
+                  f"{e['granstoch']['call_ns_per_particle_step']:.1f}), LAMMPS "
                   f"{e['lammps'][key]:.1f} ns")
 
 
