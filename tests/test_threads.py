@@ -81,6 +81,25 @@ def test_frictional_damped_md_and_forces_equal(pn, policy, mode):
     assert np.array_equal(f1, f2) and np.array_equal(t1, t2)
 
 
+@pytest.mark.parametrize("sample_every", [1, 7, 400])
+def test_plain_frictional_md_equal_for_every_thread_count(pn, policy, sample_every):
+    # plain frictional MD: the team reads a step's tests after the next step's first
+    # barrier, except at a block's end; blocks of 1, 7 and all 400 steps, hot enough to
+    # rebuild the list, slide springs and spin disks
+    policy("fixed")
+    rng = np.random.default_rng(4)
+    hot = pn.replace(velocities=rng.normal(0, 3e-2, (pn.n, 2)),
+                     omegas=rng.normal(0, 3e-2, pn.n))
+    runs = [gs.run_nve(hot, 400, threads=t, sample_every=sample_every) for t in (1, 2, 3)]
+    assert runs[0].packing.metadata["neighbour_builds"] > 1
+    for r in runs[1:]:
+        assert _same(runs[0].packing, r.packing)
+        assert np.array_equal(runs[0].energies, r.energies)
+        h0, h1 = runs[0].packing.history, r.packing.history
+        assert np.array_equal(h0[0], h1[0]) and np.array_equal(h0[1], h1[1])
+    assert not _same(runs[0].packing, hot)
+
+
 @pytest.mark.parametrize("method", ["rescale", "fire"])
 def test_preparation_routes_equal(policy, method):
     # "auto": thousands of short blocks, which a forced team runs slowly on a busy box

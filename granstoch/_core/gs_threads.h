@@ -539,6 +539,10 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
            and the first half of the next in one pass (gs_kick2_drift, the bits of the
            two passes); the step's end-of-step barrier is then the next step's first */
         int fuse = !conv && !prep && !fr, drifted = 0, stop_next = 0, fz, clean = 0;
+        /* plain frictional MD: a step's end needs no barrier of its own (its tests,
+           slots 1-4, are read after the next step's first barrier, as for the fused
+           pass); only the last step of the block, and a test, wait at its end */
+        int pending = 0;
         gs_xin xin = {0, 0, 0, 0};
         __atomic_store_n(&tm.bar.n, nt, __ATOMIC_RELAXED);
         while (dn < nsteps) {
@@ -559,9 +563,11 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
             tm.slot[t].v[0] = m2;
             gs_bar_timed(&tm.bar, &ls, &waited);
             m2 = gs_max_slots(&tm, nt, 0);
-            if (drifted) {
-                /* the end of the step the fused pass finished (slots 1-4 of that pass) */
+            if (drifted || pending) {
+                /* the end of the step the fused pass (or the frictional kick) finished
+                   (slots 1-4 of that pass) */
                 drifted = 0;
+                pending = 0;
                 am2 = gs_max_slots(&tm, nt, 2);
                 vm2 = gs_max_slots(&tm, nt, 3);
                 if (t == 0) {
@@ -643,6 +649,11 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
             tm.slot[t].v[3] = mx[1];
             /* not the first step: its first barrier also waits for the team to wake */
             tm.slot[t].v[4] = dn > *done ? gs_slow(waited, t_step) : 0.0;
+            if (fr && !conv && !prep && !stop_next && dn + 1 < nsteps) {
+                dn++;
+                pending = 1;
+                continue;
+            }
             gs_bar_wait(&tm.bar, &ls);
             am2 = gs_max_slots(&tm, nt, 2);
             vm2 = gs_max_slots(&tm, nt, 3);
