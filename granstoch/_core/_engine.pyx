@@ -186,6 +186,7 @@ cdef extern from "gs_threads.h":
         double L
         double skin
         double* pos
+        double* pos2
         double* vel
         double* frc
         double* rad
@@ -1066,7 +1067,7 @@ cdef class Engine:
     cdef Sys s
     cdef object pos, vel, frc, rad, invm, omg, omr, trq, invI, ref, wpos, wrapk
     cdef object start, nbr, sh, hist, start2, nbr2, sh2, hist2, chead, cnext
-    cdef object prow, offx, offy, pf, prs, pfs, pov, pyt
+    cdef object prow, offx, offy, pf, prs, pfs, pov, pyt, pos2
     cdef object fbuf, ftmp, f4, ccell, cpk, tstart, tk, xk, xo, tfill
     cdef readonly int nthreads
 
@@ -1083,6 +1084,8 @@ cdef class Engine:
         m = np.asarray(masses, dtype=np.float64)
         self.invm = np.ascontiguousarray(1.0 / m)
         self.frc = _aligned_copy(None, (n, 2))
+        # the team's second position buffer (its plain MD drifts into it: gs_threads.h)
+        self.pos2 = _aligned_copy(None, (n, 2)) if nthreads > 1 else None
         self.ref = np.zeros((n, 2))
         self.wpos = np.zeros((n, 2))
         self.wrapk = np.zeros((n, 2), dtype=np.int8)
@@ -1247,6 +1250,12 @@ cdef class Engine:
         cdef double[::1] f4 = self.f4.reshape(-1)
         cdef double[::1] ftmp = self.ftmp
         self.s.pos = &pos[0, 0]
+        cdef double[:, ::1] pos2
+        if self.pos2 is not None:
+            pos2 = self.pos2
+            self.s.pos2 = &pos2[0, 0]
+        else:
+            self.s.pos2 = NULL
         self.s.vel = &vel[0, 0]
         self.s.frc = &frc[0, 0]
         self.s.rad = &rad[0]

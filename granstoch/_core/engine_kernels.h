@@ -360,20 +360,28 @@ GS_CLONES static void gs_times(long n, const double* restrict a,
 
 /* first half: kick (with background damping) and drift; returns the squared
    displacement since the list build */
-static inline double gs_kd1(long i, double h, double dt, double gam, double ax, double ay,
-        double* restrict vel, double* restrict pos, const double* restrict ref)
+static inline double gs_kd1_to(long i, double h, double dt, double gam, double ax,
+        double ay, double* restrict vel, const double* pin, double* pout,
+        const double* restrict ref)
 {
     double vx = vel[2 * i] + h * (ax - gam * vel[2 * i]);
     double vy = vel[2 * i + 1] + h * (ay - gam * vel[2 * i + 1]);
-    double x = pos[2 * i] + dt * vx;
-    double y = pos[2 * i + 1] + dt * vy;
+    double x = pin[2 * i] + dt * vx;
+    double y = pin[2 * i + 1] + dt * vy;
     vel[2 * i] = vx;
     vel[2 * i + 1] = vy;
-    pos[2 * i] = x;
-    pos[2 * i + 1] = y;
+    pout[2 * i] = x;
+    pout[2 * i + 1] = y;
     double dx = x - ref[2 * i];
     double dy = y - ref[2 * i + 1];
     return dx * dx + dy * dy;
+}
+
+/* the same, in place */
+static inline double gs_kd1(long i, double h, double dt, double gam, double ax, double ay,
+        double* restrict vel, double* restrict pos, const double* restrict ref)
+{
+    return gs_kd1_to(i, h, dt, gam, ax, ay, vel, pos, pos, ref);
 }
 
 /* second half kick, v <- (v + h a) c2; *a2 = |a|^2, *v2 = |v|^2 */
@@ -547,6 +555,34 @@ GS_CLONES static double gs_kick2_drift(long n, double h, double c2, double dt, d
         am2 = a2 > am2 ? a2 : am2;
         vm2 = v2 > vm2 ? v2 : vm2;
         double d2 = gs_kd1(i, h, dt, gam, ax, ay, vel, pos, ref);
+        m2 = d2 > m2 ? d2 : m2;
+    }
+    out[0] = am2;
+    out[1] = vm2;
+    return m2;
+}
+
+/* gs_kick2_drift with the drifted positions written to pout (pin unchanged): the
+   team's MD keeps two position buffers, so that a thread drifts while the others'
+   force passes still read the positions of the step (no barrier between) */
+GS_CLONES static double gs_kick2_drift_to(long n, double h, double c2, double dt,
+        double gam, double* restrict vel, double* restrict frc,
+        const double* restrict invm, const double* restrict pin, double* restrict pout,
+        const double* restrict ref, double* out)
+{
+    double am2 = 0.0, vm2 = 0.0, m2 = 0.0;
+    long i;
+    #pragma omp simd reduction(max:am2, vm2, m2)
+    for (i = 0; i < n; i++) {
+        double a2, v2;
+        double ax = frc[2 * i] * invm[i];
+        double ay = frc[2 * i + 1] * invm[i];
+        frc[2 * i] = 0.0;
+        frc[2 * i + 1] = 0.0;
+        gs_k21(i, h, c2, ax, ay, vel, &a2, &v2);
+        am2 = a2 > am2 ? a2 : am2;
+        vm2 = v2 > vm2 ? v2 : vm2;
+        double d2 = gs_kd1_to(i, h, dt, gam, ax, ay, vel, pin, pout, ref);
         m2 = d2 > m2 ? d2 : m2;
     }
     out[0] = am2;

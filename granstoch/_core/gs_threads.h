@@ -49,6 +49,7 @@ typedef struct gs_sys {
     double L;
     double skin;
     double* pos;
+    double* pos2;       /* the team's second position buffer (MD, mode 0) */
     double* vel;
     double* frc;
     double* rad;
@@ -280,9 +281,9 @@ static void gs_transpose(long n, long m, const int* restrict nbr, int* restrict 
 
 /* one slot of gs_pairs_nf, scalar: the same operations in the same order (no FMA
    contraction; sqrt and division correctly rounded), so the bits of its SIMD lanes */
-static inline void gs_pair_nf1(const Sys* s, long k, int damped, double* restrict f)
+static inline void gs_pair_nf1(const Sys* s, const double* pos, long k, int damped,
+                               double* restrict f)
 {
-    const double* pos = s->pos;
     const double* vel = s->vel;
     int i = s->prow[k], j = s->nbr[k];
     double dx = pos[2 * j] + s->offx[k] - pos[2 * i];
@@ -337,7 +338,8 @@ static void gs_xin_update(const Sys* s, long p0, long p1, gs_xin* x)
 /* forces of modes 0/1 on particles p0..p1-1 into s->frc (steps 1-3 above); pair
    loop over this thread's rows; returns its contacts.  ``clean``: this thread's part
    of s->frc is zero already (its fused kick or FIRE move left it so) */
-static double gs_forces_own(Sys* s, int damped, long p0, long p1, gs_xin* x, int clean)
+static double gs_forces_own(Sys* s, const double* pos, int damped, long p0, long p1,
+                            gs_xin* x, int clean)
 {
     double buf[2 * GS_BLK], f[2], nco = 0.0;
     double* fb = s->frc;
@@ -348,13 +350,13 @@ static double gs_forces_own(Sys* s, int damped, long p0, long p1, gs_xin* x, int
     for (a = x->base; a < x->base + x->n; a++) {
         long q = s->xk[a];
         int j = s->nbr[q];
-        gs_pair_nf1(s, q, damped, f);
+        gs_pair_nf1(s, pos, q, damped, f);
         fb[2 * j] += f[0];
         fb[2 * j + 1] += f[1];
     }
     for (k = s->start[p0]; k < k1; k = kb) {
         kb = k + GS_BLK < k1 ? k + GS_BLK : k1;
-        nco += gs_pairs_nf(k, kb, s->pos, s->vel, s->prs, s->prow, s->nbr, s->offx,
+        nco += gs_pairs_nf(k, kb, pos, s->vel, s->prs, s->prow, s->nbr, s->offx,
                            s->offy, s->kn, s->etan, damped, buf, s->pov);
         gs_scatter(k, kb, s->prow, s->nbr, buf, fb, p1);
     }
@@ -441,28 +443,47 @@ static inline int gs_need_rebuild(const Sys* s, double m2)
 /* state shared by the team of one call */
 typedef struct {
     gs_bar bar;
-    gs_slot slot[GS_MAXTHR];
+    /* two sets: the MD block alternates them by step (gs_step_slots) */
+    gs_slot slot[2 * GS_MAXTHR];
     int st;         /* status of a build, broadcast to the team */
     int out_st;     /* status of the call (thread 0) */
     long done;
 } gs_team;
 
-static inline double gs_max_slots(const gs_team* tm, int nt, int j)
+static inline double gs_max_at(const gs_slot* sl, int nt, int j)
 {
-    double m = tm->slot[0].v[j];
+    double m = sl[0].v[j];
     int u;
     for (u = 1; u < nt; u++)
-        m = tm->slot[u].v[j] > m ? tm->slot[u].v[j] : m;
+        m = sl[u].v[j] > m ? sl[u].v[j] : m;
     return m;
+}
+
+static inline double gs_sum_at(const gs_slot* sl, int nt, int j)
+{
+    double a = sl[0].v[j];
+    int u;
+    for (u = 1; u < nt; u++)
+        a += sl[u].v[j];
+    return a;
+}
+
+static inline double gs_max_slots(const gs_team* tm, int nt, int j)
+{
+    return gs_max_at(tm->slot, nt, j);
 }
 
 static inline double gs_sum_slots(const gs_team* tm, int nt, int j)
 {
-    double a = tm->slot[0].v[j];
-    int u;
-    for (u = 1; u < nt; u++)
-        a += tm->slot[u].v[j];
-    return a;
+    return gs_sum_at(tm->slot, nt, j);
+}
+
+/* the slots of MD step ``step``: the sets alternate, so a thread that runs ahead into
+   the next step (no barrier between a force pass and the fused drift) never writes a
+   slot that a slower one is still reading */
+static inline gs_slot* gs_step_slots(gs_team* tm, long step)
+{
+    return tm->slot + (step & 1) * GS_MAXTHR;
 }
 
 /* ---------------------------------------------------------- forces alone */
@@ -487,7 +508,7 @@ void gs_forces_par(Sys* s, int mode, double dt)
             tm.slot[t].v[0] = gs_fr_own(s, dt, p0, p1, &x);
         } else {
             gs_xin x = {0, 0, 0, 0};
-            tm.slot[t].v[0] = gs_forces_own(s, mode == 1, p0, p1, &x, 0);
+            tm.slot[t].v[0] = gs_forces_own(s, s->pos, mode == 1, p0, p1, &x, 0);
         }
         gs_bar_wait(&tm.bar, &ls);   /* every slot written before thread 0 sums */
         if (t == 0)
@@ -533,6 +554,8 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
         int fr = (mode == 2);
         long n = s->n, p0 = n * t / nt, p1 = n * (t + 1) / nt, np = p1 - p0, dn = *done;
         long k0 = 0, k1 = 0, i;
+        double nco_prep = 0.0;
+        int slow_end = 0;
         double h = 0.5 * dt, c2 = 1.0 / (1.0 + h * gam), tol2 = tol * tol;
         double vtol2 = vtol * vtol, dmean = s->dmean, m2, am2, vm2, mx[2], m2n = 0.0;
         /* plain frictionless MD (no test between steps): the second half kick of a step
@@ -543,6 +566,12 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
            slots 1-4, are read after the next step's first barrier, as for the fused
            pass); only the last step of the block, and a test, wait at its end */
         int pending = 0;
+        /* plain pure-spring MD with two position buffers: the fused pass drifts from
+           pc into pn while the others' force passes may still read pc, then the two
+           swap (every thread keeps the same pair); s->pos is the engine's buffer,
+           which holds the positions again when the block ends */
+        int dbl = fuse && mode == 0 && s->pos2 != 0;
+        double *pc = s->pos, *pn = s->pos2, *pown = s->pos;
         gs_xin xin = {0, 0, 0, 0};
         __atomic_store_n(&tm.bar.n, nt, __ATOMIC_RELAXED);
         while (dn < nsteps) {
@@ -552,7 +581,7 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
                 m2 = m2n;
             } else if (!res) {
                 m2 = gs_kick_drift(np, h, dt, gam, s->vel + 2 * p0, s->frc + 2 * p0,
-                                   s->invm + p0, s->pos + 2 * p0, s->ref + 2 * p0);
+                                   s->invm + p0, pc + 2 * p0, s->ref + 2 * p0);
                 if (fr)
                     gs_spin_kick(np, h, gam, s->omg + p0, s->trq + p0, s->invI + p0);
             }
@@ -560,18 +589,19 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
                 gs_times(np, s->omg + p0, s->rad + p0, s->omr + p0);
             else if (s->frictional && dn == *done)
                 memset(s->trq + p0, 0, np * sizeof(double));
-            tm.slot[t].v[0] = m2;
+            gs_step_slots(&tm, dn)[t].v[0] = m2;
             gs_bar_timed(&tm.bar, &ls, &waited);
-            m2 = gs_max_slots(&tm, nt, 0);
+            m2 = gs_max_at(gs_step_slots(&tm, dn), nt, 0);
             if (drifted || pending) {
+                const gs_slot* pv = gs_step_slots(&tm, dn - 1);
                 /* the end of the step the fused pass (or the frictional kick) finished
                    (slots 1-4 of that pass) */
                 drifted = 0;
                 pending = 0;
-                am2 = gs_max_slots(&tm, nt, 2);
-                vm2 = gs_max_slots(&tm, nt, 3);
+                am2 = gs_max_at(pv, nt, 2);
+                vm2 = gs_max_at(pv, nt, 3);
                 if (t == 0) {
-                    s->ncont = (long)gs_sum_slots(&tm, nt, 1);
+                    s->ncont = (long)gs_sum_at(pv, nt, 1);
                     s->last_mode = mode;
                     s->sums_dirty = 1;
                 }
@@ -580,7 +610,7 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
                     break;
                 }
                 /* a slow step: end the chunk after this one (its drift is done) */
-                stop_next = bail && gs_max_slots(&tm, nt, 4) > 0.0;
+                stop_next = bail && gs_max_at(pv, nt, 4) > 0.0;
             }
             if (prep) {
                 /* the rebuild test on thread 0 alone, broadcast through tm.st (the
@@ -599,8 +629,12 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
                 /* every thread takes the same decision from the same m2 and its own
                    copy of the limit (as FIRE's team): the team waits for thread 0 only
                    on the steps that build a list, one barrier per step fewer */
-                if (t == 0)
+                if (t == 0) {
+                    /* the build wraps the current positions in place */
+                    s->pos = pc;
                     tm.st = build(s);
+                    s->pos = pown;
+                }
                 gs_bar_wait(&tm.bar, &ls);
                 st = tm.st;
                 if (st != GS_ST_OK)
@@ -614,9 +648,10 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
             if (fr) {
                 gs_fr_outgoing(s, dt, p0, p1, &xin);
                 gs_bar_timed(&tm.bar, &ls, &waited);
-                tm.slot[t].v[1] = gs_fr_own(s, dt, p0, p1, &xin);
+                gs_step_slots(&tm, dn)[t].v[1] = gs_fr_own(s, dt, p0, p1, &xin);
             } else {
-                tm.slot[t].v[1] = gs_forces_own(s, mode == 1, p0, p1, &xin, clean);
+                gs_step_slots(&tm, dn)[t].v[1] = gs_forces_own(s, pc, mode == 1, p0, p1,
+                                                               &xin, clean);
                 clean = 0;
             }
             /* the damped and frictional laws read partners' velocities, which their
@@ -626,16 +661,28 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
             /* (the fused pass moves positions, which the others' force passes read:
                it needs this barrier for pure springs too) */
             fz = fuse && !stop_next && dn + 1 < nsteps;
-            if (prep || mode != 0 || fz)
+            if (prep || mode != 0 || (fz && !dbl))
                 gs_bar_timed(&tm.bar, &ls, &waited);
             if (prep && t == 0)
                 gs_pair_sums(s, mode);
             if (fz) {
-                m2n = gs_kick2_drift(np, h, c2, dt, gam, s->vel + 2 * p0, s->frc + 2 * p0,
-                                     s->invm + p0, s->pos + 2 * p0, s->ref + 2 * p0, mx);
-                tm.slot[t].v[2] = mx[0];
-                tm.slot[t].v[3] = mx[1];
-                tm.slot[t].v[4] = dn > *done ? gs_slow(waited, t_step) : 0.0;
+                gs_slot* sl = gs_step_slots(&tm, dn);
+                if (dbl) {
+                    double* sw;
+                    m2n = gs_kick2_drift_to(np, h, c2, dt, gam, s->vel + 2 * p0,
+                                            s->frc + 2 * p0, s->invm + p0, pc + 2 * p0,
+                                            pn + 2 * p0, s->ref + 2 * p0, mx);
+                    sw = pc;
+                    pc = pn;
+                    pn = sw;
+                } else {
+                    m2n = gs_kick2_drift(np, h, c2, dt, gam, s->vel + 2 * p0,
+                                         s->frc + 2 * p0, s->invm + p0, pc + 2 * p0,
+                                         s->ref + 2 * p0, mx);
+                }
+                sl[t].v[2] = mx[0];
+                sl[t].v[3] = mx[1];
+                sl[t].v[4] = dn > *done ? gs_slow(waited, t_step) : 0.0;
                 dn++;
                 drifted = 1;
                 clean = 1;          /* gs_kick2_drift zeroed this thread's forces */
@@ -645,21 +692,26 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
             if (fr)
                 gs_spin_kick2(np, h, c2, s->omg + p0, s->trq + p0, s->invI + p0,
                               s->rad + p0, mx);
-            tm.slot[t].v[2] = mx[0];
-            tm.slot[t].v[3] = mx[1];
+            gs_step_slots(&tm, dn)[t].v[2] = mx[0];
+            gs_step_slots(&tm, dn)[t].v[3] = mx[1];
             /* not the first step: its first barrier also waits for the team to wake */
-            tm.slot[t].v[4] = dn > *done ? gs_slow(waited, t_step) : 0.0;
+            gs_step_slots(&tm, dn)[t].v[4] = dn > *done ? gs_slow(waited, t_step) : 0.0;
             if (fr && !conv && !prep && !stop_next && dn + 1 < nsteps) {
                 dn++;
                 pending = 1;
                 continue;
             }
             gs_bar_wait(&tm.bar, &ls);
-            am2 = gs_max_slots(&tm, nt, 2);
-            vm2 = gs_max_slots(&tm, nt, 3);
+            am2 = gs_max_at(gs_step_slots(&tm, dn), nt, 2);
+            vm2 = gs_max_at(gs_step_slots(&tm, dn), nt, 3);
+            if (t == 0)
+                s->ncont = (long)gs_sum_at(gs_step_slots(&tm, dn), nt, 1);
+            if (prep)
+                nco_prep = gs_sum_at(gs_step_slots(&tm, dn), nt, 1);
+            if (bail && gs_max_at(gs_step_slots(&tm, dn), nt, 4) > 0.0)
+                slow_end = 1;
             dn++;
             if (t == 0) {
-                s->ncont = (long)gs_sum_slots(&tm, nt, 1);
                 s->last_mode = mode;
                 if (!prep)
                     s->sums_dirty = 1;
@@ -670,7 +722,7 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
             }
             if (prep) {
                 /* ovsum (thread 0, before the last barrier); ncont from the slots */
-                double nco = gs_sum_slots(&tm, nt, 1), fac;
+                double nco = nco_prep, fac;
                 double xm = (nco > 0.0 ? s->ovsum / (double)(long)nco : 0.0) / dmean;
                 if (conv && am2 < tol2 * dmean * dmean && fabs(xm - xt) < rtol * xt) {
                     st = GS_ST_CONVERGED;
@@ -692,9 +744,11 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
                 st = GS_ST_CONVERGED;
                 break;
             }
-            if (stop_next || (bail && gs_max_slots(&tm, nt, 4) > 0.0))
+            if (stop_next || slow_end)
                 break;      /* the step is complete: end the chunk here */
         }
+        if (pc != pown)
+            memcpy(pown + 2 * p0, pc + 2 * p0, 2 * np * sizeof(double));
         if (t == 0) {
             tm.done = dn;
             tm.out_st = st;
@@ -871,7 +925,7 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
             res = 0;
             /* this thread's forces, then their terms (no barrier between: a
                particle's terms need only its own force and velocity) */
-            tm.slot[t].v[1] = gs_forces_own(s, 0, p0, p1, &xin, clean);
+            tm.slot[t].v[1] = gs_forces_own(s, s->pos, 0, p0, p1, &xin, clean);
             clean = 0;
             tm.slot[t].v[2] = gs_fire_terms_range(s, p0, p1, tp, tf);
             tm.slot[t].v[3] = c.iteration > f->iteration ? gs_slow(waited, t_step) : 0.0;
