@@ -1184,7 +1184,8 @@ cdef class Engine:
         if k and self.nthreads > 1:
             self.tk[:k] = old_tk[:k]     # the transposed list of the kept rows
         if k:
-            # the flat per-pair form stays valid for the kept rows (reserve without rebuild)
+            # the flat per-pair form stays valid for the kept rows (reserve without
+            # rebuild; after an OVERFLOW the rebuild that follows rewrites it)
             self.prow[:k] = old[3][:k]
             self.offx[:k] = old[4][:k]
             self.offy[:k] = old[5][:k]

@@ -123,7 +123,10 @@ static inline long gs_range_scalar(long i, long k0, long k1, int sx, int sy, dou
     cnt = gs_range_scalar(i_, k0_, k1_, sx_, sy_, sxl_, syl_, xi, yi, ri, skin, cid,   \
                           cx, cy, cr, tnbr, tsh, prow, offx, offy, cnt, cap)
 
-/* rows of the half list into tstart, tnbr, tsh (and s->prow, offx, offy); returns the pair count (> cap: the
+/* rows of the half list into tstart, tnbr, tsh (and s->prow, offx, offy, also for a
+   frictional build, whose rows go to the second buffers: after an OVERFLOW the flat
+   form is that of no list, as the rows of a frictionless build are, until the rebuild
+   that always follows); returns the pair count (> cap: the
    list overflowed, nothing beyond cap written) */
 static long gs_scan_cells(Sys* s, long nc, int* tstart, int* tnbr, signed char* tsh)
 {
@@ -142,7 +145,8 @@ static int gs_scan_simd_ok(void)
 }
 
 /* eight candidates a pass; the hit ids are compressed in a register and stored with
-   all eight lanes (so the caller keeps 8 free slots: cnt + 8 <= cap), the image shift
+   all eight lanes (so the range takes this path only with 8 slots to spare beyond its
+   candidates: cnt + (k1 - k0) + 8 <= cap), the image shift
    (sx, sy) written for eight slots as 16-bit words (little-endian: sx first) */
 #define GS_RANGE_V4(i_, k0_, k1_, sx_, sy_, sxl_, syl_)                                \
     if (cnt + (k1_ - k0_) + 8 <= cap) {                                                \

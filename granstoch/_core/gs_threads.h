@@ -8,8 +8,13 @@
    * One OpenMP parallel region per block of steps (md, FIRE) or per force evaluation;
      inside it the passes are work-shared by hand (static ranges) and separated by a
      spinning barrier of our own (gs_bar_wait: atomics, pause, then sched_yield), so a
-     step costs two to five barriers of well under a microsecond on idle cores and
-     never a futex sleep: the libgomp wait policy only matters at region entry.
+     step costs one to five barriers (plain MD: pure springs one, damped two,
+     frictional three; a frictional relaxation four, the radius-rescaling protocol
+     five; one more on a step that builds the list) of
+     well under a microsecond on idle cores and never a futex sleep: the libgomp wait
+     policy only matters at region entry.  What a barrier costs in practice is the wait
+     for the slowest thread, so every barrier saved counts (N = 8192, 2 threads: 8.2 ->
+     6.5 ns per particle-step for the first one).
    * Contact law without springs (modes 0/1, MD and FIRE): every thread owns a range
      of particles and their rows of the half list, and computes their forces alone:
      the few pairs of earlier rows that end on its particles first, then its own rows
@@ -564,7 +569,10 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
         int fuse = !conv && !prep && !fr, drifted = 0, stop_next = 0, fz, clean = 0;
         /* plain frictional MD: a step's end needs no barrier of its own (its tests,
            slots 1-4, are read after the next step's first barrier, as for the fused
-           pass); only the last step of the block, and a test, wait at its end */
+           pass); only the last step of the block, and a test, wait at its end.  A step
+           that went non-finite is thus reported after the next kick and drift (the
+           same step count as one thread; the NaN state itself differs, and no packing
+           is made of it) */
         int pending = 0;
         /* plain pure-spring MD with two position buffers: the fused pass drifts from
            pc into pn while the others' force passes may still read pc, then the two
@@ -614,8 +622,9 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
             }
             if (prep) {
                 /* the rebuild test on thread 0 alone, broadcast through tm.st (the
-                   radii, hence the limit, change every step: thread 0 rescales them
-                   after the step's last barrier) */
+                   radii, hence the limit, change every step: each thread rescales its
+                   radii and thread 0 the largest radius rmax_cur, which the limit
+                   reads, after the step's last barrier) */
                 if (t == 0)
                     tm.st = (res || gs_need_rebuild(s, m2)) ? build(s) + 16 : GS_ST_OK;
                 gs_bar_wait(&tm.bar, &ls);
@@ -659,7 +668,8 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
                overlap.  Pure springs (mode 0) read positions only, and those move
                after the step's last barrier. */
             /* (the fused pass moves positions, which the others' force passes read:
-               it needs this barrier for pure springs too) */
+               it needs this barrier for pure springs too, unless it drifts into the
+               second position buffer, dbl) */
             fz = fuse && !stop_next && dn + 1 < nsteps;
             if (prep || mode != 0 || (fz && !dbl))
                 gs_bar_timed(&tm.bar, &ls, &waited);
