@@ -532,42 +532,16 @@ GS_CLONES static void gs_unpack_kick2_fr(long n, double h, double c2,
     out[1] = vm2;
 }
 
-/* The second half kick of one step and the first half (kick, drift) of the next in one
-   pass: gs_kick2 then gs_kick_drift per particle (a = F/m formed once: both passes form
-   the same product).  out[0], out[1]: max |a|^2, max |v|^2 of the finished step, as
-   gs_kick2; returns the next step's largest squared displacement since the build.
-   The forces are zeroed once read (the next force pass accumulates into them without
-   a memset).  Plain MD only: nothing may be tested between the two halves. */
-GS_CLONES static double gs_kick2_drift(long n, double h, double c2, double dt, double gam,
-        double* restrict vel, double* restrict frc, const double* restrict invm,
-        double* restrict pos, const double* restrict ref, double* out)
-{
-    double am2 = 0.0, vm2 = 0.0, m2 = 0.0;
-    long i;
-    #pragma omp simd reduction(max:am2, vm2, m2)
-    for (i = 0; i < n; i++) {
-        double a2, v2;
-        double ax = frc[2 * i] * invm[i];
-        double ay = frc[2 * i + 1] * invm[i];
-        frc[2 * i] = 0.0;
-        frc[2 * i + 1] = 0.0;
-        gs_k21(i, h, c2, ax, ay, vel, &a2, &v2);
-        am2 = a2 > am2 ? a2 : am2;
-        vm2 = v2 > vm2 ? v2 : vm2;
-        double d2 = gs_kd1(i, h, dt, gam, ax, ay, vel, pos, ref);
-        m2 = d2 > m2 ? d2 : m2;
-    }
-    out[0] = am2;
-    out[1] = vm2;
-    return m2;
-}
-
-/* gs_kick2_drift with the drifted positions written to pout (pin unchanged): the
-   team's MD keeps two position buffers, so that a thread drifts while the others'
-   force passes still read the positions of the step (no barrier between) */
+/* the second half kick of a step and the kick and drift of the next as one pass (the
+   bits of gs_kick2 followed by gs_kick_drift; a = F/m formed once: both passes form
+   the same product), the drifted positions written to pout
+   (pin == pout: in place).  The team's MD keeps two position buffers, so that a
+   thread drifts while the others' force passes still read the positions of the step
+   (no barrier between).  ``omp simd``: each particle reads and writes only its own
+   slots, so pin and pout may be the same array. */
 GS_CLONES static double gs_kick2_drift_to(long n, double h, double c2, double dt,
         double gam, double* restrict vel, double* restrict frc,
-        const double* restrict invm, const double* restrict pin, double* restrict pout,
+        const double* restrict invm, const double* pin, double* pout,
         const double* restrict ref, double* out)
 {
     double am2 = 0.0, vm2 = 0.0, m2 = 0.0;
@@ -588,6 +562,15 @@ GS_CLONES static double gs_kick2_drift_to(long n, double h, double c2, double dt
     out[0] = am2;
     out[1] = vm2;
     return m2;
+}
+
+/* the same in place; returns the largest squared displacement, out[0] = max |a|^2,
+   out[1] = max |v|^2 */
+static double gs_kick2_drift(long n, double h, double c2, double dt, double gam,
+        double* vel, double* frc, const double* invm, double* pos, const double* ref,
+        double* out)
+{
+    return gs_kick2_drift_to(n, h, c2, dt, gam, vel, frc, invm, pos, pos, ref, out);
 }
 
 /* FIRE helpers.  Sums over particles use GS_LANES fixed accumulators (particle i

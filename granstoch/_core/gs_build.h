@@ -21,6 +21,18 @@
 
 #include "gs_threads.h"
 
+/* list slot c: partner j of row i with image shift (sx, sy), offsets sx L, sy L */
+static inline void gs_put(long c, long i, long j, int sx, int sy, double sxl, double syl,
+        int* tnbr, signed char* tsh, int* prow, double* offx, double* offy)
+{
+    tnbr[c] = (int)j;
+    tsh[2 * c] = (signed char)sx;
+    tsh[2 * c + 1] = (signed char)sy;
+    prow[c] = (int)i;
+    offx[c] = sxl;
+    offy[c] = syl;
+}
+
 /* one range k0..k1-1 of candidates for particle i, scalar; appends at cnt, returns the
    new count (counting beyond cap without writing, so OVERFLOW can size the list) */
 static inline long gs_range_scalar(long i, long k0, long k1, int sx, int sy, double sxl,
@@ -38,12 +50,7 @@ static inline long gs_range_scalar(long i, long k0, long k1, int sx, int sy, dou
             double ddy = cy[k] + syl - yi;
             double rc = ri + cr[k] + skin;
             int hit = (j > i) & (ddx * ddx + ddy * ddy < rc * rc);
-            tnbr[cnt] = (int)j;
-            tsh[2 * cnt] = (signed char)sx;
-            tsh[2 * cnt + 1] = (signed char)sy;
-            prow[cnt] = (int)i;
-            offx[cnt] = sxl;
-            offy[cnt] = syl;
+            gs_put(cnt, i, j, sx, sy, sxl, syl, tnbr, tsh, prow, offx, offy);
             cnt += hit;
         }
     } else {
@@ -53,14 +60,8 @@ static inline long gs_range_scalar(long i, long k0, long k1, int sx, int sy, dou
             double ddy = cy[k] + syl - yi;
             double rc = ri + cr[k] + skin;
             if (j > i && ddx * ddx + ddy * ddy < rc * rc) {
-                if (cnt < cap) {
-                    tnbr[cnt] = (int)j;
-                    tsh[2 * cnt] = (signed char)sx;
-                    tsh[2 * cnt + 1] = (signed char)sy;
-                    prow[cnt] = (int)i;
-                    offx[cnt] = sxl;
-                    offy[cnt] = syl;
-                }
+                if (cnt < cap)
+                    gs_put(cnt, i, j, sx, sy, sxl, syl, tnbr, tsh, prow, offx, offy);
                 cnt += 1;
             }
         }
