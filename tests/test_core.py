@@ -148,3 +148,26 @@ def test_contact_pairs_match_brute_force(min_overlap):
     got = set(zip(ci.tolist(), cj.tolist()))
     assert len(got) == len(ci) and len(want) > 100
     assert got == want
+
+
+def test_heap_pad_arguments():
+    # the engine keeps freed heap (glibc's M_TOP_PAD); bad values name themselves
+    import os
+    import platform
+    import subprocess
+    import sys
+
+    from granstoch._core._engine import keep_heap
+
+    with pytest.raises(ValueError, match="got -1"):
+        keep_heap(-1)
+    with pytest.raises(ValueError, match="got 4096"):
+        keep_heap(4096)
+    if platform.libc_ver()[0] == "glibc":
+        assert keep_heap(16) is True
+    env = {k: v for k, v in os.environ.items() if k != "MALLOC_TOP_PAD_"}
+    env["GRANSTOCH_HEAP_PAD_MIB"] = "lots"
+    out = subprocess.run([sys.executable, "-c", "import granstoch"], env=env,
+                         capture_output=True, text=True)
+    assert out.returncode != 0
+    assert "GRANSTOCH_HEAP_PAD_MIB must be an integer number of MiB, got 'lots'" in out.stderr
