@@ -30,6 +30,19 @@
 #define GS_CLONES
 #endif
 
+/* separation (dx, dy) = x_j + (ox, oy)[k] - x_i of listed pair k (partner j on the image
+   the list recorded); returns its square.  Every pair loop forms it this way, so a
+   contact in one loop is a contact in all. */
+static inline double gs_sep(int i, int j, long k, const double* restrict pos,
+        const double* restrict ox, const double* restrict oy, double* dx, double* dy)
+{
+    double x = pos[2 * j] + ox[k] - pos[2 * i];
+    double y = pos[2 * j + 1] + oy[k] - pos[2 * i + 1];
+    *dx = x;
+    *dy = y;
+    return x * x + y * y;
+}
+
 /* frictionless pairs k0..k1-1: force on j (pf[2 (k - k0)], pf[2 (k - k0) + 1]: pf is
    relative to k0, so a caller can pass a small block buffer; 0 if not touching),
    overlap (0 if not touching); prs[k] = R_i + R_j of the pair (kept by the list, so
@@ -46,9 +59,7 @@ GS_CLONES static double gs_pairs_nf(long k0, long k1, const double* restrict pos
         #pragma omp simd reduction(+:nco)
         for (k = k0; k < k1; k++) {
             int i = row[k], j = nbr[k];
-            double dx = pos[2 * j] + ox[k] - pos[2 * i];
-            double dy = pos[2 * j + 1] + oy[k] - pos[2 * i + 1];
-            double d2 = dx * dx + dy * dy;
+            double dx, dy, d2 = gs_sep(i, j, k, pos, ox, oy, &dx, &dy);
             double rs = prs[k];
             double d = sqrt(d2);
             double invd = 1.0 / d;
@@ -67,9 +78,7 @@ GS_CLONES static double gs_pairs_nf(long k0, long k1, const double* restrict pos
         #pragma omp simd reduction(+:nco)
         for (k = k0; k < k1; k++) {
             int i = row[k], j = nbr[k];
-            double dx = pos[2 * j] + ox[k] - pos[2 * i];
-            double dy = pos[2 * j + 1] + oy[k] - pos[2 * i + 1];
-            double d2 = dx * dx + dy * dy;
+            double dx, dy, d2 = gs_sep(i, j, k, pos, ox, oy, &dx, &dy);
             double rs = prs[k];
             double d = sqrt(d2);
             double invd = 1.0 / d;
@@ -104,9 +113,7 @@ GS_CLONES static double gs_pairs_fr(long k0, long k1, const double* restrict pos
     #pragma omp simd reduction(+:nco)
     for (k = k0; k < k1; k++) {
         int i = row[k], j = nbr[k];
-        double dx = pos[2 * j] + ox[k] - pos[2 * i];
-        double dy = pos[2 * j + 1] + oy[k] - pos[2 * i + 1];
-        double d2 = dx * dx + dy * dy;
+        double dx, dy, d2 = gs_sep(i, j, k, pos, ox, oy, &dx, &dy);
         double rs = prs[k];
         int c = d2 < rs * rs;
         double d = sqrt(d2);
@@ -316,9 +323,7 @@ GS_CLONES static void gs_pair_overlaps(long k0, long k1, const double* restrict 
     #pragma omp simd
     for (k = k0; k < k1; k++) {
         int i = row[k], j = nbr[k];
-        double dx = pos[2 * j] + ox[k] - pos[2 * i];
-        double dy = pos[2 * j + 1] + oy[k] - pos[2 * i + 1];
-        double d2 = dx * dx + dy * dy;
+        double dx, dy, d2 = gs_sep(i, j, k, pos, ox, oy, &dx, &dy);
         double rs = prs[k];
         double d = sqrt(d2);
         ov[k - k0] = d2 < rs * rs ? rs - d : -HUGE_VAL;
