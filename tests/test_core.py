@@ -171,3 +171,51 @@ def test_heap_pad_arguments():
                          capture_output=True, text=True)
     assert out.returncode != 0
     assert "GRANSTOCH_HEAP_PAD_MIB must be an integer number of MiB, got 'lots'" in out.stderr
+
+
+def test_build_wraps_positions_as_the_floor_formula():
+    # the build's vector pass (inside the box) and scalar pass (outside) together give
+    # x - floor(x / L) L, minus L where that rounds up to L, bit for bit (signed zeros
+    # included), here against numpy's elementwise arithmetic
+    from granstoch._core._engine import Engine as CoreEngine
+
+    rng = np.random.default_rng(5)
+    n, box = 400, 30.0
+    pos = rng.uniform(-2.5 * box, 3.5 * box, (n, 2))
+    pos[:200] = rng.uniform(0, box, (200, 2))
+    pos[:8, 0] = [-0.0, 0.0, -1e-17, -1e-300, box, np.nextafter(box, 0), 2 * box, -box]
+    r = np.full(n, 0.3)
+    e = CoreEngine(pos, np.zeros((n, 2)), r, np.ones(n), box, 1.0, 0.0, 0.0, 0.0, 0.0,
+                   False, 0.2, 1)
+    want = pos - np.floor(pos / box) * box
+    want = np.where(want >= box, want - box, want)
+    got = np.asarray(e.positions)
+    assert np.array_equal(got.view(np.int64), want.view(np.int64))
+    assert ((got >= 0) & (got < box)).all()
+
+
+def test_all_finite_names_every_state_array():
+    from granstoch.engine.core import Engine
+    from granstoch.engine.packing import Packing
+    from granstoch.engine.scene import Scene
+
+    n = 64
+    rng = np.random.default_rng(2)
+    for name in ("BL", "BN"):
+        scene = Scene.preset(name, n=n)
+        om = np.zeros(n) if scene.frictional else None
+        p = Packing(rng.uniform(0, 20, (n, 2)), np.full(n, 0.5), 20.0, scene=scene,
+                    omegas=om)
+        e = Engine(p)
+        assert e.is_finite()
+        v = np.zeros((n, 2))
+        v[n - 1, 1] = np.inf
+        e.set_state(velocities=v)
+        assert not e.is_finite()
+        e.set_state(velocities=np.zeros((n, 2)))
+        assert e.is_finite()
+        if scene.frictional:
+            w = np.zeros(n)
+            w[7] = np.nan
+            e.set_state(omegas=w)
+            assert not e.is_finite()

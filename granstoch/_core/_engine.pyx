@@ -153,6 +153,10 @@ cdef extern from "engine_kernels.h":
                        const double* invI, const double* rad, double* out) noexcept nogil
     double gs_fire_terms(long n, const double* frc, const double* vel,
                          const double* invm, double* out) noexcept nogil
+    int gs_max_norms(long n, const double* frc, const double* vel, const double* invm,
+                     int fr, const double* rad, const double* trq, const double* invI,
+                     const double* omg, double* out) noexcept nogil
+    int gs_all_finite(long m, const double* a) noexcept nogil
     double gs_forces_nf_fire(long n, long m, const double* pos, const double* vel,
                              const double* prs, const int* row, const int* nbr,
                              const double* ox, const double* oy, double kn, double* pov,
@@ -300,10 +304,20 @@ cdef extern from "gs_threads.h":
 
 
 # --------------------------------------------------------------------------- list
+cdef extern from "gs_rigid.h":
+    int gs_rigid_core(long n, long c, const int* ci, const int* cj, int* rs, int* ts,
+                      int* tk, int* z, int* stack, i8* alive) noexcept nogil
+
 cdef extern from "gs_build.h":
     int gs_scan_simd_ok() noexcept nogil
     long gs_scan_cells(Sys* s, long nc, int* tstart, int* tnbr, i8* tsh) noexcept nogil
     long gs_scan_cells_v4(Sys* s, long nc, int* tstart, int* tnbr, i8* tsh) noexcept nogil
+    double gs_wrap(long n, const double* pos, double L, const double* rad, double* wpos,
+                   i8* wrapk) noexcept nogil
+    void gs_cell_index(long n, const double* wpos, double cs, long nc,
+                       int* ccell) noexcept nogil
+    void gs_cell_order(long n, const double* pos, double box, long nc, long* key,
+                       long* cnt, long* perm) noexcept nogil
 
 # 1: the list build scans candidates with AVX-512 (gs_build.h; the same list)
 cdef int _simd_scan = gs_scan_simd_ok()
@@ -319,15 +333,6 @@ def simd_scan(enable=None):
     if enable is not None:
         _simd_scan = gs_scan_simd_ok() if enable else 0
     return bool(_simd_scan)
-
-cdef inline long _cell(double x, double cs, long nc) noexcept nogil:
-    cdef long c = <long>(x / cs)
-    if c >= nc:
-        c = nc - 1
-    if c < 0:
-        c = 0
-    return c
-
 
 cdef int build(Sys* s) noexcept nogil:
     """Rebuild the neighbour list (and carry frictional history). Status 0 or OVERFLOW.
@@ -351,25 +356,7 @@ cdef int _build_list(Sys* s) noexcept nogil:
     cdef bint fr = s.frictional
     _sums(s)
     # wrapped coordinates into scratch (pos itself is only touched on success)
-    for i in range(n):
-        x = s.pos[2 * i]
-        y = s.pos[2 * i + 1]
-        kx = floor(x / L)
-        ky = floor(y / L)
-        x -= kx * L
-        y -= ky * L
-        if x >= L:
-            x -= L
-            kx += 1
-        if y >= L:
-            y -= L
-            ky += 1
-        s.wpos[2 * i] = x
-        s.wpos[2 * i + 1] = y
-        s.wrapk[2 * i] = <i8>kx
-        s.wrapk[2 * i + 1] = <i8>ky
-        if s.rad[i] > rmax:
-            rmax = s.rad[i]
+    rmax = gs_wrap(n, s.pos, L, s.rad, s.wpos, s.wrapk)
     if fr:
         tstart = s.start2
         tnbr = s.nbr2
@@ -387,10 +374,9 @@ cdef int _build_list(Sys* s) noexcept nogil:
         # former linked list, hence the same list); cell c holds slots
         # [chead[c-1], chead[c]) of cnext (ids) and of cpk's x, y, R (three blocks of n)
         memset(s.chead, 0, (nc * nc + 1) * sizeof(int))
+        gs_cell_index(n, s.wpos, cs, nc, s.ccell)
         for i in range(n):
-            c = _cell(s.wpos[2 * i + 1], cs, nc) * nc + _cell(s.wpos[2 * i], cs, nc)
-            s.ccell[i] = <int>c
-            s.chead[c + 1] += 1
+            s.chead[s.ccell[i] + 1] += 1
         for c in range(nc * nc):
             s.chead[c + 1] += s.chead[c]
         for i in range(n):
@@ -1007,8 +993,10 @@ cdef void _match_springs(Sys* s, const cnp.int64_t* pairs, const double* y,
 def _aligned_copy(a, shape):
     """A C-contiguous float64 array of ``shape`` whose data starts on a 64-byte boundary
     (a copy of ``a``, or zeros if ``a`` is None)."""
-    size = int(np.prod(shape))
-    raw = np.zeros(size + 8)
+    size = 1
+    for d in shape:
+        size *= d
+    raw = np.zeros(size + 8) if a is None else np.empty(size + 8)
     off = (-raw.ctypes.data % 64) // 8
     out = raw[off:off + size].reshape(shape)
     if a is not None:
@@ -1086,13 +1074,15 @@ cdef class Engine:
         self.frc = _aligned_copy(None, (n, 2))
         # the team's second position buffer (its plain MD drifts into it: gs_threads.h)
         self.pos2 = _aligned_copy(None, (n, 2)) if nthreads > 1 else None
-        self.ref = np.zeros((n, 2))
-        self.wpos = np.zeros((n, 2))
-        self.wrapk = np.zeros((n, 2), dtype=np.int8)
+        # list-build scratch and reference positions: every build writes them before
+        # anything reads them (np.empty: no page cleared at set-up)
+        self.ref = np.empty((n, 2))
+        self.wpos = np.empty((n, 2))
+        self.wrapk = np.empty((n, 2), dtype=np.int8)
         self.start = np.zeros(n + 1, dtype=np.intc)
-        self.cnext = np.zeros(n, dtype=np.intc)
-        self.ccell = np.zeros(n, dtype=np.intc)
-        self.cpk = np.zeros(3 * n)
+        self.cnext = np.empty(n, dtype=np.intc)
+        self.ccell = np.empty(n, dtype=np.intc)
+        self.cpk = np.empty(3 * n)
         self.nthreads = _team_size(min(64, max(1, int(nthreads))))
         self.s.n = n
         self.s.L = box
@@ -1134,7 +1124,7 @@ cdef class Engine:
         # per-particle FIRE terms of the team blocks (3 per particle)
         self.ftmp = np.zeros(3 * n if self.nthreads > 1 else 1)
         ncell_max = max(1, int(box / (2.0 * float(self.rad.max()) + skin)))
-        self.chead = np.zeros(max(9, (ncell_max + 2) ** 2), dtype=np.intc)
+        self.chead = np.empty(max(9, (ncell_max + 2) ** 2), dtype=np.intc)
         # pairs within R_i + R_j + skin: 1.5 times the count of uniformly placed disks,
         # n rho pi E[(R_i + R_j + skin)^2] / 2 (2.4 per particle for the bidisperse
         # packings near jamming, which hold 2.7), corrected by OVERFLOW.  Not more: the
@@ -1539,92 +1529,49 @@ cdef class Engine:
         Frictional engines include R_i |T_i| / I_i and R_i |omega_i|.  Any NaN in the
         state gives (nan, nan), not a silently smaller maximum.
         """
-        cdef long n = self.s.n, i
-        cdef double am = 0.0, vm = 0.0, a, v, fx, fy, ux, uy
-        cdef bint bad = False
-        cdef const double* f = self.s.frc
-        cdef const double* u = self.s.vel
+        cdef double out[2]
+        cdef int bad
         with nogil:
-            for i in range(n):
-                fx = f[2 * i]
-                fy = f[2 * i + 1]
-                ux = u[2 * i]
-                uy = u[2 * i + 1]
-                a = sqrt(fx * fx + fy * fy) * self.s.invm[i]
-                v = sqrt(ux * ux + uy * uy)
-                bad = bad | (a != a) | (v != v)
-                am = a if a > am else am
-                vm = v if v > vm else vm
-            if self.s.frictional:
-                for i in range(n):
-                    a = self.s.rad[i] * fabs(self.s.trq[i]) * self.s.invI[i]
-                    v = self.s.rad[i] * fabs(self.s.omg[i])
-                    bad = bad | (a != a) | (v != v)
-                    am = a if a > am else am
-                    vm = v if v > vm else vm
+            bad = gs_max_norms(self.s.n, self.s.frc, self.s.vel, self.s.invm,
+                               self.s.frictional, self.s.rad, self.s.trq, self.s.invI,
+                               self.s.omg, out)
         if bad:
             return float("nan"), float("nan")
-        return am, vm
+        return out[0], out[1]
+
+    def all_finite(self):
+        """True if positions, velocities and forces (frictional: also spins and
+        torques) are all finite."""
+        cdef long n = self.s.n
+        cdef bint ok
+        with nogil:
+            ok = (gs_all_finite(2 * n, self.s.pos) and gs_all_finite(2 * n, self.s.vel)
+                  and gs_all_finite(2 * n, self.s.frc))
+            if ok and self.s.frictional:
+                ok = gs_all_finite(n, self.s.omg) and gs_all_finite(n, self.s.trq)
+        return bool(ok)
 
     def jammed(self, double min_overlap):
         """True if the contacts with overlap > ``min_overlap`` have a rigid backbone.
 
         The backbone is the 3-core of the contact graph: particles with fewer than 3
         such contacts (rattlers) are removed, each removal lowering its partners'
-        counts, until none is left to remove (O(N + contacts) peeling; the same set as
-        repeated sweeps, since the 3-core is unique).
+        counts, until none is left to remove (O(N + contacts) peeling, gs_rigid.h; the
+        same set as repeated sweeps, since the 3-core is unique).
         """
-        cdef long n = self.s.n, i, k, c = 0, top = 0, a, b, p
-        m = max(1, int(self.s.npairs))
-        ci_a = np.empty(m, dtype=np.intc)
-        cj_a = np.empty(m, dtype=np.intc)
-        z_a = np.zeros(n, dtype=np.intc)
-        off_a = np.zeros(n + 1, dtype=np.intc)
-        fill_a = np.empty(n, dtype=np.intc)
-        adj_a = np.empty(2 * m, dtype=np.intc)
-        stack_a = np.empty(n, dtype=np.intc)
-        alive_a = np.ones(n, dtype=np.int8)
-        cdef int[::1] ci = ci_a, cj = cj_a, z = z_a, off = off_a, fill = fill_a
-        cdef int[::1] adj = adj_a, stack = stack_a
-        cdef i8[::1] alive = alive_a
-        cdef bint any_alive = False
+        cdef long n = self.s.n, c, m = max(1, self.s.npairs)
+        cdef int alive
+        pairs_a = np.empty(3 * m, dtype=np.intc)
+        work_a = np.empty(5 * n + 2, dtype=np.intc)
+        flag_a = np.empty(n, dtype=np.int8)
+        cdef int[::1] pairs = pairs_a, work = work_a
+        cdef i8[::1] flag = flag_a
         with nogil:
-            c = _listed_contacts(&self.s, min_overlap, &ci[0], &cj[0])
-            for k in range(c):
-                z[ci[k]] += 1
-                z[cj[k]] += 1
-            # adjacency (CSR): partners of i in adj[off[i] .. off[i + 1])
-            for i in range(n):
-                off[i + 1] = off[i] + z[i]
-                fill[i] = off[i]
-            for k in range(c):
-                a = ci[k]
-                b = cj[k]
-                adj[fill[a]] = <int>b
-                fill[a] += 1
-                adj[fill[b]] = <int>a
-                fill[b] += 1
-            for i in range(n):
-                if z[i] < 3:
-                    alive[i] = 0
-                    stack[top] = <int>i
-                    top += 1
-            while top > 0:
-                top -= 1
-                p = stack[top]
-                for k in range(off[p], off[p + 1]):
-                    b = adj[k]
-                    if alive[b]:
-                        z[b] -= 1
-                        if z[b] < 3:
-                            alive[b] = 0
-                            stack[top] = <int>b
-                            top += 1
-            for i in range(n):
-                if alive[i]:
-                    any_alive = True
-                    break
-        return bool(any_alive)
+            c = _listed_contacts(&self.s, min_overlap, &pairs[0], &pairs[m])
+            alive = gs_rigid_core(n, c, &pairs[0], &pairs[m], &work[0], &work[n + 1],
+                                  &pairs[2 * m], &work[2 * n + 2], &work[3 * n + 2],
+                                  &flag[0])
+        return bool(alive)
 
     def history(self):
         """(pairs (K, 2) int64 i < j, springs (K, 2)) of the slots with a non-zero spring.
@@ -1773,35 +1720,30 @@ def openmp_enabled():
     return bool(GS_HAVE_OPENMP)
 
 
+def inverse_permutation(const cnp.int64_t[::1] perm):
+    """``inv`` with ``inv[perm[k]] = k`` (``perm`` a permutation of 0..N-1, unchecked)."""
+    cdef long n = perm.shape[0], k
+    inv_a = np.empty(n, dtype=np.int64)
+    cdef cnp.int64_t[::1] inv = inv_a
+    with nogil:
+        for k in range(n):
+            inv[perm[k]] = k
+    return inv_a
+
+
 def cell_order(const double[:, ::1] pos, double box, long nc):
     """The permutation of :func:`granstoch.engine.core.spatial_order` in O(N) (a stable
-    counting sort on the serpentine cell key; identical to a stable argsort)."""
-    cdef long n = pos.shape[0], i, c, cx, cy, a
-    cdef double dnc = <double>nc
-    key_a = np.empty(n, dtype=np.int64)
+    counting sort on the serpentine cell key; identical to a stable argsort).  The keys
+    of particles inside the box are formed in one vector pass (gs_cell_keys)."""
+    cdef long n = pos.shape[0]
+    key_a = np.empty(max(n, 1), dtype=np.int64)
     cnt_a = np.zeros(nc * nc + 1, dtype=np.int64)
     perm_a = np.empty(n, dtype=np.int64)
     cdef long[::1] key = key_a
     cdef long[::1] cnt = cnt_a
     cdef long[::1] perm = perm_a
+    if n == 0:
+        return perm_a
     with nogil:
-        for i in range(n):
-            cx = <long>floor(pos[i, 0] / box * dnc)
-            cy = <long>floor(pos[i, 1] / box * dnc)
-            # (positions are mostly inside the box: skip the two integer divisions)
-            if cx < 0 or cx >= nc:
-                cx = ((cx % nc) + nc) % nc
-            if cy < 0 or cy >= nc:
-                cy = ((cy % nc) + nc) % nc
-            if cy & 1:
-                cx = nc - 1 - cx
-            c = cy * nc + cx
-            key[i] = c
-            cnt[c + 1] += 1
-        for c in range(nc * nc):
-            cnt[c + 1] += cnt[c]
-        for i in range(n):
-            a = cnt[key[i]]
-            cnt[key[i]] = a + 1
-            perm[a] = i
+        gs_cell_order(n, &pos[0, 0], box, nc, &key[0], &cnt[0], &perm[0])
     return perm_a

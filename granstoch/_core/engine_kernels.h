@@ -729,4 +729,51 @@ GS_CLONES static double gs_fire_move(long n, double c1, double c2, double dt,
     return m2;
 }
 
+/* max_i |F_i| / m_i and max_i |v_i| (out[0], out[1]; frictional with fr: also
+   R_i |T_i| / I_i and R_i |omega_i|), each norm formed as the scalar loop did, sqrt
+   then the product (so the bits of the tolerances derived from them are kept); the
+   maxima are exact in any order.  Returns 1 if any norm is NaN. */
+GS_CLONES static int gs_max_norms(long n, const double* restrict frc,
+        const double* restrict vel, const double* restrict invm, int fr,
+        const double* restrict rad, const double* restrict trq,
+        const double* restrict invI, const double* restrict omg, double* out)
+{
+    double am = 0.0, vm = 0.0;
+    int bad = 0;
+    long i;
+    #pragma omp simd reduction(max:am, vm) reduction(|:bad)
+    for (i = 0; i < n; i++) {
+        double fx = frc[2 * i], fy = frc[2 * i + 1], ux = vel[2 * i], uy = vel[2 * i + 1];
+        double a = sqrt(fx * fx + fy * fy) * invm[i];
+        double v = sqrt(ux * ux + uy * uy);
+        bad |= (a != a) | (v != v);
+        am = a > am ? a : am;
+        vm = v > vm ? v : vm;
+    }
+    if (fr) {
+        #pragma omp simd reduction(max:am, vm) reduction(|:bad)
+        for (i = 0; i < n; i++) {
+            double a = rad[i] * fabs(trq[i]) * invI[i];
+            double v = rad[i] * fabs(omg[i]);
+            bad |= (a != a) | (v != v);
+            am = a > am ? a : am;
+            vm = v > vm ? v : vm;
+        }
+    }
+    out[0] = am;
+    out[1] = vm;
+    return bad;
+}
+
+/* 1 if every a[0..m-1] is finite (x - x is 0 for finite x, NaN for inf and NaN) */
+GS_CLONES static int gs_all_finite(long m, const double* restrict a)
+{
+    int bad = 0;
+    long i;
+    #pragma omp simd reduction(|:bad)
+    for (i = 0; i < m; i++)
+        bad |= !(a[i] - a[i] == 0.0);
+    return !bad;
+}
+
 #endif /* GRANSTOCH_ENGINE_KERNELS_H */

@@ -21,6 +21,117 @@
 
 #include "gs_threads.h"
 
+/* The build's wrapped coordinates: x - floor(x / L) L in [0, L) (and the same for y)
+   into wpos, the image count floor(x / L) (corrected where the subtraction rounds to L)
+   into wrapk; returns the largest radius.  A particle inside the box, 0 <= x / L < 1,
+   has floor(x / L) = copysign(0, x / L) (the sign of a zero kept, as floor keeps it):
+   that is the vector pass; the few others (key -128 there) take the scalar formula
+   after it. */
+GS_CLONES static double gs_wrap(long n, const double* restrict pos, double L,
+        const double* restrict rad, double* restrict wpos, signed char* restrict wrapk)
+{
+    double rmax = 0.0;
+    long i;
+    #pragma omp simd reduction(max:rmax)
+    for (i = 0; i < n; i++) {
+        double x = pos[2 * i], y = pos[2 * i + 1];
+        double qx = x / L, qy = y / L;
+        int in = (qx >= 0.0) & (qx < 1.0) & (qy >= 0.0) & (qy < 1.0);
+        wpos[2 * i] = x - copysign(0.0, qx) * L;
+        wpos[2 * i + 1] = y - copysign(0.0, qy) * L;
+        wrapk[2 * i] = in ? 0 : -128;
+        wrapk[2 * i + 1] = 0;
+        rmax = rad[i] > rmax ? rad[i] : rmax;
+    }
+    for (i = 0; i < n; i++) {
+        if (wrapk[2 * i] != -128)
+            continue;
+        double x = pos[2 * i], y = pos[2 * i + 1];
+        double kx = floor(x / L), ky = floor(y / L);
+        x -= kx * L;
+        y -= ky * L;
+        if (x >= L) {
+            x -= L;
+            kx += 1;
+        }
+        if (y >= L) {
+            y -= L;
+            ky += 1;
+        }
+        wpos[2 * i] = x;
+        wpos[2 * i + 1] = y;
+        wrapk[2 * i] = (signed char)kx;
+        wrapk[2 * i + 1] = (signed char)ky;
+    }
+    return rmax;
+}
+
+/* the build's cell of every wrapped particle, row-major, cells of side cs (nc per
+   row): the column (long)(x / cs) clamped to [0, nc - 1], the same for the row */
+GS_CLONES static void gs_cell_index(long n, const double* restrict wpos, double cs,
+        long nc, int* restrict ccell)
+{
+    long i;
+    #pragma omp simd
+    for (i = 0; i < n; i++) {
+        long cx = (long)(wpos[2 * i] / cs), cy = (long)(wpos[2 * i + 1] / cs);
+        cx = cx >= nc ? nc - 1 : cx;
+        cx = cx < 0 ? 0 : cx;
+        cy = cy >= nc ? nc - 1 : cy;
+        cy = cy < 0 ? 0 : cy;
+        ccell[i] = (int)(cy * nc + cx);
+    }
+}
+
+/* The serpentine cell key of every particle for the spatial order (cell_order):
+   c = cy nc + (cy odd ? nc - 1 - cx : cx) with cx = floor(x / box nc) mod nc (the same
+   for y).  The vector pass handles the particles inside the box; the few outside
+   (unwrapped positions) get key -1 there and the exact integer modulo in a scalar
+   pass after it. */
+GS_CLONES static void gs_cell_keys(long n, const double* restrict pos, double box, long nc,
+        long* restrict key)
+{
+    double dnc = (double)nc;
+    long i;
+    /* inside the box 0 <= q < nc, where floor(q) is the truncation (long)q: no floor
+       call, so the loop vectorises */
+    #pragma omp simd
+    for (i = 0; i < n; i++) {
+        double qx = pos[2 * i] / box * dnc;
+        double qy = pos[2 * i + 1] / box * dnc;
+        int in = (qx >= 0.0) & (qx < dnc) & (qy >= 0.0) & (qy < dnc);
+        long cx = (long)(in ? qx : 0.0), cy = (long)(in ? qy : 0.0);
+        cx = (cy & 1) ? nc - 1 - cx : cx;
+        key[i] = in ? cy * nc + cx : -1;
+    }
+    for (i = 0; i < n; i++) {
+        if (key[i] >= 0)
+            continue;
+        long cx = (long)floor(pos[2 * i] / box * dnc);
+        long cy = (long)floor(pos[2 * i + 1] / box * dnc);
+        cx = ((cx % nc) + nc) % nc;
+        cy = ((cy % nc) + nc) % nc;
+        if (cy & 1)
+            cx = nc - 1 - cx;
+        key[i] = cy * nc + cx;
+    }
+}
+
+/* the stable counting sort of the keys: perm[slot] = particle; cnt has nc^2 + 1
+   zeroed entries */
+static void gs_cell_order(long n, const double* pos, double box, long nc, long* key,
+        long* cnt, long* perm)
+{
+    long i, c;
+    gs_cell_keys(n, pos, box, nc, key);
+    for (i = 0; i < n; i++)
+        cnt[key[i] + 1] += 1;
+    for (c = 0; c < nc * nc; c++)
+        cnt[c + 1] += cnt[c];
+    for (i = 0; i < n; i++)
+        perm[cnt[key[i]]++] = i;
+}
+
 /* list slot c: partner j of row i with image shift (sx, sy), offsets sx L, sy L */
 static inline void gs_put(long c, long i, long j, int sx, int sy, double sxl, double syl,
         int* tnbr, signed char* tsh, int* prow, double* offx, double* offy)

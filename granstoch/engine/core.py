@@ -51,7 +51,7 @@ import numpy as np
 
 from .._core._engine import CONVERGED, FIRE_STUCK, NONFINITE, OK, OVERFLOW
 from .._core._engine import Engine as CoreEngine
-from .._core._engine import cell_order
+from .._core._engine import cell_order, inverse_permutation
 from ..errors import UnstableTimeStepError
 from .._core._engine import resolve_threads
 from ..validation import check_int, check_positive
@@ -304,8 +304,7 @@ class Engine:
         perm = inv = None
         if sort:
             perm = spatial_order(pos, packing.box)
-            inv = np.empty_like(perm)
-            inv[perm] = np.arange(len(perm), dtype=perm.dtype)
+            inv = inverse_permutation(perm)
             # np.take: several times faster than fancy indexing of (N, 2) rows
             pos, vel, mass, rad = (np.take(a, perm, axis=0) for a in (pos, vel, mass, rad))
             om = np.take(om, perm) if om is not None else None
@@ -504,11 +503,7 @@ class Engine:
 
     def is_finite(self) -> bool:
         """True if positions, velocities and forces (and spins, torques) are finite."""
-        c = self._core
-        arrays = [c.positions, c.velocities, c.force]
-        if c.frictional:
-            arrays += [c.omegas, c.torque]
-        return all(bool(np.isfinite(a).all()) for a in arrays)
+        return self._core.all_finite()
 
     def jammed(self, min_overlap: float) -> bool:
         """True if the contacts with overlap > ``min_overlap`` [sigma_bar] have a rigid
