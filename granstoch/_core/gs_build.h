@@ -266,9 +266,11 @@ static int gs_scan_simd_ok(void)
         const __m128i pat = _mm_set1_epi16((short)((unsigned char)(sx_)                \
                                           | ((unsigned)(unsigned char)(sy_) << 8)));   \
         long k_;                                                                       \
-        for (k_ = k0_; k_ < k1_; k_ += 8) {                                            \
+        k_ = k0_;                                                                      \
+        do { /* once even for an empty range (mask 0): no loop branch to mispredict */ \
             long m_ = k1_ - k_;                                                        \
-            __mmask8 t_ = m_ >= 8 ? (__mmask8)0xFF : (__mmask8)((1u << m_) - 1u);      \
+            __mmask8 t_ = m_ >= 8 ? (__mmask8)0xFF                                     \
+                          : (__mmask8)((1u << (m_ > 0 ? m_ : 0)) - 1u);                \
             __m512d ddx = _mm512_sub_pd(                                               \
                 _mm512_add_pd(_mm512_maskz_loadu_pd(t_, cx + k_), vsxl), vxi);          \
             __m512d ddy = _mm512_sub_pd(                                               \
@@ -287,7 +289,8 @@ static int gs_scan_simd_ok(void)
             _mm512_storeu_pd(offx + cnt, vsxl);                                        \
             _mm512_storeu_pd(offy + cnt, vsyl);                                        \
             cnt += __builtin_popcount((unsigned)h_);                                   \
-        }                                                                              \
+            k_ += 8;                                                                   \
+        } while (k_ < k1_);                                                            \
     } else {                                                                           \
         GS_RANGE_SCALAR(i_, k0_, k1_, sx_, sy_, sxl_, syl_);                           \
     }

@@ -396,13 +396,17 @@ static void gs_fr_outgoing(Sys* s, double dt, long p0, long p1, gs_xin* x)
     }
 }
 
-/* steps B and C; returns this thread's contacts */
-static double gs_fr_own(Sys* s, double dt, long p0, long p1, const gs_xin* x)
+/* steps B and C; returns this thread's contacts.  clean: this thread's accumulators
+   are zero already (the MD step's fused second half left them so); unpack: forces and
+   torques into frc and trq here (else the caller's gs_unpack_kick2_fr does it) */
+static double gs_fr_own(Sys* s, double dt, long p0, long p1, const gs_xin* x, int clean,
+                        int unpack)
 {
     double buf[2 * GS_BLK], bufs[GS_BLK], nco = 0.0;
     double* f4 = s->f4;
     long a, k, kb, k1 = s->start[p1];
-    memset(f4 + 4 * p0, 0, 4 * (p1 - p0) * sizeof(double));
+    if (!clean)
+        memset(f4 + 4 * p0, 0, 4 * (p1 - p0) * sizeof(double));
     for (a = x->base; a < x->base + x->n; a++) {
         long q = s->xk[a];
         long j = s->nbr[q];
@@ -417,7 +421,8 @@ static double gs_fr_own(Sys* s, double dt, long p0, long p1, const gs_xin* x)
                            s->hist, buf, bufs, s->pov, s->pyt);
         gs_scatter_fr(k, kb, s->prow, s->nbr, buf, bufs, f4, p1);
     }
-    gs_unpack_fr(p1 - p0, f4 + 4 * p0, s->rad + p0, s->frc + 2 * p0, s->trq + p0);
+    if (unpack)
+        gs_unpack_fr(p1 - p0, f4 + 4 * p0, s->rad + p0, s->frc + 2 * p0, s->trq + p0);
     return nco;
 }
 
@@ -510,7 +515,7 @@ void gs_forces_par(Sys* s, int mode, double dt)
             gs_xin x = {0, 0, 0, 0};
             gs_fr_outgoing(s, dt, p0, p1, &x);
             gs_bar_wait(&tm.bar, &ls);
-            tm.slot[t].v[0] = gs_fr_own(s, dt, p0, p1, &x);
+            tm.slot[t].v[0] = gs_fr_own(s, dt, p0, p1, &x, 0, 1);
         } else {
             gs_xin x = {0, 0, 0, 0};
             tm.slot[t].v[0] = gs_forces_own(s, s->pos, mode == 1, p0, p1, &x, 0);
@@ -574,6 +579,7 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
            same step count as one thread; the NaN state itself differs, and no packing
            is made of it) */
         int pending = 0;
+        int fclean = 0;     /* this thread's frictional accumulators are zero */
         /* plain pure-spring MD with two position buffers: the fused pass drifts from
            pc into pn while the others' force passes may still read pc, then the two
            swap (every thread keeps the same pair); s->pos is the engine's buffer,
@@ -587,15 +593,20 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
             m2 = 0.0;
             if (drifted) {
                 m2 = m2n;
+            } else if (!res && fr) {
+                /* kick, drift, spin kick and omega R in one pass (the bits of
+                   gs_kick_drift, gs_spin_kick and gs_times) */
+                m2 = gs_kick_drift_fr(np, h, dt, gam, s->vel + 2 * p0, s->frc + 2 * p0,
+                                      s->invm + p0, pc + 2 * p0, s->ref + 2 * p0,
+                                      s->omg + p0, s->trq + p0, s->invI + p0,
+                                      s->rad + p0, s->omr + p0);
             } else if (!res) {
                 m2 = gs_kick_drift(np, h, dt, gam, s->vel + 2 * p0, s->frc + 2 * p0,
                                    s->invm + p0, pc + 2 * p0, s->ref + 2 * p0);
-                if (fr)
-                    gs_spin_kick(np, h, gam, s->omg + p0, s->trq + p0, s->invI + p0);
             }
-            if (fr)
+            if (fr && res)
                 gs_times(np, s->omg + p0, s->rad + p0, s->omr + p0);
-            else if (s->frictional && dn == *done)
+            else if (!fr && s->frictional && dn == *done)
                 memset(s->trq + p0, 0, np * sizeof(double));
             gs_step_slots(&tm, dn)[t].v[0] = m2;
             gs_bar_timed(&tm.bar, &ls, &waited);
@@ -657,7 +668,7 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
             if (fr) {
                 gs_fr_outgoing(s, dt, p0, p1, &xin);
                 gs_bar_timed(&tm.bar, &ls, &waited);
-                gs_step_slots(&tm, dn)[t].v[1] = gs_fr_own(s, dt, p0, p1, &xin);
+                gs_step_slots(&tm, dn)[t].v[1] = gs_fr_own(s, dt, p0, p1, &xin, fclean, 0);
             } else {
                 gs_step_slots(&tm, dn)[t].v[1] = gs_forces_own(s, pc, mode == 1, p0, p1,
                                                                &xin, clean);
@@ -698,10 +709,16 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
                 clean = 1;          /* gs_kick2_drift zeroed this thread's forces */
                 continue;
             }
-            gs_kick2(np, h, c2, s->vel + 2 * p0, s->frc + 2 * p0, s->invm + p0, mx);
-            if (fr)
-                gs_spin_kick2(np, h, c2, s->omg + p0, s->trq + p0, s->invI + p0,
-                              s->rad + p0, mx);
+            if (fr) {
+                /* unpack, kick2 and spin kick2 in one pass, the accumulators left zero
+                   (the bits of gs_unpack_fr, gs_kick2, gs_spin_kick2) */
+                gs_unpack_kick2_fr(np, h, c2, s->f4 + 4 * p0, s->rad + p0,
+                                   s->frc + 2 * p0, s->trq + p0, s->vel + 2 * p0,
+                                   s->invm + p0, s->omg + p0, s->invI + p0, mx);
+                fclean = 1;
+            } else {
+                gs_kick2(np, h, c2, s->vel + 2 * p0, s->frc + 2 * p0, s->invm + p0, mx);
+            }
             gs_step_slots(&tm, dn)[t].v[2] = mx[0];
             gs_step_slots(&tm, dn)[t].v[3] = mx[1];
             /* not the first step: its first barrier also waits for the team to wake */
