@@ -1057,7 +1057,12 @@ static void gs_record(Sys* s, int w, int team, double sec, long steps, int baile
         *e = x;
     } else if (bailed) {
         /* the team in use, and its threads lost their cores: the busy-machine signal
-           counts in full */
+           weighs up to 2 x the estimate, so that two such chunks in a row send the run
+           to one thread where the team is faster by less than about 2 x, but a single
+           one (a host that stalled a vCPU once: measured 42.8 against 5.7 ns per
+           particle-step) does not */
+        if (x > 2.0 * *e)
+            x = 2.0 * *e;
         *e = 0.6 * *e + 0.4 * x;
     } else {
         /* otherwise a moving average in which one chunk weighs as at most 1.5 x the
