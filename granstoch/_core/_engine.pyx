@@ -349,7 +349,7 @@ cdef int build(Sys* s) noexcept nogil:
 cdef int _build_list(Sys* s) noexcept nogil:
     cdef long n = s.n, i, j, k, cnt = 0, nc, c, a, b
     cdef int sx, sy, jsx, jsy
-    cdef double L = s.L, rmax = 0.0, x, y, kx, ky, xi, yi, ri, ddx, ddy, rc, cs
+    cdef double L = s.L, rmax = 0.0, xi, yi, ri, ddx, ddy, rc, cs
     cdef int* tstart
     cdef int* tnbr
     cdef i8* tsh
@@ -1562,7 +1562,7 @@ cdef class Engine:
         cdef long n = self.s.n, c, m = max(1, self.s.npairs)
         cdef int alive
         pairs_a = np.empty(3 * m, dtype=np.intc)
-        work_a = np.empty(5 * n + 2, dtype=np.intc)
+        work_a = np.empty(4 * n + 2, dtype=np.intc)
         flag_a = np.empty(n, dtype=np.int8)
         cdef int[::1] pairs = pairs_a, work = work_a
         cdef i8[::1] flag = flag_a

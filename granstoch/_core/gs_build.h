@@ -21,7 +21,8 @@
 
 #include "gs_threads.h"
 
-/* The build's wrapped coordinates: x - floor(x / L) L in [0, L) (and the same for y)
+/* The build's wrapped coordinates: x - floor(x / L) L in [0, L) (and the same for y;
+   a negative x so small that x / L rounds to -0 stays as it is, as it always did)
    into wpos, the image count floor(x / L) (corrected where the subtraction rounds to L)
    into wrapk; returns the largest radius.  A particle inside the box, 0 <= x / L < 1,
    has floor(x / L) = copysign(0, x / L) (the sign of a zero kept, as floor keeps it):

@@ -22,7 +22,8 @@ static int gs_rigid_core(long n, long c, const int* ci, const int* cj, int* rs, 
         ts[cj[k] + 1] += 1;
     }
     {
-        int a = 0, b = 0;   /* running sums in registers (rs and ts may alias) */
+        int a = 0, b = 0;   /* running sums in registers (the compiler cannot tell that rs
+                               and ts do not alias) */
         for (i = 1; i <= n; i++) {
             a += rs[i];
             b += ts[i];

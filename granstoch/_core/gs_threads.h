@@ -377,8 +377,9 @@ static double gs_forces_own(Sys* s, const double* pos, int damped, long p0, long
         from pf / pfs (for each particle ascending pair index, as the serial scatter);
      C. then runs the one-thread blocked pair loop and scatter over its own rows (the
         outgoing pairs again, from the same springs: the same forces and the same new
-        springs), leaving out the partners of later threads, and unpacks forces and
-        torques of its particles.
+        springs), leaving out the partners of later threads; forces and torques of its
+        particles are unpacked from the accumulators here (a force evaluation alone)
+        or by the MD step's fused second half (gs_unpack_kick2_fr).
    The serial order per particle, so the one-thread bits. */
 static void gs_fr_outgoing(Sys* s, double dt, long p0, long p1, gs_xin* x)
 {
@@ -1057,10 +1058,11 @@ static void gs_record(Sys* s, int w, int team, double sec, long steps, int baile
         *e = x;
     } else if (bailed) {
         /* the team in use, and its threads lost their cores: the busy-machine signal
-           weighs up to 2 x the estimate, so that two such chunks in a row send the run
-           to one thread where the team is faster by less than about 2 x, but a single
-           one (a host that stalled a vCPU once: measured 42.8 against 5.7 ns per
-           particle-step) does not */
+           weighs up to 2 x the estimate, so one such chunk moves the estimate by at
+           most 1.4 x and two in a row by 1.96 x: a single one (a host that stalled a
+           vCPU once: measured 42.8 against 5.7 ns per particle-step) no longer sends
+           a run to one thread where the team is more than 1.4 x faster, a lasting one
+           does within a few chunks */
         if (x > 2.0 * *e)
             x = 2.0 * *e;
         *e = 0.6 * *e + 0.4 * x;
