@@ -9,6 +9,16 @@
 #ifndef GRANSTOCH_GS_RIGID_H
 #define GRANSTOCH_GS_RIGID_H
 
+/* a removed particle's partner b loses a contact; pushed once it has fewer than 3 */
+static inline long gs_peel_partner(int b, int* z, signed char* alive, int* stack, long top)
+{
+    if (alive[b] && --z[b] < 3) {
+        alive[b] = 0;
+        stack[top++] = b;
+    }
+    return top;
+}
+
 /* work: rs, ts (n + 1 each), tk (c), z, stack (n each) ints, alive (n) bytes; returns
    1 if a particle survives */
 static int gs_rigid_core(long n, long c, const int* ci, const int* cj, int* rs, int* ts,
@@ -43,20 +53,10 @@ static int gs_rigid_core(long n, long c, const int* ci, const int* cj, int* rs, 
     }
     while (top > 0) {
         int p = stack[--top];
-        for (k = rs[p]; k < rs[p + 1]; k++) {
-            int b = cj[k];
-            if (alive[b] && --z[b] < 3) {
-                alive[b] = 0;
-                stack[top++] = b;
-            }
-        }
-        for (k = ts[p]; k < ts[p + 1]; k++) {
-            int b = tk[k];
-            if (alive[b] && --z[b] < 3) {
-                alive[b] = 0;
-                stack[top++] = b;
-            }
-        }
+        for (k = rs[p]; k < rs[p + 1]; k++)
+            top = gs_peel_partner(cj[k], z, alive, stack, top);
+        for (k = ts[p]; k < ts[p + 1]; k++)
+            top = gs_peel_partner(tk[k], z, alive, stack, top);
     }
     for (i = 0; i < n; i++)
         if (alive[i])
