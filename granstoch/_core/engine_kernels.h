@@ -588,6 +588,19 @@ static double gs_lanes_total(const double* a)
     return ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7]));
 }
 
+/* particle q's FIRE terms into lane q % GS_LANES (the ranges' scalar head and tail;
+   the vector body forms the same terms); returns max(am2, |F_q / m_q|^2) */
+static inline double gs_fire_term1(long q, const double* frc, const double* vel,
+        const double* invm, double* sp, double* sf, double am2)
+{
+    double fx = frc[2 * q], fy = frc[2 * q + 1];
+    double f2 = fx * fx + fy * fy;
+    double a2 = f2 * invm[q] * invm[q];
+    sp[q % GS_LANES] += fx * vel[2 * q] + fy * vel[2 * q + 1];
+    sf[q % GS_LANES] += f2;
+    return a2 > am2 ? a2 : am2;
+}
+
 /* FIRE's sums over particles a..b-1 added into the lanes sp (F.v) and sf (|F|^2),
    particle q into lane q % GS_LANES, in increasing q; returns max(am2, max |F/m|^2).
    Consecutive ranges give the bits of one range (each lane is the same sequence of
@@ -599,14 +612,8 @@ GS_CLONES static double gs_fire_terms_part(long a, long b, const double* restric
     long q, i, l, head = (a + GS_LANES - 1) / GS_LANES * GS_LANES;
     if (head > b)
         head = b;
-    for (q = a; q < head; q++) {
-        double fx = frc[2 * q], fy = frc[2 * q + 1];
-        double f2 = fx * fx + fy * fy;
-        double a2 = f2 * invm[q] * invm[q];
-        am2 = a2 > am2 ? a2 : am2;
-        sp[q % GS_LANES] += fx * vel[2 * q] + fy * vel[2 * q + 1];
-        sf[q % GS_LANES] += f2;
-    }
+    for (q = a; q < head; q++)
+        am2 = gs_fire_term1(q, frc, vel, invm, sp, sf, am2);
     for (i = head; i + GS_LANES <= b; i += GS_LANES) {
         #pragma omp simd reduction(max:am2)
         for (l = 0; l < GS_LANES; l++) {
@@ -619,14 +626,8 @@ GS_CLONES static double gs_fire_terms_part(long a, long b, const double* restric
             sf[l] += f2;
         }
     }
-    for (q = i > head ? i : head; q < b; q++) {
-        double fx = frc[2 * q], fy = frc[2 * q + 1];
-        double f2 = fx * fx + fy * fy;
-        double a2 = f2 * invm[q] * invm[q];
-        am2 = a2 > am2 ? a2 : am2;
-        sp[q % GS_LANES] += fx * vel[2 * q] + fy * vel[2 * q + 1];
-        sf[q % GS_LANES] += f2;
-    }
+    for (q = i > head ? i : head; q < b; q++)
+        am2 = gs_fire_term1(q, frc, vel, invm, sp, sf, am2);
     return am2;
 }
 
