@@ -21,6 +21,28 @@
 
 #include "gs_threads.h"
 
+/* one coordinate of a particle outside the box: x - floor(x / L) L, minus L where that
+   rounds up to L, and the image count */
+static inline void gs_wrap1(double x, double L, double* w, signed char* k)
+{
+    double kx = floor(x / L);
+    x -= kx * L;
+    if (x >= L) {
+        x -= L;
+        kx += 1;
+    }
+    *w = x;
+    *k = (signed char)kx;
+}
+
+/* the cell of a coordinate, (long)(x / cs) clamped to [0, nc - 1] */
+static inline long gs_cell1(double x, double cs, long nc)
+{
+    long c = (long)(x / cs);
+    c = c >= nc ? nc - 1 : c;
+    return c < 0 ? 0 : c;
+}
+
 /* The build's wrapped coordinates: x - floor(x / L) L in [0, L) (and the same for y;
    a negative x so small that x / L rounds to -0 stays as it is, as it always did)
    into wpos, the image count floor(x / L) (corrected where the subtraction rounds to L)
@@ -44,25 +66,11 @@ GS_CLONES static double gs_wrap(long n, const double* restrict pos, double L,
         wrapk[2 * i + 1] = 0;
         rmax = rad[i] > rmax ? rad[i] : rmax;
     }
-    for (i = 0; i < n; i++) {
-        if (wrapk[2 * i] != -128)
-            continue;
-        double x = pos[2 * i], y = pos[2 * i + 1];
-        double kx = floor(x / L), ky = floor(y / L);
-        x -= kx * L;
-        y -= ky * L;
-        if (x >= L) {
-            x -= L;
-            kx += 1;
+    for (i = 0; i < 2 * n; i += 2) {
+        if (wrapk[i] == -128) {
+            gs_wrap1(pos[i], L, wpos + i, wrapk + i);
+            gs_wrap1(pos[i + 1], L, wpos + i + 1, wrapk + i + 1);
         }
-        if (y >= L) {
-            y -= L;
-            ky += 1;
-        }
-        wpos[2 * i] = x;
-        wpos[2 * i + 1] = y;
-        wrapk[2 * i] = (signed char)kx;
-        wrapk[2 * i + 1] = (signed char)ky;
     }
     return rmax;
 }
@@ -75,12 +83,8 @@ GS_CLONES static void gs_cell_index(long n, const double* restrict wpos, double 
     long i;
     #pragma omp simd
     for (i = 0; i < n; i++) {
-        long cx = (long)(wpos[2 * i] / cs), cy = (long)(wpos[2 * i + 1] / cs);
-        cx = cx >= nc ? nc - 1 : cx;
-        cx = cx < 0 ? 0 : cx;
-        cy = cy >= nc ? nc - 1 : cy;
-        cy = cy < 0 ? 0 : cy;
-        ccell[i] = (int)(cy * nc + cx);
+        ccell[i] = (int)(gs_cell1(wpos[2 * i + 1], cs, nc) * nc
+                         + gs_cell1(wpos[2 * i], cs, nc));
     }
 }
 
