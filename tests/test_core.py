@@ -219,3 +219,71 @@ def test_all_finite_names_every_state_array():
             w[7] = np.nan
             e.set_state(omegas=w)
             assert not e.is_finite()
+
+
+def _x4_available():
+    from granstoch._core._engine import pair_kernel
+    had = pair_kernel()
+    ok = pair_kernel(True)
+    pair_kernel(had)
+    return ok
+
+
+def _each_pair_kernel(fn):
+    """fn() with the reference pair loops, then with the AVX2 four-pair form."""
+    from granstoch._core._engine import pair_kernel
+    had = pair_kernel()
+    try:
+        out = []
+        for x4 in (False, True):
+            assert pair_kernel(x4) == x4
+            out.append(fn())
+        return out
+    finally:
+        pair_kernel(had)
+
+
+def _state_bytes(p):
+    h = p.history
+    arrays = [p.positions, p.velocities, p.radii]
+    if p.omegas is not None:
+        arrays.append(p.omegas)
+    if h is not None:
+        arrays += [h[0], h[1]]
+    return [np.ascontiguousarray(a).tobytes() for a in arrays]
+
+
+@pytest.mark.skipif(not _x4_available(), reason="this CPU has no AVX2")
+def test_avx2_pair_loops_give_the_reference_loops_bits():
+    """The four-pairs-at-a-time pair loops (gs_pairs_x4.h) against the compiler's
+    loops, byte for byte: conservative and damped frictionless forces, frictional
+    steps with springs that slide (mu small, fast particles) and cross the boundary,
+    pair counts not a multiple of 4 (the scalar tail)."""
+    import granstoch as gs
+    from granstoch.engine.md import run_nve
+    from granstoch.engine.packing import Packing
+    from granstoch.engine.scene import Scene
+
+    rng = np.random.default_rng(7)
+    for n in (37, 500):
+        r = rng.uniform(0.3, 0.6, n)
+        box = float(np.sqrt(np.pi * np.sum(r ** 2) / 0.88))
+        pos = rng.uniform(0, box, (n, 2))
+        vel = rng.normal(0, 3e-2, (n, 2))
+        bl = Packing(pos, r, box, scene=Scene.preset("BL", n=n), velocities=vel)
+        a, b = _each_pair_kernel(lambda: run_nve(bl, 150).packing)
+        assert _state_bytes(a) == _state_bytes(b)
+        f0, f1 = _each_pair_kernel(lambda: gs.evaluate_forces(bl)[0])
+        assert f0.tobytes() == f1.tobytes() and np.any(f0 != 0)
+        for relaxer in (gs.FIRE(), gs.DampedMD()):   # conservative, damped law
+            a, b = _each_pair_kernel(
+                lambda: relaxer.relax(bl, tol=1e-12, max_steps=300,
+                                      raise_on_failure=False,
+                                      require_jammed=False).packing)
+            assert _state_bytes(a) == _state_bytes(b)
+        scene = Scene.preset("BN", n=n).replace(mu=0.05)
+        bn = Packing(pos, r, box, scene=scene, velocities=vel,
+                     omegas=rng.normal(0, 5e-2, n))
+        a, b = _each_pair_kernel(lambda: run_nve(bn, 150).packing)
+        assert a.history is not None and len(a.history[0]) > n // 2
+        assert _state_bytes(a) == _state_bytes(b)

@@ -112,6 +112,9 @@ _keep_heap_at_import()
 
 # Pair and particle kernels in plain C: granstoch/_core/engine_kernels.h (read it as C).
 cdef extern from "engine_kernels.h":
+    int gs_pair_kernel
+    int gs_pair_kernel_default() noexcept nogil
+    int gs_pair_kernel_x4_ok() noexcept nogil
     long gs_listed_contacts(long m, const double* pos, const double* prs,
                             const int* row, const int* nbr, const double* ox,
                             const double* oy, double min_ov, int* ci,
@@ -333,6 +336,25 @@ def simd_scan(enable=None):
     if enable is not None:
         _simd_scan = gs_scan_simd_ok() if enable else 0
     return bool(_simd_scan)
+
+# the pair loops' form (engine_kernels.h): 1 four pairs at a time with AVX2 on a CPU
+# without AVX-512 (the reference loops' bits), 0 the reference loops
+gs_pair_kernel = gs_pair_kernel_default()
+
+
+def pair_kernel(x4=None):
+    """Whether the pair loops run four pairs at a time with AVX2 (the same bits).
+
+    The default where the CPU has AVX2 but not AVX-512 (there the compiler's loops
+    run one pair at a time).  ``x4`` False forces the reference loops, True the AVX2
+    form wherever the CPU has AVX2 (also beside AVX-512, for tests), None leaves it;
+    returns the setting in force.  Not thread-safe: for tests, between engine calls.
+    """
+    global gs_pair_kernel
+    if x4 is not None:
+        gs_pair_kernel = 1 if (x4 and gs_pair_kernel_x4_ok()) else 0
+    return gs_pair_kernel == 1
+
 
 cdef int build(Sys* s) noexcept nogil:
     """Rebuild the neighbour list (and carry frictional history). Status 0 or OVERFLOW.

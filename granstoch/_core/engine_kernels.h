@@ -47,7 +47,7 @@ static inline double gs_sep(int i, int j, long k, const double* restrict pos,
    relative to k0, so a caller can pass a small block buffer; 0 if not touching),
    overlap (0 if not touching); prs[k] = R_i + R_j of the pair (kept by the list, so
    the loop gathers no radii); returns the number of contacts */
-GS_CLONES static double gs_pairs_nf(long k0, long k1, const double* restrict pos,
+GS_CLONES static double gs_pairs_nf_ref(long k0, long k1, const double* restrict pos,
         const double* restrict vel, const double* restrict prs,
         const int* restrict row, const int* restrict nbr,
         const double* restrict ox, const double* restrict oy, double kn, double etan,
@@ -100,7 +100,7 @@ GS_CLONES static double gs_pairs_nf(long k0, long k1, const double* restrict pos
    gathered); pf[2 (k - k0)], pf[2 (k - k0) + 1]: force on j; pfs[k - k0]: f_t . t
    (pf and pfs relative to k0, as in gs_pairs_nf); pov[k]: overlap;
    pyt: |y|^2 */
-GS_CLONES static double gs_pairs_fr(long k0, long k1, const double* restrict pos,
+GS_CLONES static double gs_pairs_fr_ref(long k0, long k1, const double* restrict pos,
         const double* restrict vel, const double* restrict omr,
         const double* restrict prs, const int* restrict row, const int* restrict nbr,
         const double* restrict ox, const double* restrict oy, double kn, double etan,
@@ -159,6 +159,52 @@ GS_CLONES static double gs_pairs_fr(long k0, long k1, const double* restrict pos
         nco += c ? 1.0 : 0.0;
     }
     return nco;
+}
+
+/* The pair loops every caller uses: the reference loops above, or on a CPU with AVX2
+   but no AVX-512 their four-pairs-at-a-time form (gs_pairs_x4.h), with the same bits.
+   gs_pair_kernel: 0 the reference, 1 the x4 form; set once when the engine module is
+   imported (gs_pair_kernel_default), switched only by tests. */
+#include "gs_pairs_x4.h"
+static int gs_pair_kernel = 0;
+
+static int gs_pair_kernel_default(void)
+{
+    return gs_pairs_x4_ok() == 2 ? 1 : 0;
+}
+
+/* 1 if the x4 form can run on this CPU (a test may force it where AVX-512 is there) */
+static int gs_pair_kernel_x4_ok(void)
+{
+    return gs_pairs_x4_ok() > 0;
+}
+
+static inline double gs_pairs_nf(long k0, long k1, const double* pos, const double* vel,
+        const double* prs, const int* row, const int* nbr, const double* ox,
+        const double* oy, double kn, double etan, int damped, double* pf, double* pov)
+{
+#ifdef GS_HAVE_PAIRS_X4
+    if (gs_pair_kernel == 1)
+        return gs_pairs_nf_x4(k0, k1, pos, vel, prs, row, nbr, ox, oy, kn, etan, damped,
+                              pf, pov);
+#endif
+    return gs_pairs_nf_ref(k0, k1, pos, vel, prs, row, nbr, ox, oy, kn, etan, damped, pf,
+                           pov);
+}
+
+static inline double gs_pairs_fr(long k0, long k1, const double* pos, const double* vel,
+        const double* omr, const double* prs, const int* row, const int* nbr,
+        const double* ox, const double* oy, double kn, double etan, double kt,
+        double etat, double mu, double dt, double* hist, double* pf, double* pfs,
+        double* pov, double* pyt)
+{
+#ifdef GS_HAVE_PAIRS_X4
+    if (gs_pair_kernel == 1)
+        return gs_pairs_fr_x4(k0, k1, pos, vel, omr, prs, row, nbr, ox, oy, kn, etan, kt,
+                              etat, mu, dt, hist, pf, pfs, pov, pyt);
+#endif
+    return gs_pairs_fr_ref(k0, k1, pos, vel, omr, prs, row, nbr, ox, oy, kn, etan, kt,
+                           etat, mu, dt, hist, pf, pfs, pov, pyt);
 }
 
 /* scatter of pair forces (pf relative to k0) onto the particles, pair after pair in

@@ -1,0 +1,200 @@
+/* The pair loops four pairs at a time with AVX2, for x86-64 CPUs without AVX-512.
+
+   GCC vectorizes the pair loops of engine_kernels.h (gs_pairs_nf_ref, gs_pairs_fr_ref)
+   only where it may gather the partners' positions: its AVX-512 clone does, but for
+   AVX2 its cost model rejects gathers (slow on AMD Zen), so on a CPU without AVX-512
+   the loops ran scalar, one sqrt and one division after the other, with a branch per
+   pair: half of an MD step at N = 8192 on an AMD EPYC (Zen 3).  Here the partner data
+   is gathered by hand, one 128-bit load of (x, y) per particle and a 4 x 2 transpose,
+   and the arithmetic runs four pairs per instruction.  It is the arithmetic of the
+   reference loops operation for operation (no FMA: the target has none; vector sqrt
+   and division are correctly rounded like the scalar ones; a non-contact's outputs
+   are +0.0 as there), so the outputs are bit for bit those of the reference, which
+   the tail of a range (k1 - k0 not a multiple of 4) runs; tests/test_engine_isa.py
+   compares the two byte for byte.
+
+   gs_pairs_x4_ok() says whether this CPU can run these loops (AVX2) and takes them by
+   default (no AVX-512F);
+   gs_pairs_nf / gs_pairs_fr (engine_kernels.h) dispatch on gs_pair_kernel, which the
+   engine sets once at import and a test may switch. */
+#ifndef GRANSTOCH_GS_PAIRS_X4_H
+#define GRANSTOCH_GS_PAIRS_X4_H
+
+#if (defined(__GNUC__) || defined(__clang__)) && defined(__x86_64__)
+#include <immintrin.h>
+#define GS_HAVE_PAIRS_X4 1
+
+/* 1 if this CPU can run these loops (AVX2); 2 if it also takes them by default (no
+   AVX-512F, where the compiler's loops gather) */
+static int gs_pairs_x4_ok(void)
+{
+    __builtin_cpu_init();
+    if (!__builtin_cpu_supports("avx2"))
+        return 0;
+    return __builtin_cpu_supports("avx512f") ? 1 : 2;
+}
+
+#define GS_X4 __attribute__((target("avx2")))
+
+/* (a[2 p], a[2 p + 1]) of the particles p = q[0..3]: x and y as two vectors */
+GS_X4 static inline void gs_x4_xy(const double* a, int q0, int q1, int q2, int q3,
+                                  __m256d* x, __m256d* y)
+{
+    __m256d a02 = _mm256_insertf128_pd(_mm256_castpd128_pd256(_mm_loadu_pd(a + 2 * q0)),
+                                       _mm_loadu_pd(a + 2 * q2), 1);
+    __m256d a13 = _mm256_insertf128_pd(_mm256_castpd128_pd256(_mm_loadu_pd(a + 2 * q1)),
+                                       _mm_loadu_pd(a + 2 * q3), 1);
+    *x = _mm256_unpacklo_pd(a02, a13);
+    *y = _mm256_unpackhi_pd(a02, a13);
+}
+
+/* the inverse: x, y of four pairs to the interleaved (x, y) at out[0..7] */
+GS_X4 static inline void gs_x4_store_xy(double* out, __m256d x, __m256d y)
+{
+    __m256d lo = _mm256_unpacklo_pd(x, y);   /* x0 y0 x2 y2 */
+    __m256d hi = _mm256_unpackhi_pd(x, y);   /* x1 y1 x3 y3 */
+    _mm256_storeu_pd(out, _mm256_permute2f128_pd(lo, hi, 0x20));
+    _mm256_storeu_pd(out + 4, _mm256_permute2f128_pd(lo, hi, 0x31));
+}
+
+/* interleaved (x, y) at in[0..7] as x and y of four pairs */
+GS_X4 static inline void gs_x4_load_xy(const double* in, __m256d* x, __m256d* y)
+{
+    __m256d a = _mm256_loadu_pd(in), b = _mm256_loadu_pd(in + 4);   /* x0 y0 x1 y1 | x2 y2 x3 y3 */
+    __m256d lo = _mm256_permute2f128_pd(a, b, 0x20);                  /* x0 y0 x2 y2 */
+    __m256d hi = _mm256_permute2f128_pd(a, b, 0x31);                  /* x1 y1 x3 y3 */
+    *x = _mm256_unpacklo_pd(lo, hi);
+    *y = _mm256_unpackhi_pd(lo, hi);
+}
+
+/* (dx, dy) = x_j + (ox, oy)[k] - x_i of pairs k..k+3 (gs_sep, four at a time) and the
+   partners' and rows' indices */
+#define GS_X4_SEP(k_)                                                                  \
+    int i0 = row[k_], i1 = row[k_ + 1], i2 = row[k_ + 2], i3 = row[k_ + 3];            \
+    int j0 = nbr[k_], j1 = nbr[k_ + 1], j2 = nbr[k_ + 2], j3 = nbr[k_ + 3];            \
+    __m256d xi, yi, xj, yj;                                                            \
+    gs_x4_xy(pos, i0, i1, i2, i3, &xi, &yi);                                           \
+    gs_x4_xy(pos, j0, j1, j2, j3, &xj, &yj);                                           \
+    __m256d dx = _mm256_sub_pd(_mm256_add_pd(xj, _mm256_loadu_pd(ox + k_)), xi);       \
+    __m256d dy = _mm256_sub_pd(_mm256_add_pd(yj, _mm256_loadu_pd(oy + k_)), yi);       \
+    __m256d d2 = _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy))
+
+/* gs_pairs_nf_ref, four pairs at a time (same arguments, same outputs) */
+GS_X4 static double gs_pairs_nf_x4(long k0, long k1, const double* restrict pos,
+        const double* restrict vel, const double* restrict prs,
+        const int* restrict row, const int* restrict nbr,
+        const double* restrict ox, const double* restrict oy, double kn, double etan,
+        int damped, double* restrict pf, double* restrict pov)
+{
+    const __m256d one = _mm256_set1_pd(1.0), vkn = _mm256_set1_pd(kn),
+                  veta = _mm256_set1_pd(etan);
+    long k, kend = k0 + ((k1 - k0) & ~3L), nco = 0;
+    for (k = k0; k < kend; k += 4) {
+        GS_X4_SEP(k);
+        __m256d rs = _mm256_loadu_pd(prs + k);
+        __m256d d = _mm256_sqrt_pd(d2);
+        __m256d invd = _mm256_div_pd(one, d);
+        __m256d ov = _mm256_sub_pd(rs, d);
+        __m256d fn = _mm256_mul_pd(vkn, ov);
+        if (damped) {
+            __m256d vxi, vyi, vxj, vyj;
+            gs_x4_xy(vel, i0, i1, i2, i3, &vxi, &vyi);
+            gs_x4_xy(vel, j0, j1, j2, j3, &vxj, &vyj);
+            __m256d vn = _mm256_add_pd(_mm256_mul_pd(_mm256_sub_pd(vxj, vxi), dx),
+                                       _mm256_mul_pd(_mm256_sub_pd(vyj, vyi), dy));
+            fn = _mm256_sub_pd(fn, _mm256_mul_pd(_mm256_mul_pd(veta, vn), invd));
+        }
+        fn = _mm256_mul_pd(fn, invd);
+        __m256d c = _mm256_cmp_pd(d2, _mm256_mul_pd(rs, rs), _CMP_LT_OQ);
+        gs_x4_store_xy(pf + 2 * (k - k0), _mm256_and_pd(c, _mm256_mul_pd(fn, dx)),
+                       _mm256_and_pd(c, _mm256_mul_pd(fn, dy)));
+        _mm256_storeu_pd(pov + k, _mm256_and_pd(c, ov));
+        nco += __builtin_popcount((unsigned)_mm256_movemask_pd(c));
+    }
+    return (double)nco + gs_pairs_nf_ref(kend, k1, pos, vel, prs, row, nbr, ox, oy, kn,
+                                         etan, damped, pf + 2 * (kend - k0), pov);
+}
+
+/* gs_pairs_fr_ref, four pairs at a time (same arguments, same outputs) */
+GS_X4 static double gs_pairs_fr_x4(long k0, long k1, const double* restrict pos,
+        const double* restrict vel, const double* restrict omr,
+        const double* restrict prs, const int* restrict row, const int* restrict nbr,
+        const double* restrict ox, const double* restrict oy, double kn, double etan,
+        double kt, double etat, double mu, double dt, double* restrict hist,
+        double* restrict pf, double* restrict pfs,
+        double* restrict pov, double* restrict pyt)
+{
+    const __m256d one = _mm256_set1_pd(1.0), vkn = _mm256_set1_pd(kn),
+                  veta = _mm256_set1_pd(etan), vkt = _mm256_set1_pd(kt),
+                  vetat = _mm256_set1_pd(etat), vmu = _mm256_set1_pd(mu),
+                  vdt = _mm256_set1_pd(dt), vikt = _mm256_set1_pd(1.0 / kt),
+                  sign = _mm256_set1_pd(-0.0);
+    long k, kend = k0 + ((k1 - k0) & ~3L), nco = 0;
+    for (k = k0; k < kend; k += 4) {
+        GS_X4_SEP(k);
+        __m256d rs = _mm256_loadu_pd(prs + k);
+        __m256d c = _mm256_cmp_pd(d2, _mm256_mul_pd(rs, rs), _CMP_LT_OQ);
+        __m256d d = _mm256_sqrt_pd(d2);
+        __m256d invd = _mm256_div_pd(one, d);
+        __m256d ov = _mm256_sub_pd(rs, d);
+        __m256d nx = _mm256_mul_pd(dx, invd);
+        __m256d ny = _mm256_mul_pd(dy, invd);
+        __m256d vxi, vyi, vxj, vyj;
+        gs_x4_xy(vel, i0, i1, i2, i3, &vxi, &vyi);
+        gs_x4_xy(vel, j0, j1, j2, j3, &vxj, &vyj);
+        __m256d dvx = _mm256_sub_pd(vxj, vxi);
+        __m256d dvy = _mm256_sub_pd(vyj, vyi);
+        __m256d vn = _mm256_add_pd(_mm256_mul_pd(dvx, nx), _mm256_mul_pd(dvy, ny));
+        __m256d fn = _mm256_sub_pd(_mm256_mul_pd(vkn, ov), _mm256_mul_pd(veta, vn));
+        __m256d w = _mm256_add_pd(_mm256_set_pd(omr[i3], omr[i2], omr[i1], omr[i0]),
+                                  _mm256_set_pd(omr[j3], omr[j2], omr[j1], omr[j0]));
+        __m256d vtx = _mm256_add_pd(_mm256_sub_pd(dvx, _mm256_mul_pd(vn, nx)),
+                                    _mm256_mul_pd(w, ny));
+        __m256d vty = _mm256_sub_pd(_mm256_sub_pd(dvy, _mm256_mul_pd(vn, ny)),
+                                    _mm256_mul_pd(w, nx));
+        __m256d hx, hy;
+        gs_x4_load_xy(hist + 2 * k, &hx, &hy);
+        __m256d hn = _mm256_add_pd(_mm256_mul_pd(hx, nx), _mm256_mul_pd(hy, ny));
+        hx = _mm256_add_pd(_mm256_sub_pd(hx, _mm256_mul_pd(hn, nx)), _mm256_mul_pd(vtx, vdt));
+        hy = _mm256_add_pd(_mm256_sub_pd(hy, _mm256_mul_pd(hn, ny)), _mm256_mul_pd(vty, vdt));
+        /* -(a + b) as a sign flip, as the scalar negation is */
+        __m256d ftx = _mm256_xor_pd(sign, _mm256_add_pd(_mm256_mul_pd(vkt, hx),
+                                                        _mm256_mul_pd(vetat, vtx)));
+        __m256d fty = _mm256_xor_pd(sign, _mm256_add_pd(_mm256_mul_pd(vkt, hy),
+                                                        _mm256_mul_pd(vetat, vty)));
+        __m256d fm2 = _mm256_add_pd(_mm256_mul_pd(ftx, ftx), _mm256_mul_pd(fty, fty));
+        __m256d fcap = _mm256_mul_pd(vmu, _mm256_andnot_pd(sign, fn));
+        __m256d slide = _mm256_cmp_pd(fm2, _mm256_mul_pd(fcap, fcap), _CMP_GT_OQ);
+        __m256d sc = _mm256_div_pd(fcap, _mm256_sqrt_pd(fm2));
+        __m256d ftx2 = _mm256_mul_pd(ftx, sc);
+        __m256d fty2 = _mm256_mul_pd(fty, sc);
+        __m256d hx2 = _mm256_mul_pd(_mm256_xor_pd(sign, _mm256_add_pd(ftx2,
+                                    _mm256_mul_pd(vetat, vtx))), vikt);
+        __m256d hy2 = _mm256_mul_pd(_mm256_xor_pd(sign, _mm256_add_pd(fty2,
+                                    _mm256_mul_pd(vetat, vty))), vikt);
+        ftx = _mm256_blendv_pd(ftx, ftx2, slide);
+        fty = _mm256_blendv_pd(fty, fty2, slide);
+        hx = _mm256_and_pd(c, _mm256_blendv_pd(hx, hx2, slide));
+        hy = _mm256_and_pd(c, _mm256_blendv_pd(hy, hy2, slide));
+        gs_x4_store_xy(hist + 2 * k, hx, hy);
+        gs_x4_store_xy(pf + 2 * (k - k0),
+                       _mm256_and_pd(c, _mm256_add_pd(_mm256_mul_pd(fn, nx), ftx)),
+                       _mm256_and_pd(c, _mm256_add_pd(_mm256_mul_pd(fn, ny), fty)));
+        _mm256_storeu_pd(pfs + (k - k0), _mm256_and_pd(c, _mm256_sub_pd(
+                         _mm256_mul_pd(fty, nx), _mm256_mul_pd(ftx, ny))));
+        _mm256_storeu_pd(pov + k, _mm256_and_pd(c, ov));
+        /* |y|^2 of the stored spring: the masked hx, hy give +0 where not touching */
+        _mm256_storeu_pd(pyt + k, _mm256_and_pd(c, _mm256_add_pd(_mm256_mul_pd(hx, hx),
+                                                                 _mm256_mul_pd(hy, hy))));
+        nco += __builtin_popcount((unsigned)_mm256_movemask_pd(c));
+    }
+    return (double)nco + gs_pairs_fr_ref(kend, k1, pos, vel, omr, prs, row, nbr, ox, oy,
+                                         kn, etan, kt, etat, mu, dt, hist,
+                                         pf + 2 * (kend - k0), pfs + (kend - k0), pov,
+                                         pyt);
+}
+#undef GS_X4_SEP
+#else
+static int gs_pairs_x4_ok(void) { return 0; }
+#endif
+#endif
