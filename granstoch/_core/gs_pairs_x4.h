@@ -10,7 +10,7 @@
    reference loops operation for operation (no FMA: the target has none; vector sqrt
    and division are correctly rounded like the scalar ones; a non-contact's outputs
    are +0.0 as there), so the outputs are bit for bit those of the reference, which
-   the tail of a range (k1 - k0 not a multiple of 4) runs; tests/test_engine_isa.py
+   the tail of a range (k1 - k0 not a multiple of 4) runs; tests/test_core.py
    compares the two byte for byte.
 
    gs_pairs_x4_ok() says whether this CPU can run these loops (AVX2) and takes them by
