@@ -164,18 +164,27 @@ GS_X4 static double gs_pairs_fr_x4(long k0, long k1, const double* restrict pos,
                                                         _mm256_mul_pd(vetat, vty)));
         __m256d fm2 = _mm256_add_pd(_mm256_mul_pd(ftx, ftx), _mm256_mul_pd(fty, fty));
         __m256d fcap = _mm256_mul_pd(vmu, _mm256_andnot_pd(sign, fn));
-        __m256d slide = _mm256_cmp_pd(fm2, _mm256_mul_pd(fcap, fcap), _CMP_GT_OQ);
-        __m256d sc = _mm256_div_pd(fcap, _mm256_sqrt_pd(fm2));
-        __m256d ftx2 = _mm256_mul_pd(ftx, sc);
-        __m256d fty2 = _mm256_mul_pd(fty, sc);
-        __m256d hx2 = _mm256_mul_pd(_mm256_xor_pd(sign, _mm256_add_pd(ftx2,
-                                    _mm256_mul_pd(vetat, vtx))), vikt);
-        __m256d hy2 = _mm256_mul_pd(_mm256_xor_pd(sign, _mm256_add_pd(fty2,
-                                    _mm256_mul_pd(vetat, vty))), vikt);
-        ftx = _mm256_blendv_pd(ftx, ftx2, slide);
-        fty = _mm256_blendv_pd(fty, fty2, slide);
-        hx = _mm256_and_pd(c, _mm256_blendv_pd(hx, hx2, slide));
-        hy = _mm256_and_pd(c, _mm256_blendv_pd(hy, hy2, slide));
+        /* the Coulomb limit only where a contact slides: a lane that is not in contact
+           has every output masked to zero below, so the second sqrt and division
+           (half of this loop's divider time) are skipped for the groups of four
+           where no contact slides, the common case */
+        __m256d slide = _mm256_and_pd(c, _mm256_cmp_pd(fm2, _mm256_mul_pd(fcap, fcap),
+                                                       _CMP_GT_OQ));
+        if (_mm256_movemask_pd(slide)) {
+            __m256d sc = _mm256_div_pd(fcap, _mm256_sqrt_pd(fm2));
+            __m256d ftx2 = _mm256_mul_pd(ftx, sc);
+            __m256d fty2 = _mm256_mul_pd(fty, sc);
+            __m256d hx2 = _mm256_mul_pd(_mm256_xor_pd(sign, _mm256_add_pd(ftx2,
+                                        _mm256_mul_pd(vetat, vtx))), vikt);
+            __m256d hy2 = _mm256_mul_pd(_mm256_xor_pd(sign, _mm256_add_pd(fty2,
+                                        _mm256_mul_pd(vetat, vty))), vikt);
+            ftx = _mm256_blendv_pd(ftx, ftx2, slide);
+            fty = _mm256_blendv_pd(fty, fty2, slide);
+            hx = _mm256_blendv_pd(hx, hx2, slide);
+            hy = _mm256_blendv_pd(hy, hy2, slide);
+        }
+        hx = _mm256_and_pd(c, hx);
+        hy = _mm256_and_pd(c, hy);
         gs_x4_store_xy(hist + 2 * k, hx, hy);
         gs_x4_store_xy(pf + 2 * (k - k0),
                        _mm256_and_pd(c, _mm256_add_pd(_mm256_mul_pd(fn, nx), ftx)),
