@@ -221,26 +221,26 @@ def test_all_finite_names_every_state_array():
             assert not e.is_finite()
 
 
-def _x4_available():
-    from granstoch._core._engine import pair_kernel
-    had = pair_kernel()
-    ok = pair_kernel(True)
-    pair_kernel(had)
+def _avx2_available():
+    from granstoch._core._engine import avx2_loops
+    had = avx2_loops()
+    ok = avx2_loops(True)
+    avx2_loops(had)
     return ok
 
 
-def _each_pair_kernel(fn):
-    """fn() with the reference pair loops, then with the AVX2 four-pair form."""
-    from granstoch._core._engine import pair_kernel
-    had = pair_kernel()
+def _each_avx2_loops(fn):
+    """fn() with the reference loops, then with their AVX2 forms."""
+    from granstoch._core._engine import avx2_loops
+    had = avx2_loops()
     try:
         out = []
-        for x4 in (False, True):
-            assert pair_kernel(x4) == x4
+        for on in (False, True):
+            assert avx2_loops(on) == on
             out.append(fn())
         return out
     finally:
-        pair_kernel(had)
+        avx2_loops(had)
 
 
 def _state_bytes(p):
@@ -253,13 +253,15 @@ def _state_bytes(p):
     return [np.ascontiguousarray(a).tobytes() for a in arrays]
 
 
-@pytest.mark.skipif(not _x4_available(), reason="this CPU has no AVX2")
-def test_avx2_pair_loops_give_the_reference_loops_bits():
-    """The four-pairs-at-a-time pair loops (gs_pairs_x4.h) against the compiler's
+@pytest.mark.skipif(not _avx2_available(), reason="this CPU has no AVX2")
+def test_avx2_loops_give_the_reference_loops_bits():
+    """The hand-written AVX2 loops (gs_avx2.h: pair loops four pairs at a time, the
+    MD step's second kick and drift two particles a vector) against the compiler's
     loops, byte for byte: conservative and damped frictionless forces, frictional
     steps with springs that slide (mu small, fast particles) and cross the boundary,
-    pair counts not a multiple of 4 (the scalar tail)."""
+    pair counts not a multiple of 4 and an odd N (the scalar tails)."""
     import granstoch as gs
+    from granstoch.engine.core import Engine, Mode, time_step
     from granstoch.engine.md import run_nve
     from granstoch.engine.packing import Packing
     from granstoch.engine.scene import Scene
@@ -271,12 +273,21 @@ def test_avx2_pair_loops_give_the_reference_loops_bits():
         pos = rng.uniform(0, box, (n, 2))
         vel = rng.normal(0, 3e-2, (n, 2))
         bl = Packing(pos, r, box, scene=Scene.preset("BL", n=n), velocities=vel)
-        a, b = _each_pair_kernel(lambda: run_nve(bl, 150).packing)
+        a, b = _each_avx2_loops(lambda: run_nve(bl, 150, sample_every=150).packing)
         assert _state_bytes(a) == _state_bytes(b)
-        f0, f1 = _each_pair_kernel(lambda: gs.evaluate_forces(bl)[0])
+        def damped_md():   # the fused second kick and drift with background damping
+            e = Engine(bl, 1)
+            e.compute_forces(Mode.DAMPED)
+            e.run_md(150, time_step(bl.scene), Mode.DAMPED, damping=0.3)
+            return bl.replace(positions=e.positions, velocities=e.velocities)
+
+        a, b = _each_avx2_loops(damped_md)
+        assert _state_bytes(a) == _state_bytes(b)
+        f0, f1 = _each_avx2_loops(lambda: gs.evaluate_forces(bl)[0])
         assert f0.tobytes() == f1.tobytes() and np.any(f0 != 0)
-        for relaxer in (gs.FIRE(), gs.DampedMD()):   # conservative, damped law
-            a, b = _each_pair_kernel(
+        # conservative law; damped law, with background damping too
+        for relaxer in (gs.FIRE(), gs.DampedMD(), gs.DampedMD(background_damping=0.3)):
+            a, b = _each_avx2_loops(
                 lambda: relaxer.relax(bl, tol=1e-12, max_steps=300,
                                       raise_on_failure=False,
                                       require_jammed=False).packing)
@@ -284,6 +295,6 @@ def test_avx2_pair_loops_give_the_reference_loops_bits():
         scene = Scene.preset("BN", n=n).replace(mu=0.05)
         bn = Packing(pos, r, box, scene=scene, velocities=vel,
                      omegas=rng.normal(0, 5e-2, n))
-        a, b = _each_pair_kernel(lambda: run_nve(bn, 150).packing)
+        a, b = _each_avx2_loops(lambda: run_nve(bn, 150).packing)
         assert a.history is not None and len(a.history[0]) > n // 2
         assert _state_bytes(a) == _state_bytes(b)

@@ -112,9 +112,9 @@ _keep_heap_at_import()
 
 # Pair and particle kernels in plain C: granstoch/_core/engine_kernels.h (read it as C).
 cdef extern from "engine_kernels.h":
-    int gs_pair_kernel
-    int gs_pair_kernel_default() noexcept nogil
-    int gs_pair_kernel_x4_ok() noexcept nogil
+    int gs_use_avx2
+    int gs_avx2_default() noexcept nogil
+    int gs_avx2_usable() noexcept nogil
     long gs_listed_contacts(long m, const double* pos, const double* prs,
                             const int* row, const int* nbr, const double* ox,
                             const double* oy, double min_ov, int* ci,
@@ -337,23 +337,24 @@ def simd_scan(enable=None):
         _simd_scan = gs_scan_simd_ok() if enable else 0
     return bool(_simd_scan)
 
-# the pair loops' form (engine_kernels.h): 1 four pairs at a time with AVX2 on a CPU
-# without AVX-512 (the reference loops' bits), 0 the reference loops
-gs_pair_kernel = gs_pair_kernel_default()
+# 1: the pair loops and the MD step's second kick and drift run their hand-written
+# AVX2 forms (gs_avx2.h, the reference loops' bits): the default on a CPU with AVX2
+# but no AVX-512, where the compiler's pair loops run one pair at a time
+gs_use_avx2 = gs_avx2_default()
 
 
-def pair_kernel(x4=None):
-    """Whether the pair loops run four pairs at a time with AVX2 (the same bits).
+def avx2_loops(enable=None):
+    """Whether the hot loops run their hand-written AVX2 forms (the same bits).
 
-    The default where the CPU has AVX2 but not AVX-512 (there the compiler's loops
-    run one pair at a time).  ``x4`` False forces the reference loops, True the AVX2
-    form wherever the CPU has AVX2 (also beside AVX-512, for tests), None leaves it;
-    returns the setting in force.  Not thread-safe: for tests, between engine calls.
+    The default where the CPU has AVX2 but not AVX-512.  ``enable`` False forces the
+    reference loops, True the AVX2 forms wherever the CPU has AVX2 (also beside
+    AVX-512, for tests), None leaves it; returns the setting in force.  Not
+    thread-safe: for tests, between engine calls.
     """
-    global gs_pair_kernel
-    if x4 is not None:
-        gs_pair_kernel = 1 if (x4 and gs_pair_kernel_x4_ok()) else 0
-    return gs_pair_kernel == 1
+    global gs_use_avx2
+    if enable is not None:
+        gs_use_avx2 = 1 if (enable and gs_avx2_usable()) else 0
+    return gs_use_avx2 == 1
 
 
 cdef int build(Sys* s) noexcept nogil:

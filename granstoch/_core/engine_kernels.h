@@ -11,7 +11,9 @@
    the forces are bit-for-bit those of the scalar kernel (no FMA contraction:
    -ffp-contract=off; vector sqrt and division are correctly rounded like the scalar
    ones).  On x86-64 with GCC the loops are compiled for AVX-512, AVX2 and baseline,
-   picked at load time (target_clones).
+   picked at load time (target_clones); on a CPU with AVX2 but no AVX-512 the pair
+   loops and the MD step's second kick and drift run hand-written AVX2 forms instead
+   (gs_avx2.h: GCC's AVX2 clones of the pair loops are scalar), with the same bits.
 
    Array layout: positions, velocities and forces are (N, 2) row-major doubles
    (x at 2 i, y at 2 i + 1); per-pair arrays are indexed by the list slot k; ``row[k]``
@@ -162,29 +164,30 @@ GS_CLONES static double gs_pairs_fr_ref(long k0, long k1, const double* restrict
 }
 
 /* The pair loops every caller uses: the reference loops above, or on a CPU with AVX2
-   but no AVX-512 their four-pairs-at-a-time form (gs_pairs_x4.h), with the same bits.
-   gs_pair_kernel: 0 the reference, 1 the x4 form; set once when the engine module is
-   imported (gs_pair_kernel_default), switched only by tests. */
-#include "gs_pairs_x4.h"
-static int gs_pair_kernel = 0;
+   but no AVX-512 their four-pairs-at-a-time form (gs_avx2.h), with the same bits.
+   gs_use_avx2: 0 the reference loops, 1 the AVX2 ones (pair loops and the MD step's
+   second kick and drift); set once when the engine module is imported
+   (gs_avx2_default), switched only by tests. */
+#include "gs_avx2.h"
+static int gs_use_avx2 = 0;
 
-static int gs_pair_kernel_default(void)
+static int gs_avx2_default(void)
 {
-    return gs_pairs_x4_ok() == 2 ? 1 : 0;
+    return gs_avx2_ok() == 2 ? 1 : 0;
 }
 
-/* 1 if the x4 form can run on this CPU (a test may force it where AVX-512 is there) */
-static int gs_pair_kernel_x4_ok(void)
+/* 1 if the AVX2 loops can run on this CPU (a test may force them beside AVX-512) */
+static int gs_avx2_usable(void)
 {
-    return gs_pairs_x4_ok() > 0;
+    return gs_avx2_ok() > 0;
 }
 
 static inline double gs_pairs_nf(long k0, long k1, const double* pos, const double* vel,
         const double* prs, const int* row, const int* nbr, const double* ox,
         const double* oy, double kn, double etan, int damped, double* pf, double* pov)
 {
-#ifdef GS_HAVE_PAIRS_X4
-    if (gs_pair_kernel == 1)
+#ifdef GS_HAVE_AVX2
+    if (gs_use_avx2 == 1)
         return gs_pairs_nf_x4(k0, k1, pos, vel, prs, row, nbr, ox, oy, kn, etan, damped,
                               pf, pov);
 #endif
@@ -198,8 +201,8 @@ static inline double gs_pairs_fr(long k0, long k1, const double* pos, const doub
         double etat, double mu, double dt, double* hist, double* pf, double* pfs,
         double* pov, double* pyt)
 {
-#ifdef GS_HAVE_PAIRS_X4
-    if (gs_pair_kernel == 1)
+#ifdef GS_HAVE_AVX2
+    if (gs_use_avx2 == 1)
         return gs_pairs_fr_x4(k0, k1, pos, vel, omr, prs, row, nbr, ox, oy, kn, etan, kt,
                               etat, mu, dt, hist, pf, pfs, pov, pyt);
 #endif
@@ -590,7 +593,7 @@ GS_CLONES static void gs_unpack_kick2_fr(long n, double h, double c2,
    thread drifts while the others' force passes still read the positions of the step
    (no barrier between).  ``omp simd``: each particle reads and writes only its own
    slots, so pin and pout may be the same array. */
-GS_CLONES static double gs_kick2_drift_to(long n, double h, double c2, double dt,
+GS_CLONES static double gs_kick2_drift_to_ref(long n, double h, double c2, double dt,
         double gam, double* restrict vel, double* restrict frc,
         const double* restrict invm, const double* pin, double* pout,
         const double* restrict ref, double* out)
@@ -613,6 +616,32 @@ GS_CLONES static double gs_kick2_drift_to(long n, double h, double c2, double dt
     out[0] = am2;
     out[1] = vm2;
     return m2;
+}
+
+/* gs_kick2_drift_to_ref, or with the AVX2 loops (gs_avx2.h) its even part there and
+   the last particle of an odd n here: the same bits */
+static double gs_kick2_drift_to(long n, double h, double c2, double dt, double gam,
+        double* vel, double* frc, const double* invm, const double* pin, double* pout,
+        const double* ref, double* out)
+{
+#ifdef GS_HAVE_AVX2
+    if (gs_use_avx2 == 1) {
+        double r[3], t[2], m2;
+        long ne = n & ~1L;
+        gs_kick2_drift_x4(ne, h, c2, dt, gam, vel, frc, invm, pin, pout, ref, r);
+        if (ne == n) {
+            out[0] = r[0];
+            out[1] = r[1];
+            return r[2];
+        }
+        m2 = gs_kick2_drift_to_ref(n - ne, h, c2, dt, gam, vel + 2 * ne, frc + 2 * ne,
+                                   invm + ne, pin + 2 * ne, pout + 2 * ne, ref + 2 * ne, t);
+        out[0] = t[0] > r[0] ? t[0] : r[0];
+        out[1] = t[1] > r[1] ? t[1] : r[1];
+        return m2 > r[2] ? m2 : r[2];
+    }
+#endif
+    return gs_kick2_drift_to_ref(n, h, c2, dt, gam, vel, frc, invm, pin, pout, ref, out);
 }
 
 /* the same in place; returns the largest squared displacement, out[0] = max |a|^2,

@@ -1,4 +1,4 @@
-/* The pair loops four pairs at a time with AVX2, for x86-64 CPUs without AVX-512.
+/* The engine's hottest loops with AVX2, for x86-64 CPUs without AVX-512.
 
    GCC vectorizes the pair loops of engine_kernels.h (gs_pairs_nf_ref, gs_pairs_fr_ref)
    only where it may gather the partners' positions: its AVX-512 clone does, but for
@@ -6,27 +6,31 @@
    the loops ran scalar, one sqrt and one division after the other, with a branch per
    pair: half of an MD step at N = 8192 on an AMD EPYC (Zen 3).  Here the partner data
    is gathered by hand, one 128-bit load of (x, y) per particle and a 4 x 2 transpose,
-   and the arithmetic runs four pairs per instruction.  It is the arithmetic of the
-   reference loops operation for operation (no FMA: the target has none; vector sqrt
-   and division are correctly rounded like the scalar ones; a non-contact's outputs
-   are +0.0 as there), so the outputs are bit for bit those of the reference, which
-   the tail of a range (k1 - k0 not a multiple of 4) runs; tests/test_core.py
-   compares the two byte for byte.
+   and the arithmetic runs four pairs per instruction.  The MD step's fused second
+   kick and drift (gs_kick2_drift_to_ref) reads the (N, 2) arrays as flat doubles, two
+   particles a vector, where the compiler's clone shuffled x and y apart.
 
-   gs_pairs_x4_ok() says whether this CPU can run these loops (AVX2) and takes them by
-   default (no AVX-512F);
-   gs_pairs_nf / gs_pairs_fr (engine_kernels.h) dispatch on gs_pair_kernel, which the
-   engine sets once at import and a test may switch. */
-#ifndef GRANSTOCH_GS_PAIRS_X4_H
-#define GRANSTOCH_GS_PAIRS_X4_H
+   Each is the arithmetic of its reference loop operation for operation (no FMA: the
+   target has none; vector sqrt and division are correctly rounded like the scalar
+   ones; a non-contact's outputs are +0.0 as there), so the outputs are bit for bit
+   those of the reference, which also runs the tail of a range (a pair count not a
+   multiple of 4, an odd particle count); tests/test_core.py compares the two byte
+   for byte.
+
+   gs_avx2_ok() says whether this CPU can run these loops (AVX2) and takes them by
+   default (no AVX-512F).  The callers' entry points in engine_kernels.h (gs_pairs_nf,
+   gs_pairs_fr, gs_kick2_drift_to) dispatch on gs_use_avx2, which the engine sets once
+   at import and a test may switch. */
+#ifndef GRANSTOCH_GS_AVX2_H
+#define GRANSTOCH_GS_AVX2_H
 
 #if (defined(__GNUC__) || defined(__clang__)) && defined(__x86_64__)
 #include <immintrin.h>
-#define GS_HAVE_PAIRS_X4 1
+#define GS_HAVE_AVX2 1
 
 /* 1 if this CPU can run these loops (AVX2); 2 if it also takes them by default (no
    AVX-512F, where the compiler's loops gather) */
-static int gs_pairs_x4_ok(void)
+static int gs_avx2_ok(void)
 {
     __builtin_cpu_init();
     if (!__builtin_cpu_supports("avx2"))
@@ -203,7 +207,56 @@ GS_X4 static double gs_pairs_fr_x4(long k0, long k1, const double* restrict pos,
                                          pyt);
 }
 #undef GS_X4_SEP
+
+/* gs_kick2_drift_to_ref (engine_kernels.h) for particles 0..n-1, n even, two particles
+   a vector: the (N, 2) arrays are read as flat doubles, so the x and y of a particle
+   take the same instructions without the shuffles of a per-particle loop, and the
+   squared norms are one horizontal add (ax^2 + ay^2, as the reference forms them).
+   Maxima as there (max_pd(new, old) is "new > old ? new : old").  out[0..2] <- max
+   |a|^2, max |v|^2, max displacement^2. */
+GS_X4 static void gs_kick2_drift_x4(long n, double h, double c2, double dt, double gam,
+        double* restrict vel, double* restrict frc, const double* restrict invm,
+        const double* pin, double* pout, const double* restrict ref, double* out)
+{
+    const __m256d vh = _mm256_set1_pd(h), vc2 = _mm256_set1_pd(c2),
+                  vdt = _mm256_set1_pd(dt), vgam = _mm256_set1_pd(gam),
+                  zero = _mm256_setzero_pd();
+    __m256d am2 = zero, vm2 = zero, m2 = zero;
+    long i;
+    for (i = 0; i < n; i += 2) {
+        /* (1/m_i, 1/m_i, 1/m_i+1, 1/m_i+1) */
+        __m256d m = _mm256_permute4x64_pd(_mm256_castpd128_pd256(_mm_loadu_pd(invm + i)),
+                                          0x50);
+        __m256d a = _mm256_mul_pd(_mm256_loadu_pd(frc + 2 * i), m);
+        _mm256_storeu_pd(frc + 2 * i, zero);
+        /* gs_k21: v <- (v + h a) c2 */
+        __m256d v = _mm256_mul_pd(_mm256_add_pd(_mm256_loadu_pd(vel + 2 * i),
+                                                _mm256_mul_pd(vh, a)), vc2);
+        am2 = _mm256_max_pd(_mm256_hadd_pd(_mm256_mul_pd(a, a), _mm256_mul_pd(a, a)), am2);
+        vm2 = _mm256_max_pd(_mm256_hadd_pd(_mm256_mul_pd(v, v), _mm256_mul_pd(v, v)), vm2);
+        /* gs_kd1_to: v <- v + h (a - gam v), x <- x + dt v */
+        v = _mm256_add_pd(v, _mm256_mul_pd(vh, _mm256_sub_pd(a, _mm256_mul_pd(vgam, v))));
+        __m256d x = _mm256_add_pd(_mm256_loadu_pd(pin + 2 * i), _mm256_mul_pd(vdt, v));
+        _mm256_storeu_pd(vel + 2 * i, v);
+        _mm256_storeu_pd(pout + 2 * i, x);
+        __m256d d = _mm256_sub_pd(x, _mm256_loadu_pd(ref + 2 * i));
+        m2 = _mm256_max_pd(_mm256_hadd_pd(_mm256_mul_pd(d, d), _mm256_mul_pd(d, d)), m2);
+    }
+    {
+        double t[4], r[3] = {0.0, 0.0, 0.0};
+        __m256d acc[3] = {am2, vm2, m2};
+        int q, l;
+        for (q = 0; q < 3; q++) {
+            _mm256_storeu_pd(t, acc[q]);
+            for (l = 0; l < 4; l++)
+                r[q] = t[l] > r[q] ? t[l] : r[q];
+        }
+        out[0] = r[0];
+        out[1] = r[1];
+        out[2] = r[2];
+    }
+}
 #else
-static int gs_pairs_x4_ok(void) { return 0; }
+static int gs_avx2_ok(void) { return 0; }
 #endif
 #endif
