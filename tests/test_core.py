@@ -298,3 +298,8 @@ def test_avx2_loops_give_the_reference_loops_bits():
         a, b = _each_avx2_loops(lambda: run_nve(bn, 150).packing)
         assert a.history is not None and len(a.history[0]) > n // 2
         assert _state_bytes(a) == _state_bytes(b)
+        relaxer = gs.DampedMD(background_damping=0.3)   # frictional half steps, gam > 0
+        a, b = _each_avx2_loops(lambda: relaxer.relax(
+            bn, tol=1e-12, max_steps=300, raise_on_failure=False,
+            require_jammed=False).packing)
+        assert _state_bytes(a) == _state_bytes(b)

@@ -165,8 +165,8 @@ GS_CLONES static double gs_pairs_fr_ref(long k0, long k1, const double* restrict
 
 /* The pair loops every caller uses: the reference loops above, or on a CPU with AVX2
    but no AVX-512 their four-pairs-at-a-time form (gs_avx2.h), with the same bits.
-   gs_use_avx2: 0 the reference loops, 1 the AVX2 ones (pair loops and the MD step's
-   second kick and drift); set once when the engine module is imported
+   gs_use_avx2: 0 the reference loops, 1 the AVX2 ones (pair loops, the MD step's
+   fused second kick and drift, the frictional half-step passes); set once when the engine module is imported
    (gs_avx2_default), switched only by tests. */
 #include "gs_avx2.h"
 static int gs_use_avx2 = 0;
@@ -539,7 +539,7 @@ GS_CLONES static void gs_kick2(long n, double h, double c2, double* restrict vel
    returns the largest squared displacement since the build.  Second half:
    gs_unpack_fr, gs_kick2 and gs_spin_kick2 (out[0], out[1] as they leave them), and
    the accumulators zeroed for the next force pass. */
-GS_CLONES static double gs_kick_drift_fr(long n, double h, double dt, double gam,
+GS_CLONES static double gs_kick_drift_fr_ref(long n, double h, double dt, double gam,
         double* restrict vel, const double* restrict frc, const double* restrict invm,
         double* restrict pos, const double* restrict ref, double* restrict omg,
         const double* restrict trq, const double* restrict invI,
@@ -557,7 +557,7 @@ GS_CLONES static double gs_kick_drift_fr(long n, double h, double dt, double gam
     return m2;
 }
 
-GS_CLONES static void gs_unpack_kick2_fr(long n, double h, double c2,
+GS_CLONES static void gs_unpack_kick2_fr_ref(long n, double h, double c2,
         double* restrict f4, const double* restrict rad, double* restrict frc,
         double* restrict trq, double* restrict vel, const double* restrict invm,
         double* restrict omg, const double* restrict invI, double* out)
@@ -584,6 +584,54 @@ GS_CLONES static void gs_unpack_kick2_fr(long n, double h, double c2,
     }
     out[0] = am2;
     out[1] = vm2;
+}
+
+/* gs_kick_drift_fr_ref and gs_unpack_kick2_fr_ref, or with the AVX2 loops (gs_avx2.h)
+   their first 4 floor(n / 4) particles there and the rest here: the same bits */
+static double gs_kick_drift_fr(long n, double h, double dt, double gam, double* vel,
+        const double* frc, const double* invm, double* pos, const double* ref,
+        double* omg, const double* trq, const double* invI, const double* rad,
+        double* omr)
+{
+#ifdef GS_HAVE_AVX2
+    if (gs_use_avx2 == 1) {
+        long ne = n & ~3L;
+        double m2 = gs_kick_drift_fr_x4(ne, h, dt, gam, vel, frc, invm, pos, ref, omg,
+                                        trq, invI, rad, omr), t;
+        if (ne == n)
+            return m2;
+        t = gs_kick_drift_fr_ref(n - ne, h, dt, gam, vel + 2 * ne, frc + 2 * ne,
+                                 invm + ne, pos + 2 * ne, ref + 2 * ne, omg + ne,
+                                 trq + ne, invI + ne, rad + ne, omr + ne);
+        return t > m2 ? t : m2;
+    }
+#endif
+    return gs_kick_drift_fr_ref(n, h, dt, gam, vel, frc, invm, pos, ref, omg, trq, invI,
+                                rad, omr);
+}
+
+static void gs_unpack_kick2_fr(long n, double h, double c2, double* f4,
+        const double* rad, double* frc, double* trq, double* vel, const double* invm,
+        double* omg, const double* invI, double* out)
+{
+#ifdef GS_HAVE_AVX2
+    if (gs_use_avx2 == 1) {
+        long ne = n & ~3L;
+        double r[2], t[2];
+        gs_unpack_kick2_fr_x4(ne, h, c2, f4, rad, frc, trq, vel, invm, omg, invI, r);
+        if (ne == n) {
+            out[0] = r[0];
+            out[1] = r[1];
+            return;
+        }
+        gs_unpack_kick2_fr_ref(n - ne, h, c2, f4 + 4 * ne, rad + ne, frc + 2 * ne,
+                               trq + ne, vel + 2 * ne, invm + ne, omg + ne, invI + ne, t);
+        out[0] = t[0] > r[0] ? t[0] : r[0];
+        out[1] = t[1] > r[1] ? t[1] : r[1];
+        return;
+    }
+#endif
+    gs_unpack_kick2_fr_ref(n, h, c2, f4, rad, frc, trq, vel, invm, omg, invI, out);
 }
 
 /* the second half kick of a step and the kick and drift of the next as one pass (the

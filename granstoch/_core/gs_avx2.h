@@ -7,8 +7,9 @@
    pair: half of an MD step at N = 8192 on an AMD EPYC (Zen 3).  Here the partner data
    is gathered by hand, one 128-bit load of (x, y) per particle and a 4 x 2 transpose,
    and the arithmetic runs four pairs per instruction.  The MD step's fused second
-   kick and drift (gs_kick2_drift_to_ref) reads the (N, 2) arrays as flat doubles, two
-   particles a vector, where the compiler's clone shuffled x and y apart.
+   kick and drift (gs_kick2_drift_to_ref) and the frictional half-step passes
+   (gs_kick_drift_fr_ref, gs_unpack_kick2_fr_ref) read the (N, 2) arrays as flat
+   doubles, two particles a vector, where the compiler's clones shuffled x and y apart.
 
    Each is the arithmetic of its reference loop operation for operation (no FMA: the
    target has none; vector sqrt and division are correctly rounded like the scalar
@@ -19,8 +20,8 @@
 
    gs_avx2_ok() says whether this CPU can run these loops (AVX2) and takes them by
    default (no AVX-512F).  The callers' entry points in engine_kernels.h (gs_pairs_nf,
-   gs_pairs_fr, gs_kick2_drift_to) dispatch on gs_use_avx2, which the engine sets once
-   at import and a test may switch. */
+   gs_pairs_fr, gs_kick2_drift_to, gs_kick_drift_fr, gs_unpack_kick2_fr) dispatch on
+   gs_use_avx2, which the engine sets once at import and a test may switch. */
 #ifndef GRANSTOCH_GS_AVX2_H
 #define GRANSTOCH_GS_AVX2_H
 
@@ -255,6 +256,118 @@ GS_X4 static void gs_kick2_drift_x4(long n, double h, double c2, double dt, doub
         out[1] = r[1];
         out[2] = r[2];
     }
+}
+
+/* the four particles' maxima of a, b (max_pd(new, old) semantics) into out[0], out[1] */
+GS_X4 static inline void gs_x4_max_out(__m256d a, __m256d b, double* out)
+{
+    double t[4], r[2] = {0.0, 0.0};
+    int l;
+    _mm256_storeu_pd(t, a);
+    for (l = 0; l < 4; l++)
+        r[0] = t[l] > r[0] ? t[l] : r[0];
+    _mm256_storeu_pd(t, b);
+    for (l = 0; l < 4; l++)
+        r[1] = t[l] > r[1] ? t[l] : r[1];
+    out[0] = r[0];
+    out[1] = r[1];
+}
+
+/* gs_kick_drift_fr_ref for particles 0..n-1, n a multiple of 4: kick and drift two
+   particles a vector on the flat (N, 2) arrays, the spin kick and omega R four a
+   vector; returns the largest squared displacement since the build */
+GS_X4 static double gs_kick_drift_fr_x4(long n, double h, double dt, double gam,
+        double* restrict vel, const double* restrict frc, const double* restrict invm,
+        double* restrict pos, const double* restrict ref, double* restrict omg,
+        const double* restrict trq, const double* restrict invI,
+        const double* restrict rad, double* restrict omr)
+{
+    const __m256d vh = _mm256_set1_pd(h), vdt = _mm256_set1_pd(dt),
+                  vgam = _mm256_set1_pd(gam);
+    __m256d m2 = _mm256_setzero_pd();
+    long i, q;
+    double out[2];
+    for (i = 0; i < n; i += 4) {
+        for (q = i; q < i + 4; q += 2) {
+            __m256d m = _mm256_permute4x64_pd(
+                _mm256_castpd128_pd256(_mm_loadu_pd(invm + q)), 0x50);
+            __m256d a = _mm256_mul_pd(_mm256_loadu_pd(frc + 2 * q), m);
+            __m256d v = _mm256_loadu_pd(vel + 2 * q);
+            v = _mm256_add_pd(v, _mm256_mul_pd(vh, _mm256_sub_pd(a, _mm256_mul_pd(vgam, v))));
+            __m256d x = _mm256_add_pd(_mm256_loadu_pd(pos + 2 * q), _mm256_mul_pd(vdt, v));
+            _mm256_storeu_pd(vel + 2 * q, v);
+            _mm256_storeu_pd(pos + 2 * q, x);
+            __m256d d = _mm256_sub_pd(x, _mm256_loadu_pd(ref + 2 * q));
+            m2 = _mm256_max_pd(_mm256_hadd_pd(_mm256_mul_pd(d, d), _mm256_mul_pd(d, d)),
+                               m2);
+        }
+        /* gs_sk1: w = omega + h (T / I - gam omega); omr = w R */
+        __m256d w = _mm256_loadu_pd(omg + i);
+        w = _mm256_add_pd(w, _mm256_mul_pd(vh, _mm256_sub_pd(
+                _mm256_mul_pd(_mm256_loadu_pd(trq + i), _mm256_loadu_pd(invI + i)),
+                _mm256_mul_pd(vgam, w))));
+        _mm256_storeu_pd(omg + i, w);
+        _mm256_storeu_pd(omr + i, _mm256_mul_pd(w, _mm256_loadu_pd(rad + i)));
+    }
+    gs_x4_max_out(m2, m2, out);
+    return out[0];
+}
+
+/* gs_unpack_kick2_fr_ref for particles 0..n-1, n a multiple of 4: the (N, 4)
+   accumulators of four particles as four vectors, regrouped into (F_x, F_y) of two
+   particles and the four f_t . t; out[0], out[1] as there */
+GS_X4 static void gs_unpack_kick2_fr_x4(long n, double h, double c2,
+        double* restrict f4, const double* restrict rad, double* restrict frc,
+        double* restrict trq, double* restrict vel, const double* restrict invm,
+        double* restrict omg, const double* restrict invI, double* out)
+{
+    const __m256d vh = _mm256_set1_pd(h), vc2 = _mm256_set1_pd(c2),
+                  zero = _mm256_setzero_pd(), sign = _mm256_set1_pd(-0.0);
+    __m256d am2 = zero, vm2 = zero;
+    long i;
+    for (i = 0; i < n; i += 4) {
+        __m256d p0 = _mm256_loadu_pd(f4 + 4 * i), p1 = _mm256_loadu_pd(f4 + 4 * i + 4),
+                p2 = _mm256_loadu_pd(f4 + 4 * i + 8), p3 = _mm256_loadu_pd(f4 + 4 * i + 12);
+        __m256d fs[2] = {_mm256_permute2f128_pd(p0, p1, 0x20),    /* fx0 fy0 fx1 fy1 */
+                         _mm256_permute2f128_pd(p2, p3, 0x20)};
+        __m256d st = _mm256_permute4x64_pd(_mm256_unpacklo_pd(
+                         _mm256_permute2f128_pd(p0, p1, 0x31),     /* s0 u0 s1 u1 */
+                         _mm256_permute2f128_pd(p2, p3, 0x31)),    /* s2 u2 s3 u3 */
+                         0xD8);                                    /* s0 s1 s2 s3 */
+        int l;
+        for (l = 0; l < 4; l++)
+            _mm256_storeu_pd(f4 + 4 * i + 4 * l, zero);
+        for (l = 0; l < 2; l++) {
+            long q = i + 2 * l;
+            __m256d m = _mm256_permute4x64_pd(
+                _mm256_castpd128_pd256(_mm_loadu_pd(invm + q)), 0x50);
+            __m256d f = fs[l];
+            _mm256_storeu_pd(frc + 2 * q, f);
+            /* gs_k21: v <- (v + h a) c2 */
+            __m256d a = _mm256_mul_pd(f, m);
+            __m256d v = _mm256_mul_pd(_mm256_add_pd(_mm256_loadu_pd(vel + 2 * q),
+                                                    _mm256_mul_pd(vh, a)), vc2);
+            _mm256_storeu_pd(vel + 2 * q, v);
+            am2 = _mm256_max_pd(_mm256_hadd_pd(_mm256_mul_pd(a, a), _mm256_mul_pd(a, a)),
+                                am2);
+            vm2 = _mm256_max_pd(_mm256_hadd_pd(_mm256_mul_pd(v, v), _mm256_mul_pd(v, v)),
+                                vm2);
+        }
+        /* T = -(R f_t . t); gs_sk21: w = (omega + h T / I) c2, (R alpha)^2, (R w)^2 */
+        __m256d r = _mm256_loadu_pd(rad + i), ii = _mm256_loadu_pd(invI + i);
+        __m256d t = _mm256_xor_pd(sign, _mm256_mul_pd(r, st));
+        _mm256_storeu_pd(trq + i, t);
+        __m256d w = _mm256_mul_pd(_mm256_add_pd(_mm256_loadu_pd(omg + i),
+                                  _mm256_mul_pd(_mm256_mul_pd(vh, t), ii)), vc2);
+        _mm256_storeu_pd(omg + i, w);
+        __m256d rr = _mm256_mul_pd(r, r);
+        __m256d b2 = _mm256_mul_pd(_mm256_mul_pd(_mm256_mul_pd(_mm256_mul_pd(rr, t), t),
+                                                 ii), ii);
+        __m256d u2 = _mm256_mul_pd(_mm256_mul_pd(rr, w), w);
+        am2 = _mm256_max_pd(b2, am2);
+        vm2 = _mm256_max_pd(u2, vm2);
+    }
+    gs_x4_max_out(am2, vm2, out);
 }
 #else
 static int gs_avx2_ok(void) { return 0; }
