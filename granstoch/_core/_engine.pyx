@@ -337,9 +337,10 @@ def simd_scan(enable=None):
         _simd_scan = gs_scan_simd_ok() if enable else 0
     return bool(_simd_scan)
 
-# 1: the pair loops and the MD step's second kick and drift run their hand-written
-# AVX2 forms (gs_avx2.h, the reference loops' bits): the default on a CPU with AVX2
-# but no AVX-512, where the compiler's pair loops run one pair at a time
+# 1: the pair loops, the MD step's fused second kick and drift and the frictional
+# half-step passes run their hand-written AVX2 forms (gs_avx2.h, the reference loops'
+# bits): the default on a CPU with AVX2 but no AVX-512, where the compiler's pair loops
+# run one pair at a time
 gs_use_avx2 = gs_avx2_default()
 
 

@@ -12,8 +12,9 @@
    -ffp-contract=off; vector sqrt and division are correctly rounded like the scalar
    ones).  On x86-64 with GCC the loops are compiled for AVX-512, AVX2 and baseline,
    picked at load time (target_clones); on a CPU with AVX2 but no AVX-512 the pair
-   loops and the MD step's second kick and drift run hand-written AVX2 forms instead
-   (gs_avx2.h: GCC's AVX2 clones of the pair loops are scalar), with the same bits.
+   loops, the MD step's fused second kick and drift and the frictional half-step
+   passes run hand-written AVX2 forms instead (gs_avx2.h: GCC's AVX2 clones of the
+   pair loops are scalar), with the same bits.
 
    Array layout: positions, velocities and forces are (N, 2) row-major doubles
    (x at 2 i, y at 2 i + 1); per-pair arrays are indexed by the list slot k; ``row[k]``
@@ -166,8 +167,8 @@ GS_CLONES static double gs_pairs_fr_ref(long k0, long k1, const double* restrict
 /* The pair loops every caller uses: the reference loops above, or on a CPU with AVX2
    but no AVX-512 their four-pairs-at-a-time form (gs_avx2.h), with the same bits.
    gs_use_avx2: 0 the reference loops, 1 the AVX2 ones (pair loops, the MD step's
-   fused second kick and drift, the frictional half-step passes); set once when the engine module is imported
-   (gs_avx2_default), switched only by tests. */
+   fused second kick and drift, the frictional half-step passes); set once when the
+   engine module is imported (gs_avx2_default), switched only by tests. */
 #include "gs_avx2.h"
 static int gs_use_avx2 = 0;
 
