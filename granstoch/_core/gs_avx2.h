@@ -72,6 +72,18 @@ GS_X4 static inline void gs_x4_load_xy(const double* in, __m256d* x, __m256d* y)
     *y = _mm256_unpackhi_pd(lo, hi);
 }
 
+/* the largest of the four lanes, as a running "t > r ? t : r" from 0 (the reference
+   loops' maxima of non-negative terms) */
+GS_X4 static inline double gs_x4_hmax(__m256d a)
+{
+    double t[4], r = 0.0;
+    int l;
+    _mm256_storeu_pd(t, a);
+    for (l = 0; l < 4; l++)
+        r = t[l] > r ? t[l] : r;
+    return r;
+}
+
 /* (dx, dy) = x_j + (ox, oy)[k] - x_i of pairs k..k+3 (gs_sep, four at a time) and the
    partners' and rows' indices */
 #define GS_X4_SEP(k_)                                                                  \
@@ -243,34 +255,9 @@ GS_X4 static void gs_kick2_drift_x4(long n, double h, double c2, double dt, doub
         __m256d d = _mm256_sub_pd(x, _mm256_loadu_pd(ref + 2 * i));
         m2 = _mm256_max_pd(_mm256_hadd_pd(_mm256_mul_pd(d, d), _mm256_mul_pd(d, d)), m2);
     }
-    {
-        double t[4], r[3] = {0.0, 0.0, 0.0};
-        __m256d acc[3] = {am2, vm2, m2};
-        int q, l;
-        for (q = 0; q < 3; q++) {
-            _mm256_storeu_pd(t, acc[q]);
-            for (l = 0; l < 4; l++)
-                r[q] = t[l] > r[q] ? t[l] : r[q];
-        }
-        out[0] = r[0];
-        out[1] = r[1];
-        out[2] = r[2];
-    }
-}
-
-/* the four particles' maxima of a, b (max_pd(new, old) semantics) into out[0], out[1] */
-GS_X4 static inline void gs_x4_max_out(__m256d a, __m256d b, double* out)
-{
-    double t[4], r[2] = {0.0, 0.0};
-    int l;
-    _mm256_storeu_pd(t, a);
-    for (l = 0; l < 4; l++)
-        r[0] = t[l] > r[0] ? t[l] : r[0];
-    _mm256_storeu_pd(t, b);
-    for (l = 0; l < 4; l++)
-        r[1] = t[l] > r[1] ? t[l] : r[1];
-    out[0] = r[0];
-    out[1] = r[1];
+    out[0] = gs_x4_hmax(am2);
+    out[1] = gs_x4_hmax(vm2);
+    out[2] = gs_x4_hmax(m2);
 }
 
 /* gs_kick_drift_fr_ref for particles 0..n-1, n a multiple of 4: kick and drift two
@@ -286,7 +273,6 @@ GS_X4 static double gs_kick_drift_fr_x4(long n, double h, double dt, double gam,
                   vgam = _mm256_set1_pd(gam);
     __m256d m2 = _mm256_setzero_pd();
     long i, q;
-    double out[2];
     for (i = 0; i < n; i += 4) {
         for (q = i; q < i + 4; q += 2) {
             __m256d m = _mm256_permute4x64_pd(
@@ -309,8 +295,7 @@ GS_X4 static double gs_kick_drift_fr_x4(long n, double h, double dt, double gam,
         _mm256_storeu_pd(omg + i, w);
         _mm256_storeu_pd(omr + i, _mm256_mul_pd(w, _mm256_loadu_pd(rad + i)));
     }
-    gs_x4_max_out(m2, m2, out);
-    return out[0];
+    return gs_x4_hmax(m2);
 }
 
 /* gs_unpack_kick2_fr_ref for particles 0..n-1, n a multiple of 4: the (N, 4)
@@ -367,7 +352,8 @@ GS_X4 static void gs_unpack_kick2_fr_x4(long n, double h, double c2,
         am2 = _mm256_max_pd(b2, am2);
         vm2 = _mm256_max_pd(u2, vm2);
     }
-    gs_x4_max_out(am2, vm2, out);
+    out[0] = gs_x4_hmax(am2);
+    out[1] = gs_x4_hmax(vm2);
 }
 #else
 static int gs_avx2_ok(void) { return 0; }
