@@ -132,7 +132,15 @@ GS_X4 static double gs_pairs_nf_x4(long k0, long k1, const double* restrict pos,
                                          etan, damped, pf + 2 * (kend - k0), pov);
 }
 
-/* gs_pairs_fr_ref, four pairs at a time (same arguments, same outputs) */
+/* gs_pairs_fr_ref, four pairs at a time (same arguments, same outputs), in chunks of
+   GS_X4_CH pairs and two passes per chunk: the first gathers the positions and takes
+   the sqrt and division of every group (the unit vector, the overlap and the contact
+   mask into an L1 scratch), the second the rest.  In one pass the loop body was long
+   enough (~200 instructions) that the out-of-order window held little more than one
+   group, so each group waited out the latency of its sqrt and division in turn; the
+   first pass's groups are independent and short, so they run at the divider's
+   throughput.  Same operations, same bits. */
+#define GS_X4_CH 128
 GS_X4 static double gs_pairs_fr_x4(long k0, long k1, const double* restrict pos,
         const double* restrict vel, const double* restrict omr,
         const double* restrict prs, const int* restrict row, const int* restrict nbr,
@@ -146,79 +154,96 @@ GS_X4 static double gs_pairs_fr_x4(long k0, long k1, const double* restrict pos,
                   vetat = _mm256_set1_pd(etat), vmu = _mm256_set1_pd(mu),
                   vdt = _mm256_set1_pd(dt), vikt = _mm256_set1_pd(1.0 / kt),
                   sign = _mm256_set1_pd(-0.0);
-    long k, kend = k0 + ((k1 - k0) & ~3L), nco = 0;
-    for (k = k0; k < kend; k += 4) {
-        GS_X4_SEP(k);
-        __m256d rs = _mm256_loadu_pd(prs + k);
-        __m256d c = _mm256_cmp_pd(d2, _mm256_mul_pd(rs, rs), _CMP_LT_OQ);
-        __m256d d = _mm256_sqrt_pd(d2);
-        __m256d invd = _mm256_div_pd(one, d);
-        __m256d ov = _mm256_sub_pd(rs, d);
-        __m256d nx = _mm256_mul_pd(dx, invd);
-        __m256d ny = _mm256_mul_pd(dy, invd);
-        __m256d vxi, vyi, vxj, vyj;
-        gs_x4_xy(vel, i0, i1, i2, i3, &vxi, &vyi);
-        gs_x4_xy(vel, j0, j1, j2, j3, &vxj, &vyj);
-        __m256d dvx = _mm256_sub_pd(vxj, vxi);
-        __m256d dvy = _mm256_sub_pd(vyj, vyi);
-        __m256d vn = _mm256_add_pd(_mm256_mul_pd(dvx, nx), _mm256_mul_pd(dvy, ny));
-        __m256d fn = _mm256_sub_pd(_mm256_mul_pd(vkn, ov), _mm256_mul_pd(veta, vn));
-        __m256d w = _mm256_add_pd(_mm256_set_pd(omr[i3], omr[i2], omr[i1], omr[i0]),
-                                  _mm256_set_pd(omr[j3], omr[j2], omr[j1], omr[j0]));
-        __m256d vtx = _mm256_add_pd(_mm256_sub_pd(dvx, _mm256_mul_pd(vn, nx)),
-                                    _mm256_mul_pd(w, ny));
-        __m256d vty = _mm256_sub_pd(_mm256_sub_pd(dvy, _mm256_mul_pd(vn, ny)),
-                                    _mm256_mul_pd(w, nx));
-        __m256d hx, hy;
-        gs_x4_load_xy(hist + 2 * k, &hx, &hy);
-        __m256d hn = _mm256_add_pd(_mm256_mul_pd(hx, nx), _mm256_mul_pd(hy, ny));
-        hx = _mm256_add_pd(_mm256_sub_pd(hx, _mm256_mul_pd(hn, nx)), _mm256_mul_pd(vtx, vdt));
-        hy = _mm256_add_pd(_mm256_sub_pd(hy, _mm256_mul_pd(hn, ny)), _mm256_mul_pd(vty, vdt));
-        /* -(a + b) as a sign flip, as the scalar negation is */
-        __m256d ftx = _mm256_xor_pd(sign, _mm256_add_pd(_mm256_mul_pd(vkt, hx),
-                                                        _mm256_mul_pd(vetat, vtx)));
-        __m256d fty = _mm256_xor_pd(sign, _mm256_add_pd(_mm256_mul_pd(vkt, hy),
-                                                        _mm256_mul_pd(vetat, vty)));
-        __m256d fm2 = _mm256_add_pd(_mm256_mul_pd(ftx, ftx), _mm256_mul_pd(fty, fty));
-        __m256d fcap = _mm256_mul_pd(vmu, _mm256_andnot_pd(sign, fn));
-        /* the Coulomb limit only where a contact slides: a lane that is not in contact
-           has every output masked to zero below, so the second sqrt and division
-           (half of this loop's divider time) are skipped for the groups of four
-           where no contact slides, the common case */
-        __m256d slide = _mm256_and_pd(c, _mm256_cmp_pd(fm2, _mm256_mul_pd(fcap, fcap),
-                                                       _CMP_GT_OQ));
-        if (_mm256_movemask_pd(slide)) {
-            __m256d sc = _mm256_div_pd(fcap, _mm256_sqrt_pd(fm2));
-            __m256d ftx2 = _mm256_mul_pd(ftx, sc);
-            __m256d fty2 = _mm256_mul_pd(fty, sc);
-            __m256d hx2 = _mm256_mul_pd(_mm256_xor_pd(sign, _mm256_add_pd(ftx2,
-                                        _mm256_mul_pd(vetat, vtx))), vikt);
-            __m256d hy2 = _mm256_mul_pd(_mm256_xor_pd(sign, _mm256_add_pd(fty2,
-                                        _mm256_mul_pd(vetat, vty))), vikt);
-            ftx = _mm256_blendv_pd(ftx, ftx2, slide);
-            fty = _mm256_blendv_pd(fty, fty2, slide);
-            hx = _mm256_blendv_pd(hx, hx2, slide);
-            hy = _mm256_blendv_pd(hy, hy2, slide);
+    /* per group of four: nx, ny, overlap, contact mask */
+    __m256d sc4[4 * (GS_X4_CH / 4)];
+    long k, kc, kce, kend = k0 + ((k1 - k0) & ~3L), nco = 0;
+    for (kc = k0; kc < kend; kc = kce) {
+        kce = kc + GS_X4_CH < kend ? kc + GS_X4_CH : kend;
+        __m256d* sg = sc4;
+        for (k = kc; k < kce; k += 4, sg += 4) {
+            GS_X4_SEP(k);
+            __m256d rs = _mm256_loadu_pd(prs + k);
+            __m256d c = _mm256_cmp_pd(d2, _mm256_mul_pd(rs, rs), _CMP_LT_OQ);
+            __m256d d = _mm256_sqrt_pd(d2);
+            __m256d invd = _mm256_div_pd(one, d);
+            __m256d ov = _mm256_sub_pd(rs, d);
+            sg[0] = _mm256_mul_pd(dx, invd);
+            sg[1] = _mm256_mul_pd(dy, invd);
+            sg[2] = ov;
+            sg[3] = c;
+            _mm256_storeu_pd(pov + k, _mm256_and_pd(c, ov));
+            nco += __builtin_popcount((unsigned)_mm256_movemask_pd(c));
         }
-        hx = _mm256_and_pd(c, hx);
-        hy = _mm256_and_pd(c, hy);
-        gs_x4_store_xy(hist + 2 * k, hx, hy);
-        gs_x4_store_xy(pf + 2 * (k - k0),
-                       _mm256_and_pd(c, _mm256_add_pd(_mm256_mul_pd(fn, nx), ftx)),
-                       _mm256_and_pd(c, _mm256_add_pd(_mm256_mul_pd(fn, ny), fty)));
-        _mm256_storeu_pd(pfs + (k - k0), _mm256_and_pd(c, _mm256_sub_pd(
-                         _mm256_mul_pd(fty, nx), _mm256_mul_pd(ftx, ny))));
-        _mm256_storeu_pd(pov + k, _mm256_and_pd(c, ov));
-        /* |y|^2 of the stored spring: the masked hx, hy give +0 where not touching */
-        _mm256_storeu_pd(pyt + k, _mm256_and_pd(c, _mm256_add_pd(_mm256_mul_pd(hx, hx),
-                                                                 _mm256_mul_pd(hy, hy))));
-        nco += __builtin_popcount((unsigned)_mm256_movemask_pd(c));
+        sg = sc4;
+        for (k = kc; k < kce; k += 4, sg += 4) {
+            int i0 = row[k], i1 = row[k + 1], i2 = row[k + 2], i3 = row[k + 3];
+            int j0 = nbr[k], j1 = nbr[k + 1], j2 = nbr[k + 2], j3 = nbr[k + 3];
+            __m256d nx = sg[0], ny = sg[1], ov = sg[2], c = sg[3];
+            __m256d vxi, vyi, vxj, vyj;
+            gs_x4_xy(vel, i0, i1, i2, i3, &vxi, &vyi);
+            gs_x4_xy(vel, j0, j1, j2, j3, &vxj, &vyj);
+            __m256d dvx = _mm256_sub_pd(vxj, vxi);
+            __m256d dvy = _mm256_sub_pd(vyj, vyi);
+            __m256d vn = _mm256_add_pd(_mm256_mul_pd(dvx, nx), _mm256_mul_pd(dvy, ny));
+            __m256d fn = _mm256_sub_pd(_mm256_mul_pd(vkn, ov), _mm256_mul_pd(veta, vn));
+            __m256d w = _mm256_add_pd(_mm256_set_pd(omr[i3], omr[i2], omr[i1], omr[i0]),
+                                      _mm256_set_pd(omr[j3], omr[j2], omr[j1], omr[j0]));
+            __m256d vtx = _mm256_add_pd(_mm256_sub_pd(dvx, _mm256_mul_pd(vn, nx)),
+                                        _mm256_mul_pd(w, ny));
+            __m256d vty = _mm256_sub_pd(_mm256_sub_pd(dvy, _mm256_mul_pd(vn, ny)),
+                                        _mm256_mul_pd(w, nx));
+            __m256d hx, hy;
+            gs_x4_load_xy(hist + 2 * k, &hx, &hy);
+            __m256d hn = _mm256_add_pd(_mm256_mul_pd(hx, nx), _mm256_mul_pd(hy, ny));
+            hx = _mm256_add_pd(_mm256_sub_pd(hx, _mm256_mul_pd(hn, nx)),
+                               _mm256_mul_pd(vtx, vdt));
+            hy = _mm256_add_pd(_mm256_sub_pd(hy, _mm256_mul_pd(hn, ny)),
+                               _mm256_mul_pd(vty, vdt));
+            /* -(a + b) as a sign flip, as the scalar negation is */
+            __m256d ftx = _mm256_xor_pd(sign, _mm256_add_pd(_mm256_mul_pd(vkt, hx),
+                                                            _mm256_mul_pd(vetat, vtx)));
+            __m256d fty = _mm256_xor_pd(sign, _mm256_add_pd(_mm256_mul_pd(vkt, hy),
+                                                            _mm256_mul_pd(vetat, vty)));
+            __m256d fm2 = _mm256_add_pd(_mm256_mul_pd(ftx, ftx), _mm256_mul_pd(fty, fty));
+            __m256d fcap = _mm256_mul_pd(vmu, _mm256_andnot_pd(sign, fn));
+            /* the Coulomb limit only where a contact slides: a lane that is not in
+               contact has every output masked to zero below, so the second sqrt and
+               division (half of this loop's divider time) are skipped for the groups
+               of four where no contact slides, the common case */
+            __m256d slide = _mm256_and_pd(c, _mm256_cmp_pd(fm2, _mm256_mul_pd(fcap, fcap),
+                                                           _CMP_GT_OQ));
+            if (_mm256_movemask_pd(slide)) {
+                __m256d sc = _mm256_div_pd(fcap, _mm256_sqrt_pd(fm2));
+                __m256d ftx2 = _mm256_mul_pd(ftx, sc);
+                __m256d fty2 = _mm256_mul_pd(fty, sc);
+                __m256d hx2 = _mm256_mul_pd(_mm256_xor_pd(sign, _mm256_add_pd(ftx2,
+                                            _mm256_mul_pd(vetat, vtx))), vikt);
+                __m256d hy2 = _mm256_mul_pd(_mm256_xor_pd(sign, _mm256_add_pd(fty2,
+                                            _mm256_mul_pd(vetat, vty))), vikt);
+                ftx = _mm256_blendv_pd(ftx, ftx2, slide);
+                fty = _mm256_blendv_pd(fty, fty2, slide);
+                hx = _mm256_blendv_pd(hx, hx2, slide);
+                hy = _mm256_blendv_pd(hy, hy2, slide);
+            }
+            hx = _mm256_and_pd(c, hx);
+            hy = _mm256_and_pd(c, hy);
+            gs_x4_store_xy(hist + 2 * k, hx, hy);
+            gs_x4_store_xy(pf + 2 * (k - k0),
+                           _mm256_and_pd(c, _mm256_add_pd(_mm256_mul_pd(fn, nx), ftx)),
+                           _mm256_and_pd(c, _mm256_add_pd(_mm256_mul_pd(fn, ny), fty)));
+            _mm256_storeu_pd(pfs + (k - k0), _mm256_and_pd(c, _mm256_sub_pd(
+                             _mm256_mul_pd(fty, nx), _mm256_mul_pd(ftx, ny))));
+            /* |y|^2 of the stored spring: the masked hx, hy give +0 where not touching */
+            _mm256_storeu_pd(pyt + k, _mm256_and_pd(c, _mm256_add_pd(
+                             _mm256_mul_pd(hx, hx), _mm256_mul_pd(hy, hy))));
+        }
     }
     return (double)nco + gs_pairs_fr_ref(kend, k1, pos, vel, omr, prs, row, nbr, ox, oy,
                                          kn, etan, kt, etat, mu, dt, hist,
                                          pf + 2 * (kend - k0), pfs + (kend - k0), pov,
                                          pyt);
 }
+#undef GS_X4_CH
 #undef GS_X4_SEP
 
 /* gs_kick2_drift_to_ref (engine_kernels.h) for particles 0..n-1, n even, two particles
