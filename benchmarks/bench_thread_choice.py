@@ -8,7 +8,10 @@ a 4 x 4 tiling of the relaxed N = 8192 reference packing (N = 131072) and 2000 s
 the packing itself, velocities N(0, 1e-3); ``Compressor(4e-5, FIRE(threads), tol=1e-6)``
 on the N = 8192 packing.  Each with ``threads=1`` and ``threads=2`` under the policy
 "auto" (default: timed chunks, one thread or the team) and under "fixed" (always the
-team), so the cost of the automatic choice is measured beside the team's own speed-up.
+team), so the cost of the automatic choice is measured beside the team's own speed-up; and the
+team with its particle ranges moving to where its threads finish together (default,
+``set_range_policy("moving")``) against equal ranges ("equal"), interleaved in the same
+repeats (one thread does not depend on it and is timed once per repeat and policy).
 Writes ``benchmarks/out/thread_choice.json``.
 """
 import argparse
@@ -24,7 +27,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import _common as C  # noqa: E402
 import granstoch as gs  # noqa: E402
-from granstoch._core._engine import set_thread_policy  # noqa: E402
+from granstoch._core._engine import set_range_policy, set_thread_policy  # noqa: E402
 
 
 def tiled(pos, r, box, k):
@@ -58,22 +61,27 @@ def main(argv=None):
             "compress_8192": compress}
     times = {}
     load0 = os.getloadavg()
+    combos = [(p, r) for p in ("auto", "fixed") for r in ("moving", "equal")]
     for _ in range(args.repeats):
-        for policy in ("auto", "fixed"):
+        for policy, ranges in combos:
             set_thread_policy(policy)
+            set_range_policy(ranges)
             for name, fn in work.items():
-                for th in (1, 2):
-                    times.setdefault(f"{name} {policy} t{th}", []).append(timed(lambda: fn(th)))
+                if ranges == "moving":
+                    times.setdefault(f"{name} {policy} t1", []).append(timed(lambda: fn(1)))
+                times.setdefault(f"{name} {policy} {ranges} t2", []).append(
+                    timed(lambda: fn(2)))
     set_thread_policy("auto")
+    set_range_policy("moving")
     med = {k: statistics.median(v) for k, v in times.items()}
     print(f"# {C.machine().get('cpu', '?')}, load before {load0}, medians of {args.repeats}")
     out = {}
     for name in work:
-        for policy in ("auto", "fixed"):
-            t1, t2 = med[f"{name} {policy} t1"], med[f"{name} {policy} t2"]
-            out[f"{name} {policy}"] = dict(t1=t1, t2=t2, speedup=t1 / t2)
-            print(f"{name:14s} {policy:5s}  1 thread {t1:8.4f} s  2 threads {t2:8.4f} s  "
-                  f"speed-up {t1 / t2:5.2f}x")
+        for policy, ranges in combos:
+            t1, t2 = med[f"{name} {policy} t1"], med[f"{name} {policy} {ranges} t2"]
+            out[f"{name} {policy} {ranges}"] = dict(t1=t1, t2=t2, speedup=t1 / t2)
+            print(f"{name:14s} {policy:5s} {ranges:6s}  1 thread {t1:8.4f} s  2 threads "
+                  f"{t2:8.4f} s  speed-up {t1 / t2:5.2f}x")
     os.makedirs(C.OUT, exist_ok=True)
     with open(os.path.join(C.OUT, "thread_choice.json"), "w") as fh:
         json.dump(dict(machine=C.machine(), load_before=load0, repeats=args.repeats,

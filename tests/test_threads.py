@@ -326,3 +326,88 @@ def test_default_threads_is_auto(bl):
                             threads=2))
     assert _same(a, b)
     assert gs.FIRE().threads is None
+
+
+@pytest.fixture
+def shuffled():
+    """The teams move their particle ranges to skewed places at every window."""
+    from granstoch._core._engine import _shuffle_ranges
+    old = _shuffle_ranges(True)
+    yield
+    _shuffle_ranges(old)
+
+
+def test_moving_ranges_give_the_one_thread_bits(bl, pn, policy, shuffled):
+    """The MD and FIRE teams move their particle ranges to where the threads finish
+    together (gs_rebalance); forced to move them every window to arbitrary places (odd
+    boundaries too), pure-spring MD through list builds, plain frictional MD with
+    sliding springs, damped MD with friction (DampedMD) and without (the raw engine's
+    random order, most pairs crossing ranges), the radius-rescaling protocol and FIRE
+    give the one-thread bits for 2 and 3 threads, and the ranges did move."""
+    policy("fixed")
+    hot = bl.replace(velocities=np.random.default_rng(1).normal(0, 1e-2, (bl.n, 2)))
+    md = [gs.run_nve(hot, 300, threads=t).packing for t in (1, 2, 3)]
+    assert md[0].metadata["neighbour_builds"] > 1
+    assert _same(md[0], md[1]) and _same(md[0], md[2])
+    rng = np.random.default_rng(4)
+    fr_hot = pn.replace(velocities=rng.normal(0, 3e-2, (pn.n, 2)),
+                        omegas=rng.normal(0, 3e-2, pn.n))
+    fr = [gs.run_nve(fr_hot, 300, threads=t) for t in (1, 2, 3)]
+    for r in fr[1:]:
+        assert _same(fr[0].packing, r.packing)
+        h0, h1 = fr[0].packing.history, r.packing.history
+        assert np.array_equal(h0[0], h1[0]) and np.array_equal(h0[1], h1[1])
+    fire = [gs.Compressor(4e-4, relaxer=gs.FIRE(threads=t), tol=1e-8).compress(bl)
+            for t in (1, 2, 3)]
+    assert fire[0].steps > 100
+    assert _same(fire[0].packing, fire[1].packing) and _same(fire[0].packing,
+                                                               fire[2].packing)
+    damped = [gs.Compressor(4e-4, relaxer=gs.DampedMD(threads=t)).compress(pn)
+              for t in (1, 2)]
+    assert _same(damped[0].packing, damped[1].packing)
+    for mode in (0, 1):
+        # the raw engine's random order: most pairs cross between the ranges
+        raw = []
+        for t in (1, 2, 3):
+            e = _engine(2000, t, seed=6, v=0.2)
+            e.compute_forces(mode)
+            e.md(300, 0.02, 0.1 * mode, mode)
+            raw.append((np.array(e.positions), np.array(e.velocities)))
+        for k in (1, 2):
+            assert all(np.array_equal(a, b) for a, b in zip(raw[0], raw[k])), (mode, k)
+    resc = []
+    for t in (1, 2, 3):
+        e = _engine(500, t, seed=2)
+        e.compute_forces(0)
+        assert e.rescale_md(100, 0.02, 0.0, 0, 1e-9, 5e-3, 2.0, 1e-9)[1] == 100
+        resc.append((np.array(e.positions), np.array(e.radii)))
+        if t > 1:
+            ranges = e.thread_usage["md_ranges"]
+            assert len(ranges) == t + 1 and ranges[-1] == 500
+            assert ranges != tuple(500 * u // t for u in range(t + 1))   # they moved
+    for k in (1, 2):
+        assert all(np.array_equal(a, b) for a, b in zip(resc[0], resc[k]))
+
+
+def test_equal_range_policy_keeps_the_equal_split(policy, shuffled):
+    """set_range_policy("equal") keeps N / threads particles per thread (the forced
+    moves of the test hook included) with the same bits; a bad policy is refused with
+    its value named."""
+    from granstoch._core._engine import set_range_policy
+    policy("fixed")
+    old = set_range_policy("equal")
+    try:
+        e = _engine(400, 2, v=0.1)
+        e.compute_forces(0)
+        e.md(200, 0.01, 0.0, 0)
+        assert e.thread_usage["md_ranges"] == (0, 200, 400)
+        eq = np.array(e.positions)
+    finally:
+        set_range_policy(old)
+    e = _engine(400, 2, v=0.1)
+    e.compute_forces(0)
+    e.md(200, 0.01, 0.0, 0)
+    assert e.thread_usage["md_ranges"] != (0, 200, 400)
+    assert np.array_equal(eq, np.array(e.positions))
+    with pytest.raises(ValueError, match="'sideways'"):
+        set_range_policy("sideways")

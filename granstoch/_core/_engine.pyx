@@ -190,6 +190,8 @@ ctypedef signed char i8
 cdef extern from "gs_threads.h":
     ctypedef struct Sys:
         long n
+        long split[65]
+        int split_nt
         double L
         double skin
         double* pos
@@ -289,6 +291,8 @@ cdef extern from "gs_threads.h":
                       int* fill) noexcept nogil
     void gs_forces_par(Sys* s, int mode, double dt) noexcept nogil
     int gs_team_here(const Sys* s) noexcept nogil
+    int gs_bal_shuffle
+    int gs_bal_on
     int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int conv,
                         double tol, double vtol, int prep, double xt, double lam,
                         double rtol, long* done, int resume, gs_build_fn build,
@@ -896,6 +900,41 @@ def set_thread_policy(policy):
         raise ValueError(f"policy must be 'auto' or 'fixed', got {policy!r}")
     old = "fixed" if _fixed_policy else "auto"
     _fixed_policy = 1 if policy == "fixed" else 0
+    return old
+
+
+def set_range_policy(policy):
+    """Choose how the MD and FIRE teams split the particles between their threads.
+
+    Parameters
+    ----------
+    policy : {"moving", "equal"}
+        "moving" (default): every 16 steps the ranges move towards shares in
+        proportion to the threads' measured speeds (cores whose speeds wander apart,
+        as on a virtual machine, then finish a step together); "equal": N / threads
+        particles each, always.  Results are the same, bit for bit, either way; the
+        switch is there to measure the one against the other.
+
+    Returns
+    -------
+    str
+        The previous policy.
+    """
+    global gs_bal_on
+    if policy not in ("moving", "equal"):
+        raise ValueError(f"policy must be 'moving' or 'equal', got {policy!r}")
+    old = "moving" if gs_bal_on else "equal"
+    gs_bal_on = 1 if policy == "moving" else 0
+    return old
+
+
+def _shuffle_ranges(enable):
+    """Tests only: the teams move their particle ranges to skewed places at every
+    rebalancing window, whatever the timings (gs_rebalance); returns the old setting.
+    Not thread-safe: between engine calls."""
+    global gs_bal_shuffle
+    old = gs_bal_shuffle != 0
+    gs_bal_shuffle = 1 if enable else 0
     return old
 
 
@@ -1520,11 +1559,18 @@ cdef class Engine:
         -------
         dict
             ``{"md": (one thread, team), "fire": (one thread, team)}`` of the timed
-            multi-threaded drivers, and ``"build_s"``: seconds in neighbour-list builds.
+            multi-threaded drivers, ``"build_s"``: seconds in neighbour-list builds,
+            and ``"md_ranges"``: the boundaries of the MD team's particle ranges after
+            its last block (thread t owns the particles from entry t to entry t + 1
+            in the engine's spatial order; the team moves them to where its threads
+            finish together, see gs_rebalance), an empty tuple before any.
         """
         return {"md": (int(self.s.steps1[0]), int(self.s.stepsT[0])),
                 "fire": (int(self.s.steps1[1]), int(self.s.stepsT[1])),
-                "build_s": float(self.s.tbuild)}
+                "build_s": float(self.s.tbuild),
+                "md_ranges": tuple(int(self.s.split[u])
+                                   for u in range(self.s.split_nt + 1)
+                                   if self.s.split_nt > 0)}
 
     def list_arrays(self):
         """Copies of the neighbour list (internal ids; a diagnostic): dict of ``start``

@@ -31,7 +31,10 @@
      of its own (contiguous) particles to a scratch array and, after a barrier, every
      thread forms the same lane chains over the whole array, so the sums are the
      one-thread ones.  Maxima are exact in any order; contact counts are integers.
-   * Hence every result of the engine is the same, bit for bit, for every thread count.
+   * Hence every result of the engine is the same, bit for bit, for every thread count
+     and for every split of the particles into ranges, so the MD and FIRE teams move
+     their ranges while they run, to where the threads finish a step together (cores
+     of a virtual machine whose speeds wander apart: gs_rebalance, below).
      The only serial pieces left inside a block are the neighbour-list build (thread 0,
      rare in MD and relaxations) and, in the radius-rescaling preparation, the overlap
      sum in list order (thread 0).
@@ -48,6 +51,9 @@
 #ifdef _OPENMP
 #include <omp.h>
 #endif
+
+/* the largest team */
+#define GS_MAXTHR 64
 
 typedef struct gs_sys {
     long n;
@@ -133,6 +139,11 @@ typedef struct gs_sys {
     /* the process that built this engine: GNU OpenMP cannot start a team in a forked
        child of a process that ran one, so another process runs it on one thread */
     long team_pid;
+    /* the MD team's particle ranges, split[t] .. split[t + 1] for thread t of
+       split_nt (0: not set, the equal split), carried from block to block
+       (gs_rebalance) */
+    long split[GS_MAXTHR + 1];
+    int split_nt;
 } Sys;
 
 /* 1 if this engine's team may run here (threads > 1, and this is its own process) */
@@ -164,7 +175,6 @@ typedef struct {
 typedef int (*gs_build_fn)(Sys*);
 
 /* ------------------------------------------------------------------ barrier */
-#define GS_MAXTHR 64
 /* pause iterations before a waiting thread starts to yield its core */
 #define GS_SPIN 20000
 
@@ -497,6 +507,106 @@ static inline gs_slot* gs_step_slots(gs_team* tm, long step)
     return tm->slot + (step & 1) * GS_MAXTHR;
 }
 
+/* ------------------------------------------------------- moving ranges
+   Every result is the same for any split of the particles into the threads' ranges
+   (a particle's pair forces are added in list order whoever owns it; the lane sums
+   do not depend on the ranges), so the MD team moves its ranges to where the threads
+   finish together: on a virtual machine the two cores' speeds were measured to wander
+   apart by 1.3-1.8x for a quarter of a second at a time, independently, and with
+   equal ranges the faster thread then waits at every barrier.  Each thread adds up
+   its busy time (a step's time less its barrier waits; steps with a list build left
+   out) over GS_BAL_W steps; at the window's end every thread reads all of them from
+   the slots and computes the same new boundaries: shares in proportion to the
+   threads' speeds (particles per busy second), half way from the current ones, on
+   multiples of 8 particles (no cache line of the (N, 2) arrays shared), each range at
+   least N / (4 nt).  Imbalances below GS_BAL_TOL are left alone. */
+#define GS_BAL_W 16
+#define GS_BAL_TOL 1.04
+
+/* 0: the equal split always (set_range_policy, for side-by-side benchmarks) */
+static int gs_bal_on = 1;
+
+static void gs_split_start(const Sys* s, int nt, long* b)
+{
+    int u;
+    if (gs_bal_on && s->split_nt == nt && s->split[nt] == s->n) {
+        for (u = 0; u <= nt; u++)
+            b[u] = s->split[u];
+    } else {
+        for (u = 0; u <= nt; u++)
+            b[u] = s->n * u / nt;
+    }
+}
+
+/* tests only: every window moves the boundaries to skewed places (any particle, not
+   only multiples of 8) drawn from the current ones, the same on every thread,
+   whatever the timings say */
+static int gs_bal_shuffle = 0;
+
+static int gs_shuffle_ranges(long n, int nt, long* b, long lo)
+{
+    long room = n - (long)nt * lo, prev = 0;
+    int u;
+    if (room < 1)
+        return 0;
+    for (u = 1; u < nt; u++) {
+        /* any particle, odd ones too (the passes' vector tails) */
+        unsigned long h = (unsigned long)b[u] * 2654435761UL + 40503UL * (unsigned long)u;
+        long q = lo + (long)((h >> 7) % (unsigned long)(room + 1));
+        if (q < prev + lo)
+            q = prev + lo;
+        if (q > n - (long)(nt - u) * lo)
+            q = n - (long)(nt - u) * lo;
+        b[u] = q;
+        prev = q;
+    }
+    return 1;
+}
+
+/* new boundaries b[1 .. nt-1] from the busy seconds sl[u].v[5] of ranges b[u] ..
+   b[u + 1]; 1 if one moved */
+static int gs_rebalance(long n, int nt, long* b, const gs_slot* sl)
+{
+    double v[GS_MAXTHR], vs = 0.0, wmin = 1e300, wmax = 0.0, acc = 0.0;
+    long nb[GS_MAXTHR + 1], lo = n / (4 * nt);
+    int u, moved = 0;
+    if (!gs_bal_on || nt < 2 || n < 64L * nt)
+        return 0;
+    if (gs_bal_shuffle)
+        return gs_shuffle_ranges(n, nt, b, lo);
+    for (u = 0; u < nt; u++) {
+        double w = sl[u].v[5];
+        if (!(w > 0.0) || b[u + 1] <= b[u])
+            return 0;
+        v[u] = (double)(b[u + 1] - b[u]) / w;
+        vs += v[u];
+        wmin = w < wmin ? w : wmin;
+        wmax = w > wmax ? w : wmax;
+    }
+    if (!(wmax < 1e300) || wmax < GS_BAL_TOL * wmin)
+        return 0;
+    nb[0] = 0;
+    nb[nt] = n;
+    for (u = 0; u + 1 < nt; u++) {
+        double target, x;
+        long q, hi = n - (long)(nt - 1 - u) * lo;
+        acc += v[u] / vs;
+        target = (double)n * acc;
+        x = (double)b[u + 1] + 0.5 * (target - (double)b[u + 1]);
+        q = ((long)(x + 4.0) / 8) * 8;
+        if (q < nb[u] + lo)
+            q = nb[u] + lo;
+        if (q > hi)
+            q = hi;
+        nb[u + 1] = q;
+    }
+    for (u = 1; u < nt; u++) {
+        moved |= nb[u] != b[u];
+        b[u] = nb[u];
+    }
+    return moved;
+}
+
 /* ---------------------------------------------------------- forces alone */
 void gs_forces_par(Sys* s, int mode, double dt)
 {
@@ -563,7 +673,12 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
         double lim = lim0;
         int t = gs_tid(), nt = gs_nteam(), ls = 0, st = GS_ST_OK, res = resume;
         int fr = (mode == 2);
-        long n = s->n, p0 = n * t / nt, p1 = n * (t + 1) / nt, np = p1 - p0, dn = *done;
+        long b[GS_MAXTHR + 1];
+        gs_split_start(s, nt, b);
+        long n = s->n, p0 = b[t], p1 = b[t + 1], np = p1 - p0, dn = *done, d0 = *done;
+        /* busy seconds of this window (see gs_rebalance) */
+        double busy = 0.0, t_prev = 0.0, waited = 0.0;
+        int built = 0;
         long k0 = 0, k1 = 0, i;
         double nco_prep = 0.0;
         int slow_end = 0;
@@ -590,7 +705,13 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
         gs_xin xin = {0, 0, 0, 0};
         __atomic_store_n(&tm.bar.n, nt, __ATOMIC_RELAXED);
         while (dn < nsteps) {
-            double waited = 0.0, t_step = gs_now();
+            double t_step = gs_now();
+            int win = dn > d0 && (dn - d0) % GS_BAL_W == 0;
+            if (t_prev > 0.0 && !built)
+                busy += t_step - t_prev - waited;
+            t_prev = t_step;
+            built = 0;
+            waited = 0.0;
             m2 = 0.0;
             if (drifted) {
                 m2 = m2n;
@@ -610,8 +731,26 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
             else if (!fr && s->frictional && dn == *done)
                 memset(s->trq + p0, 0, np * sizeof(double));
             gs_step_slots(&tm, dn)[t].v[0] = m2;
+            if (win)
+                gs_step_slots(&tm, dn)[t].v[5] = busy;
             gs_bar_timed(&tm.bar, &ls, &waited);
             m2 = gs_max_at(gs_step_slots(&tm, dn), nt, 0);
+            if (win) {
+                /* every pass before this barrier ran on the old ranges, every pass
+                   after it runs on the new ones */
+                if (gs_rebalance(n, nt, b, gs_step_slots(&tm, dn))) {
+                    p0 = b[t];
+                    p1 = b[t + 1];
+                    np = p1 - p0;
+                    xin.build = 0;      /* its incoming (and outgoing) pairs again */
+                    /* the fused passes of every thread left every force (and
+                       frictional accumulator) zero, so the flags could stay; cleared
+                       so that no future path relies on that */
+                    clean = 0;
+                    fclean = 0;
+                }
+                busy = 0.0;
+            }
             if (drifted || pending) {
                 const gs_slot* pv = gs_step_slots(&tm, dn - 1);
                 /* the end of the step the fused pass (or the frictional kick) finished
@@ -642,6 +781,7 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
                 gs_bar_wait(&tm.bar, &ls);
                 st = tm.st;
                 if (st >= 16) {
+                    built = 1;
                     st -= 16;
                     if (st != GS_ST_OK)
                         break;
@@ -657,6 +797,7 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
                     s->pos = pown;
                 }
                 gs_bar_wait(&tm.bar, &ls);
+                built = 1;
                 st = tm.st;
                 if (st != GS_ST_OK)
                     break;
@@ -729,7 +870,7 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
                 pending = 1;
                 continue;
             }
-            gs_bar_wait(&tm.bar, &ls);
+            gs_bar_timed(&tm.bar, &ls, &waited);
             am2 = gs_max_at(gs_step_slots(&tm, dn), nt, 2);
             vm2 = gs_max_at(gs_step_slots(&tm, dn), nt, 3);
             if (t == 0)
@@ -761,7 +902,7 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
                 for (i = p0; i < p1; i++)
                     s->rad[i] *= fac;
                 /* every radius is rescaled before any R_i + R_j is formed */
-                gs_bar_wait(&tm.bar, &ls);
+                gs_bar_timed(&tm.bar, &ls, &waited);
                 if (t == 0)
                     s->rmax_cur *= fac;
                 gs_pair_radii(k1 - k0, s->prow + k0, s->nbr + k0, s->rad, s->prs + k0);
@@ -778,9 +919,13 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
         if (pc != pown)
             memcpy(pown + 2 * p0, pc + 2 * p0, 2 * np * sizeof(double));
         if (t == 0) {
+            int u;
             tm.done = dn;
             tm.out_st = st;
             s->dmean = dmean;
+            for (u = 0; u <= nt; u++)
+                s->split[u] = b[u];
+            s->split_nt = nt;
         }
     }
     *done = tm.done;
@@ -873,8 +1018,13 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
     #pragma omp parallel num_threads(s->nthr)
     {
         int t = gs_tid(), nt = gs_nteam(), ls = 0, st = GS_ST_OK, res = resume;
-        long n = s->n, p0 = n * t / nt, p1 = n * (t + 1) / nt;
+        long b[GS_MAXTHR + 1];
+        gs_split_start(s, nt, b);
+        long n = s->n, p0 = b[t], p1 = b[t + 1];
         gs_xin xin = {0, 0, 0, 0};
+        /* busy seconds of this window (see gs_rebalance) */
+        double busy = 0.0, t_prev = 0.0, waited = 0.0;
+        int built = 0;
         double lim = lim0;
         FireCtl c = *f;   /* every thread keeps the same copy of the state */
         double dt = c.dt, alpha = c.alpha;
@@ -891,7 +1041,13 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
             fn2 = gs_lane_total(n, tf);
         }
         while (c.iteration < until) {
-            double waited = 0.0, t_step = gs_now();
+            double t_step = gs_now();
+            long it = c.iteration - f->iteration;
+            if (t_prev > 0.0 && !built)
+                busy += t_step - t_prev - waited;
+            t_prev = t_step;
+            built = 0;
+            waited = 0.0;
             m2 = 0.0;
             if (!res) {
                 if (P > 0.0) {
@@ -945,6 +1101,7 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
                 if (t == 0)
                     tm.st = build(s);
                 gs_bar_wait(&tm.bar, &ls);
+                built = 1;
                 st = tm.st;
                 if (st != GS_ST_OK)
                     break;
@@ -957,7 +1114,23 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
             clean = 0;
             tm.slot[t].v[2] = gs_fire_terms_range(s, p0, p1, tp, tf);
             tm.slot[t].v[3] = c.iteration > f->iteration ? gs_slow(waited, t_step) : 0.0;
-            gs_bar_wait(&tm.bar, &ls);
+            /* the window's last iteration: its busy time so far (the end barrier
+               left out, as for MD, where the window closes at a step's first one) */
+            if (it > 0 && (it + 1) % GS_BAL_W == 0)
+                tm.slot[t].v[5] = busy + (built ? 0.0 : gs_now() - t_step - waited);
+            gs_bar_timed(&tm.bar, &ls, &waited);
+            if (it > 0 && (it + 1) % GS_BAL_W == 0) {
+                /* every force is complete: the next iteration's passes (back, kick,
+                   move, forces) all run on the new ranges */
+                if (gs_rebalance(n, nt, b, tm.slot)) {
+                    p0 = b[t];
+                    p1 = b[t + 1];
+                    xin.build = 0;
+                    clean = 0;
+                }
+                busy = 0.0;
+                t_prev = 0.0;   /* the next window starts at the next iteration */
+            }
             c.iteration += 1;
             P = gs_lane_total(n, tp);
             fn2 = gs_lane_total(n, tf);
@@ -977,10 +1150,14 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
                 break;      /* the iteration is complete: end the chunk here */
         }
         if (t == 0) {
+            int u;
             tm.out_st = st;
             c.dt = dt;
             c.alpha = alpha;
             out = c;
+            for (u = 0; u <= nt; u++)
+                s->split[u] = b[u];
+            s->split_nt = nt;
         }
     }
     *f = out;
