@@ -294,7 +294,10 @@ def run_two_cores(sizes, repeats, quick, out, ranks=2):
     for n in sizes:
         b, k = BT.base_for(n)
         pos, r, box = BT.tile(*C.base_arrays(n=b), k)
-        steps = max(20, int((2e6 if quick else 8e6) / n))
+        # 3.2e7 particle-steps (about 0.25 s of granstoch at 2 threads, 0.6-0.8 s of
+        # LAMMPS): on the AMD guest the cores' speeds change every few tenths of a
+        # second, so runs of 8e6 (0.06 s) measured whichever speed a core had then
+        steps = max(20, int((2e6 if quick else 3.2e7) / n))
         for kind in ("frictionless", "damped", "frictional"):
             vel = C.thermal_velocities(n) if kind == "frictionless" else None
             gs, lm = [], []

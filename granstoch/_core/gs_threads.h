@@ -144,6 +144,11 @@ typedef struct gs_sys {
        (gs_rebalance) */
     long split[GS_MAXTHR + 1];
     int split_nt;
+    /* the open window of gs_rebalance, carried from block to block (a chunk of the
+       thread-count choice lasts about 16 ms: at N = 131072 fewer steps than a
+       window): each thread's busy seconds and the steps counted */
+    double bal_busy[GS_MAXTHR];
+    long bal_steps;
 } Sys;
 
 /* 1 if this engine's team may run here (threads > 1, and this is its own process) */
@@ -675,9 +680,10 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
         int fr = (mode == 2);
         long b[GS_MAXTHR + 1];
         gs_split_start(s, nt, b);
-        long n = s->n, p0 = b[t], p1 = b[t + 1], np = p1 - p0, dn = *done, d0 = *done;
-        /* busy seconds of this window (see gs_rebalance) */
-        double busy = 0.0, t_prev = 0.0, waited = 0.0;
+        long n = s->n, p0 = b[t], p1 = b[t + 1], np = p1 - p0, dn = *done;
+        /* busy seconds and steps of the open window (see gs_rebalance) */
+        double busy = s->bal_busy[t], t_prev = 0.0, waited = 0.0;
+        long wsteps = s->bal_steps;
         int built = 0;
         long k0 = 0, k1 = 0, i;
         double nco_prep = 0.0;
@@ -706,9 +712,11 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
         __atomic_store_n(&tm.bar.n, nt, __ATOMIC_RELAXED);
         while (dn < nsteps) {
             double t_step = gs_now();
-            int win = dn > d0 && (dn - d0) % GS_BAL_W == 0;
+            int win;
             if (t_prev > 0.0 && !built)
                 busy += t_step - t_prev - waited;
+            wsteps += t_prev > 0.0;
+            win = wsteps >= GS_BAL_W;
             t_prev = t_step;
             built = 0;
             waited = 0.0;
@@ -750,6 +758,7 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
                     fclean = 0;
                 }
                 busy = 0.0;
+                wsteps = 0;
             }
             if (drifted || pending) {
                 const gs_slot* pv = gs_step_slots(&tm, dn - 1);
@@ -926,7 +935,9 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
             for (u = 0; u <= nt; u++)
                 s->split[u] = b[u];
             s->split_nt = nt;
+            s->bal_steps = wsteps;
         }
+        s->bal_busy[t] = busy;
     }
     *done = tm.done;
     return tm.out_st;
@@ -1022,8 +1033,9 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
         gs_split_start(s, nt, b);
         long n = s->n, p0 = b[t], p1 = b[t + 1];
         gs_xin xin = {0, 0, 0, 0};
-        /* busy seconds of this window (see gs_rebalance) */
-        double busy = 0.0, t_prev = 0.0, waited = 0.0;
+        /* busy seconds and iterations of the open window (see gs_rebalance) */
+        double busy = s->bal_busy[t], t_prev = 0.0, waited = 0.0;
+        long wsteps = s->bal_steps;
         int built = 0;
         double lim = lim0;
         FireCtl c = *f;   /* every thread keeps the same copy of the state */
@@ -1042,7 +1054,7 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
         }
         while (c.iteration < until) {
             double t_step = gs_now();
-            long it = c.iteration - f->iteration;
+            int win;
             if (t_prev > 0.0 && !built)
                 busy += t_step - t_prev - waited;
             t_prev = t_step;
@@ -1116,10 +1128,12 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
             tm.slot[t].v[3] = c.iteration > f->iteration ? gs_slow(waited, t_step) : 0.0;
             /* the window's last iteration: its busy time so far (the end barrier
                left out, as for MD, where the window closes at a step's first one) */
-            if (it > 0 && (it + 1) % GS_BAL_W == 0)
+            wsteps += 1;
+            win = wsteps >= GS_BAL_W;
+            if (win)
                 tm.slot[t].v[5] = busy + (built ? 0.0 : gs_now() - t_step - waited);
             gs_bar_timed(&tm.bar, &ls, &waited);
-            if (it > 0 && (it + 1) % GS_BAL_W == 0) {
+            if (win) {
                 /* every force is complete: the next iteration's passes (back, kick,
                    move, forces) all run on the new ranges */
                 if (gs_rebalance(n, nt, b, tm.slot)) {
@@ -1129,6 +1143,7 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
                     clean = 0;
                 }
                 busy = 0.0;
+                wsteps = 0;
                 t_prev = 0.0;   /* the next window starts at the next iteration */
             }
             c.iteration += 1;
@@ -1158,7 +1173,9 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
             for (u = 0; u <= nt; u++)
                 s->split[u] = b[u];
             s->split_nt = nt;
+            s->bal_steps = wsteps;
         }
+        s->bal_busy[t] = busy;
     }
     *f = out;
     s->last_mode = 0;
