@@ -411,3 +411,33 @@ def test_equal_range_policy_keeps_the_equal_split(policy, shuffled):
     assert np.array_equal(eq, np.array(e.positions))
     with pytest.raises(ValueError, match="'sideways'"):
         set_range_policy("sideways")
+
+
+def test_a_bailed_team_chunk_counts_as_at_most_twice_one_thread():
+    """The thread choice's estimator (gs_record), by hand: a team chunk cut short by a
+    slow step records at most 2x the one-thread estimate (or 2x the 15 ns guess before
+    any), so one such probe cannot lock the team out for long; a chunk that ran to its
+    end counts in full, and the team in use moves by the damped rule (0.6 old + 0.4 new,
+    a bailed one at most 2x the old)."""
+    from granstoch._core._engine import _record_chunk
+    n = 8192
+
+    def chunk(ns, steps=10):     # seconds of a chunk at ns per particle-step
+        return steps * n * ns * 1e-9
+
+    # a probe of the team (one thread the faster: 13 against 20 ns) cut short at 100 ns
+    e1, eT, since = _record_chunk(13e-9, 20e-9, 5, 1, chunk(100), 10, n, 1)
+    assert e1 == 13e-9 and eT == pytest.approx(26e-9, rel=1e-12) and since == 0
+    # the same probe run to its end is a measurement: taken in full (it is slower than
+    # the estimate, so the damped rule: 0.6 * 20 + 0.4 * min(100, 1.5 * 20))
+    assert _record_chunk(13e-9, 20e-9, 5, 1, chunk(100), 10, n, 0)[1] == \
+        pytest.approx(0.6 * 20e-9 + 0.4 * 30e-9, rel=1e-12)
+    # the very first chunk (nothing measured yet), cut short: 2 x 15 ns
+    assert _record_chunk(0.0, 0.0, 0, 1, chunk(200), 10, n, 1)[1] == \
+        pytest.approx(30e-9, rel=1e-12)
+    assert _record_chunk(0.0, 0.0, 0, 1, chunk(200), 10, n, 0)[1] == \
+        pytest.approx(200e-9, rel=1e-12)
+    # the team in use (8 against 13 ns), a chunk cut short at 80 ns: capped at 26 by the
+    # one-thread figure, then at 2 x 8 by the damped rule: 0.6 * 8 + 0.4 * 16
+    assert _record_chunk(13e-9, 8e-9, 0, 1, chunk(80), 10, n, 1)[1] == \
+        pytest.approx(11.2e-9, rel=1e-12)

@@ -291,6 +291,7 @@ cdef extern from "gs_threads.h":
                       int* fill) noexcept nogil
     void gs_forces_par(Sys* s, int mode, double dt) noexcept nogil
     int gs_team_here(const Sys* s) noexcept nogil
+    void gs_record(Sys* s, int w, int team, double sec, long steps, int bailed) noexcept nogil
     int gs_bal_shuffle
     int gs_bal_on
     int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int conv,
@@ -926,6 +927,22 @@ def set_range_policy(policy):
     old = "moving" if gs_bal_on else "equal"
     gs_bal_on = 1 if policy == "moving" else 0
     return old
+
+
+def _record_chunk(double est1, double estT, long since, int team, double sec, long steps,
+                  long n, int bailed):
+    """Tests only: the thread-count choice's estimates [s per particle-step] after one
+    timed chunk (gs_record) of ``steps`` steps of ``n`` particles that took ``sec``
+    seconds, with one thread (``team`` 0) or the team, ``bailed`` if a slow step cut it
+    short; returns (est1, estT, since)."""
+    cdef Sys s
+    memset(&s, 0, sizeof(Sys))
+    s.n = n
+    s.est1[0] = est1
+    s.estT[0] = estT
+    s.since[0] = since
+    gs_record(&s, 0, team, sec, steps, bailed)
+    return s.est1[0], s.estT[0], s.since[0]
 
 
 def _shuffle_ranges(enable):

@@ -1244,6 +1244,17 @@ static void gs_record(Sys* s, int w, int team, double sec, long steps, int baile
         return;
     best = (s->estT[w] > 0.0 && s->est1[w] > 0.0) ? (s->estT[w] <= s->est1[w]) : team;
     x = sec / ((double)steps * (double)s->n);
+    if (team && bailed) {
+        /* a team chunk cut short by one slow step (its threads did not both get a
+           core then) says little of the team's speed: it counts as at most twice the
+           one-thread figure (or the guess), so the team is timed again within about
+           8 chunks.  Taken in full, one such first or probing chunk (on the AMD
+           guest, whose cores slow down by 1.5-2x for tenths of a second) sent whole
+           runs of 0.4 s at N = 8192 to one thread for up to 256 chunks */
+        double cap = 2.0 * (s->est1[w] > 0.0 ? s->est1[w] : GS_GUESS_S);
+        if (x > cap)
+            x = cap;
+    }
     e = team ? &s->estT[w] : &s->est1[w];
     if (*e <= 0.0 || (team != best && (x < *e || bailed))) {
         /* first measurement, or a probe of the other choice that found it faster than
