@@ -382,7 +382,7 @@ def test_moving_ranges_give_the_one_thread_bits(bl, pn, policy, shuffled):
         assert e.rescale_md(100, 0.02, 0.0, 0, 1e-9, 5e-3, 2.0, 1e-9)[1] == 100
         resc.append((np.array(e.positions), np.array(e.radii)))
         if t > 1:
-            ranges = e.thread_usage["md_ranges"]
+            ranges = e.thread_usage["ranges"]
             assert len(ranges) == t + 1 and ranges[-1] == 500
             assert ranges != tuple(500 * u // t for u in range(t + 1))   # they moved
     for k in (1, 2):
@@ -400,14 +400,14 @@ def test_equal_range_policy_keeps_the_equal_split(policy, shuffled):
         e = _engine(400, 2, v=0.1)
         e.compute_forces(0)
         e.md(200, 0.01, 0.0, 0)
-        assert e.thread_usage["md_ranges"] == (0, 200, 400)
+        assert e.thread_usage["ranges"] == (0, 200, 400)
         eq = np.array(e.positions)
     finally:
         set_range_policy(old)
     e = _engine(400, 2, v=0.1)
     e.compute_forces(0)
     e.md(200, 0.01, 0.0, 0)
-    assert e.thread_usage["md_ranges"] != (0, 200, 400)
+    assert e.thread_usage["ranges"] != (0, 200, 400)
     assert np.array_equal(eq, np.array(e.positions))
     with pytest.raises(ValueError, match="'sideways'"):
         set_range_policy("sideways")

@@ -1577,15 +1577,15 @@ cdef class Engine:
         dict
             ``{"md": (one thread, team), "fire": (one thread, team)}`` of the timed
             multi-threaded drivers, ``"build_s"``: seconds in neighbour-list builds,
-            and ``"md_ranges"``: the boundaries of the MD team's particle ranges after
-            its last block (thread t owns the particles from entry t to entry t + 1
-            in the engine's spatial order; the team moves them to where its threads
-            finish together, see gs_rebalance), an empty tuple before any.
+            and ``"ranges"``: the boundaries of the team's particle ranges after its
+            last MD or FIRE block (thread t owns the particles from entry t to entry
+            t + 1 in the engine's spatial order; the team moves them to where its
+            threads finish together, see gs_rebalance), an empty tuple before any.
         """
         return {"md": (int(self.s.steps1[0]), int(self.s.stepsT[0])),
                 "fire": (int(self.s.steps1[1]), int(self.s.stepsT[1])),
                 "build_s": float(self.s.tbuild),
-                "md_ranges": tuple(int(self.s.split[u])
+                "ranges": tuple(int(self.s.split[u])
                                    for u in range(self.s.split_nt + 1)
                                    if self.s.split_nt > 0)}
 
