@@ -515,12 +515,13 @@ static inline gs_slot* gs_step_slots(gs_team* tm, long step)
 /* ------------------------------------------------------- moving ranges
    Every result is the same for any split of the particles into the threads' ranges
    (a particle's pair forces are added in list order whoever owns it; the lane sums
-   do not depend on the ranges), so the MD team moves its ranges to where the threads
-   finish together: on a virtual machine the two cores' speeds were measured to wander
-   apart by 1.3-1.8x for a quarter of a second at a time, independently, and with
-   equal ranges the faster thread then waits at every barrier.  Each thread adds up
-   its busy time (a step's time less its barrier waits; steps with a list build left
-   out) over GS_BAL_W steps; at the window's end every thread reads all of them from
+   do not depend on the ranges), so the MD and FIRE teams move their ranges to where
+   the threads finish together: on a virtual machine the two cores' speeds were
+   measured to wander apart, independently, by up to 1.8x for a quarter of a second at
+   a time, and with equal ranges the faster thread then waits at every barrier.  Each
+   thread adds up its busy time (a step's time less its barrier waits; steps with a
+   list build left out) over GS_BAL_W steps (the open window is kept in Sys from block
+   to block, one split for both kinds of block); at the window's end every thread reads all of them from
    the slots and computes the same new boundaries: shares in proportion to the
    threads' speeds (particles per busy second), half way from the current ones, on
    multiples of 8 particles (no cache line of the (N, 2) arrays shared), each range at
