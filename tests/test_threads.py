@@ -416,9 +416,9 @@ def test_equal_range_policy_keeps_the_equal_split(policy, shuffled):
 def test_a_bailed_team_chunk_counts_as_at_most_twice_one_thread():
     """The thread choice's estimator (gs_record), by hand: a team chunk cut short by a
     slow step records at most 2x the one-thread estimate (or 2x the 15 ns guess before
-    any), so one such probe cannot lock the team out for long; a chunk that ran to its
-    end counts in full, and the team in use moves by the damped rule (0.6 old + 0.4 new,
-    a bailed one at most 2x the old)."""
+    any), so one such probe cannot lock the team out for long; a first chunk that ran
+    to its end counts in full, a later one by the damped rule (0.6 old + 0.4 new, the
+    new at most 1.5x the old, a bailed one at most 2x)."""
     from granstoch._core._engine import _record_chunk
     n = 8192
 
@@ -428,8 +428,8 @@ def test_a_bailed_team_chunk_counts_as_at_most_twice_one_thread():
     # a probe of the team (one thread the faster: 13 against 20 ns) cut short at 100 ns
     e1, eT, since = _record_chunk(13e-9, 20e-9, 5, 1, chunk(100), 10, n, 1)
     assert e1 == 13e-9 and eT == pytest.approx(26e-9, rel=1e-12) and since == 0
-    # the same probe run to its end is a measurement: taken in full (it is slower than
-    # the estimate, so the damped rule: 0.6 * 20 + 0.4 * min(100, 1.5 * 20))
+    # the same probe run to its end, slower than the team's estimate: the damped rule,
+    # 0.6 * 20 + 0.4 * min(100, 1.5 * 20)
     assert _record_chunk(13e-9, 20e-9, 5, 1, chunk(100), 10, n, 0)[1] == \
         pytest.approx(0.6 * 20e-9 + 0.4 * 30e-9, rel=1e-12)
     # the very first chunk (nothing measured yet), cut short: 2 x 15 ns
