@@ -161,10 +161,21 @@ def test_fused_md_block_equals_step_by_step(policy, mode, gam):
         assert e.n_builds == ref.n_builds
 
 
-def test_fire_from_random_in_a_team_with_a_ragged_lane_tail(policy):
+@pytest.fixture(params=["every thread", "split"])
+def lane_split(request):
+    """FIRE's team lane sums formed by every thread, or split between the threads (the
+    path above _fire_split_min particles, forced here at every N)."""
+    from granstoch._core._engine import _fire_split_min
+    old = _fire_split_min(10 ** 9 if request.param == "every thread" else 0)
+    yield request.param
+    _fire_split_min(old)
+
+
+def test_fire_from_random_in_a_team_with_a_ragged_lane_tail(policy, lane_split):
     """FIRE from overlapping random positions (many P <= 0 resets and list builds), N
     not a multiple of the 8 summation lanes and not of the thread count: the team's
-    per-range terms and lane sums give the one-thread bits."""
+    per-range terms and lane sums give the one-thread bits, whether every thread forms
+    the eight lane sums or each its share of them (3 threads: 2, 3 and 3 lanes)."""
     policy("fixed")
     sc = gs.Scene.preset("BL", n=403, seed=4)
     rng = np.random.default_rng(4)
@@ -441,3 +452,11 @@ def test_a_bailed_team_chunk_counts_as_at_most_twice_one_thread():
     # one-thread figure, then at 2 x 8 by the damped rule: 0.6 * 8 + 0.4 * 16
     assert _record_chunk(13e-9, 8e-9, 0, 1, chunk(80), 10, n, 1)[1] == \
         pytest.approx(11.2e-9, rel=1e-12)
+
+
+def test_fire_split_min_rejects_a_negative_count():
+    from granstoch._core._engine import _fire_split_min
+    old = _fire_split_min()
+    with pytest.raises(ValueError, match="-1"):
+        _fire_split_min(-1)
+    assert _fire_split_min() == old

@@ -71,7 +71,7 @@ import os
 import numpy as np
 cimport numpy as cnp
 
-from ..validation import check_threads
+from ..validation import check_int, check_threads
 
 cnp.import_array()
 
@@ -293,6 +293,7 @@ cdef extern from "gs_threads.h":
     int gs_team_here(const Sys* s) noexcept nogil
     void gs_record(Sys* s, int w, int team, double sec, long steps, int bailed) noexcept nogil
     int gs_bal_shuffle
+    long gs_fire_split_min
     int gs_bal_on
     int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int conv,
                         double tol, double vtol, int prep, double xt, double lam,
@@ -945,6 +946,19 @@ def _record_chunk(double est1, double estT, long since, int team, double sec, lo
     return s.est1[0], s.estT[0], s.since[0]
 
 
+def _fire_split_min(n=None):
+    """Tests and benchmarks only: the particle count from which the FIRE team splits its
+    lane sums between the threads (one more barrier per sum, each thread reading a share
+    of the terms) instead of every thread forming all of them; returns the old value
+    (``n`` None: unchanged).  Both give the same bits.  Not thread-safe: between engine
+    calls."""
+    global gs_fire_split_min
+    old = gs_fire_split_min
+    if n is not None:
+        gs_fire_split_min = check_int("n", n, 0)
+    return old
+
+
 def _shuffle_ranges(enable):
     """Tests only: the teams move their particle ranges to skewed places at every
     rebalancing window, whatever the timings (gs_rebalance); returns the old setting.
@@ -1201,8 +1215,9 @@ cdef class Engine:
         # transposed list (partner -> pairs) of the multi-threaded blocks
         self.tstart = np.zeros(n + 1 if self.nthreads > 1 else 1, dtype=np.intc)
         self.tfill = np.zeros(n if self.nthreads > 1 else 1, dtype=np.intc)
-        # per-particle FIRE terms of the team blocks (3 per particle)
-        self.ftmp = np.zeros(3 * n if self.nthreads > 1 else 1)
+        # per-particle FIRE terms of the team blocks (3 per particle, each array lane by
+        # lane: eight lanes of ceil(n / 8), gs_threads.h)
+        self.ftmp = np.zeros(24 * ((n + 7) // 8) if self.nthreads > 1 else 1)
         ncell_max = max(1, int(box / (2.0 * float(self.rad.max()) + skin)))
         self.chead = np.empty(max(9, (ncell_max + 2) ** 2), dtype=np.intc)
         # pairs within R_i + R_j + skin: 1.5 times the count of uniformly placed disks,

@@ -496,6 +496,7 @@ typedef struct {
     int st;         /* status of a build, broadcast to the team */
     int out_st;     /* status of the call (thread 0) */
     long done;
+    double lanes[3][8];     /* FIRE's lane sums, each lane from its thread */
 } gs_team;
 
 static inline double gs_max_at(const gs_slot* sl, int nt, int j)
@@ -970,28 +971,97 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
 /* FIRE's sums over particles are lane sums (particle q in lane q % 8, each lane one
    chain in ascending q, lanes added in a fixed tree: gs_fire_terms, gs_fire_kick).  The
    team computes every per-particle term on its own contiguous range of particles into
-   ftmp, and after a barrier every thread forms the lane sums of the whole array (the
-   same chains, hence the one-thread bits, and no further barrier).  The per-particle
-   updates thus stay on the ranges whose forces the thread computed: before, the team
-   updated the particles of its lanes (q % 8), so every cache line of the state moved
-   between the cores at every iteration and 2 threads ran FIRE slower than 1 (N =
-   32768, 2000 iterations: 1.25 s against 0.86 s). */
-static double gs_lane_total(long n, const double* restrict x)
+   ftmp, lane by lane (the term of particle q at (q % 8) M + q / 8, M = ceil(N / 8), so
+   that a lane is one contiguous segment), and after a barrier forms the lane sums: the
+   same chains, hence the one-thread bits.  The per-particle updates thus stay on the
+   ranges whose forces the thread computed: before, the team updated the particles of
+   its lanes (q % 8), so every cache line of the state moved between the cores at every
+   iteration and 2 threads ran FIRE slower than 1 (N = 32768, 2000 iterations: 1.25 s
+   against 0.86 s).
+   Below gs_fire_split_min particles every thread forms all eight lane sums itself (no
+   further barrier); from there on the lanes are split between the threads (thread t
+   the lanes 8 t / nt .. 8 (t + 1) / nt - 1), each publishes its lane sums and a second
+   barrier lets every thread add the same eight in the same tree.  At N = 131072 every
+   thread reading all three arrays of 8 N bytes, half of them written by the other core
+   in the same iteration, took about a tenth of the 2-thread iteration. */
+#define GS_FIRE_SPLIT_MIN 32768
+static long gs_fire_split_min = GS_FIRE_SPLIT_MIN;
+
+/* the slot of particle q's term in a lane-major array of lanes of length M */
+static inline long gs_lm(long q, long M)
 {
-    double acc[8] = {0.0};
-    long i, nb = n - n % 8;
-    int l;
-    for (i = 0; i < nb; i += 8)
-        for (l = 0; l < 8; l++)
-            acc[l] += x[i + l];
-    for (i = nb; i < n; i++)
-        acc[i - nb] += x[i];
-    return ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]));
+    return (q & 7) * M + (q >> 3);
 }
 
-/* v += dt F/m on particles p0..p1-1; v2[q] = |v_q|^2 (the terms of gs_fire_kick) */
+/* terms in lane l of n particles: the q < n with q % 8 == l */
+static inline long gs_lane_count(long n, int l)
+{
+    return n > l ? (n - l + 7) >> 3 : 0;
+}
+
+/* acc[l], l0 <= l < l1: the chain of lane l of the lane-major array x (lanes of length
+   M; n particles) from 0.0 in ascending q, the lanes interleaved so that the chains'
+   adds overlap */
+static void gs_lanes_part(long n, long M, int l0, int l1, const double* restrict x,
+                          double* restrict acc)
+{
+    double a[8] = {0.0};
+    long m, cmin = l1 > l0 ? gs_lane_count(n, l1 - 1) : 0;   /* the last lane is shortest */
+    int l;
+    if (l1 - l0 == 8) {
+        for (m = 0; m < cmin; m++)
+            for (l = 0; l < 8; l++)
+                a[l] += x[l * M + m];
+    } else {
+        for (m = 0; m < cmin; m++)
+            for (l = l0; l < l1; l++)
+                a[l] += x[l * M + m];
+    }
+    for (l = l0; l < l1; l++) {
+        for (m = cmin; m < gs_lane_count(n, l); m++)
+            a[l] += x[l * M + m];
+        acc[l] = a[l];
+    }
+}
+
+/* the lane totals of x (and of y unless NULL) into out[0] (out[1]): every thread the
+   same bits; split: each thread its lanes, published in tm->lanes[j] (j + 1), then a
+   barrier */
+static void gs_fire_totals(gs_team* tm, int split, long n, long M, int t, int nt,
+                           const double* x, const double* y, int j, double* out,
+                           int* ls, double* waited)
+{
+    double acc[8];
+    if (!split) {
+        gs_lanes_part(n, M, 0, 8, x, acc);
+        out[0] = gs_lanes_total(acc);
+        if (y) {
+            gs_lanes_part(n, M, 0, 8, y, acc);
+            out[1] = gs_lanes_total(acc);
+        }
+        return;
+    }
+    {
+        int l, l0 = 8 * t / nt, l1 = 8 * (t + 1) / nt;
+        gs_lanes_part(n, M, l0, l1, x, acc);
+        for (l = l0; l < l1; l++)
+            tm->lanes[j][l] = acc[l];
+        if (y) {
+            gs_lanes_part(n, M, l0, l1, y, acc);
+            for (l = l0; l < l1; l++)
+                tm->lanes[j + 1][l] = acc[l];
+        }
+        gs_bar_timed(&tm->bar, ls, waited);
+        out[0] = gs_lanes_total(tm->lanes[j]);
+        if (y)
+            out[1] = gs_lanes_total(tm->lanes[j + 1]);
+    }
+}
+
+/* v += dt F/m on particles p0..p1-1; v2 lane-major (lanes of length M) = |v_q|^2 (the
+   terms of gs_fire_kick) */
 static void gs_fire_kick_range(const Sys* s, long p0, long p1, double dt,
-                               double* restrict v2)
+                               double* restrict v2, long M)
 {
     long q;
     double* restrict vel = s->vel;
@@ -1002,14 +1072,14 @@ static void gs_fire_kick_range(const Sys* s, long p0, long p1, double dt,
         double vy = vel[2 * q + 1] + dt * frc[2 * q + 1] * invm[q];
         vel[2 * q] = vx;
         vel[2 * q + 1] = vy;
-        v2[q] = vx * vx + vy * vy;
+        v2[gs_lm(q, M)] = vx * vx + vy * vy;
     }
 }
 
-/* FIRE's terms of particles p0..p1-1 (as gs_fire_terms): tp[q] = F.v, tf[q] = |F|^2;
-   returns the range's max |F/m|^2 */
+/* FIRE's terms of particles p0..p1-1 (as gs_fire_terms), lane-major (lanes of length
+   M): F.v into tp, |F|^2 into tf; returns the range's max |F/m|^2 */
 static double gs_fire_terms_range(const Sys* s, long p0, long p1, double* restrict tp,
-                                  double* restrict tf)
+                                  double* restrict tf, long M)
 {
     long q;
     double am2 = 0.0;
@@ -1021,8 +1091,8 @@ static double gs_fire_terms_range(const Sys* s, long p0, long p1, double* restri
         double f2 = fx * fx + fy * fy;
         double a2 = f2 * invm[q] * invm[q];
         am2 = a2 > am2 ? a2 : am2;
-        tp[q] = fx * vel[2 * q] + fy * vel[2 * q + 1];
-        tf[q] = f2;
+        tp[gs_lm(q, M)] = fx * vel[2 * q] + fy * vel[2 * q + 1];
+        tf[gs_lm(q, M)] = f2;
     }
     return am2;
 }
@@ -1063,17 +1133,20 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
         double lim = lim0;
         FireCtl c = *f;   /* every thread keeps the same copy of the state */
         double dt = c.dt, alpha = c.alpha;
-        double P = 0.0, fn2 = 0.0, vn2, c1, c2, am2, m2, tol2 = tol * tol;
+        double P = 0.0, fn2 = 0.0, vn2, c1, c2, am2, m2, tol2 = tol * tol, tot[2];
         int clean = 0;      /* gs_fire_move zeroed this thread's forces */
-        /* per-particle terms: F.v, |F|^2, |v|^2 (three arrays: a thread may still be
-           forming the lane sums of one while a faster one writes the next) */
-        double *tp = s->ftmp, *tf = s->ftmp + n, *tv = s->ftmp + 2 * n;
+        /* per-particle terms, lane-major: F.v, |F|^2, |v|^2 (three arrays: a thread may
+           still be forming the lane sums of one while a faster one writes the next) */
+        long M = (n + 7) / 8;
+        double *tp = s->ftmp, *tf = s->ftmp + 8 * M, *tv = s->ftmp + 16 * M;
+        int split = nt > 1 && n >= gs_fire_split_min;
         __atomic_store_n(&tm.bar.n, nt, __ATOMIC_RELAXED);
         if (!res) {
-            gs_fire_terms_range(s, p0, p1, tp, tf);
+            gs_fire_terms_range(s, p0, p1, tp, tf, M);
             gs_bar_wait(&tm.bar, &ls);
-            P = gs_lane_total(n, tp);
-            fn2 = gs_lane_total(n, tf);
+            gs_fire_totals(&tm, split, n, M, t, nt, tp, tf, 0, tot, &ls, &waited);
+            P = tot[0];
+            fn2 = tot[1];
         }
         while (c.iteration < until) {
             double t_step = gs_now();
@@ -1110,9 +1183,10 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
                     gs_fire_back_range(s, p0, p1, dt);
                 }
                 /* tv was last read before the barrier after the previous move */
-                gs_fire_kick_range(s, p0, p1, dt, tv);
+                gs_fire_kick_range(s, p0, p1, dt, tv, M);
                 gs_bar_timed(&tm.bar, &ls, &waited);
-                vn2 = gs_lane_total(n, tv);
+                gs_fire_totals(&tm, split, n, M, t, nt, tv, NULL, 2, tot, &ls, &waited);
+                vn2 = tot[0];
                 if (fn2 > 0.0) {
                     c1 = 1.0 - alpha;
                     c2 = alpha * sqrt(vn2) / sqrt(fn2);
@@ -1147,7 +1221,7 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
                particle's terms need only its own force and velocity) */
             tm.slot[t].v[1] = gs_forces_own(s, s->pos, 0, p0, p1, &xin, clean);
             clean = 0;
-            tm.slot[t].v[2] = gs_fire_terms_range(s, p0, p1, tp, tf);
+            tm.slot[t].v[2] = gs_fire_terms_range(s, p0, p1, tp, tf, M);
             tm.slot[t].v[3] = c.iteration > f->iteration ? gs_slow(waited, t_step) : 0.0;
             /* the window's last iteration: its busy time so far (the end barrier
                left out, as for MD, where the window closes at a step's first one) */
@@ -1170,8 +1244,9 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
                 t_prev = 0.0;   /* the next window starts at the next iteration */
             }
             c.iteration += 1;
-            P = gs_lane_total(n, tp);
-            fn2 = gs_lane_total(n, tf);
+            gs_fire_totals(&tm, split, n, M, t, nt, tp, tf, 0, tot, &ls, &waited);
+            P = tot[0];
+            fn2 = tot[1];
             am2 = gs_max_slots(&tm, nt, 2);
             c.max_acc = sqrt(am2);
             if (t == 0)
