@@ -289,8 +289,12 @@ def lammps_mpi_md(kind, n, steps, ranks):
 
 
 def run_two_cores(sizes, repeats, quick, out, ranks=2):
-    """granstoch with ``ranks`` threads vs LAMMPS with ``ranks`` MPI ranks, MD."""
+    """granstoch with ``ranks`` threads vs LAMMPS with ``ranks`` MPI ranks, MD; the
+    host's two-core state (host_state.py) before and after, returned."""
     import bench_threads as BT
+    import host_state as HS
+    host = [HS.measure()]
+    C.log(HS.describe(host[-1]))
     for n in sizes:
         b, k = BT.base_for(n)
         pos, r, box = BT.tile(*C.base_arrays(n=b), k)
@@ -320,6 +324,9 @@ def run_two_cores(sizes, repeats, quick, out, ranks=2):
             C.log(f"  granstoch {e['granstoch'][key]:.1f} ns (whole call "
                   f"{e['granstoch']['call_ns_per_particle_step']:.1f}), LAMMPS "
                   f"{e['lammps'][key]:.1f} ns")
+    host.append(HS.measure())
+    C.log(HS.describe(host[-1]))
+    return host
 
 
 def main(argv=None):
@@ -363,8 +370,9 @@ def main(argv=None):
     if not args.skip_relax:
         run_relax(pos, r, box, repeats, args.quick, res["workloads"])
     if args.two_cores is not None:
-        run_two_cores(args.two_cores or [8192, 131072], max(1, min(repeats, 3)),
-                      args.quick, res["workloads"])
+        res["host_state"] = run_two_cores(args.two_cores or [8192, 131072],
+                                          max(1, min(repeats, 3)), args.quick,
+                                          res["workloads"])
     res["loadavg_at_end"] = os.getloadavg()
     res["total_wall"] = time.perf_counter() - t0
     print_table(res, args.threads)

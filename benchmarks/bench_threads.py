@@ -48,6 +48,7 @@ sys.path[:0] = [os.path.dirname(os.path.abspath(__file__)),
 import numpy as np  # noqa: E402
 
 import _common as C  # noqa: E402
+import host_state as HS  # noqa: E402
 
 SIZES = (8192, 32768, 131072, 524288, 1048576)
 QUICK = (8192, 32768, 131072)
@@ -242,6 +243,8 @@ def main(argv=None):
     ap.add_argument("--fresh-max", type=int, default=32768)
     ap.add_argument("--skip-md", action="store_true")
     ap.add_argument("--skip-compress", action="store_true")
+    ap.add_argument("--no-host-state", action="store_true",
+                    help="skip host_state.py's two-core probe at the start and the end")
     args = ap.parse_args(argv)
     from granstoch._core._engine import set_thread_policy
     set_thread_policy(args.policy)
@@ -251,14 +254,21 @@ def main(argv=None):
     print(f"# columns: threads {' / '.join(map(str, args.threads))} (speed-up vs "
           f"{args.threads[0]})")
     t0 = time.perf_counter()
+    host = []
+    if not args.no_host_state:
+        host.append(HS.measure())
+        print(f"# {HS.describe(host[-1])}")
     results = []
     for n in sizes:
         results.append(measure(n, args.threads, repeats, args))
         print_row(results[-1], args.threads)
+    if not args.no_host_state:
+        host.append(HS.measure())
+        print(f"# {HS.describe(host[-1])}")
     os.makedirs(C.OUT, exist_ok=True)
     doc = dict(machine=C.machine(), load_before=os.getloadavg(), policy=args.policy,
                threads=args.threads, repeats=repeats, dphi=DPHI, tol=C.TOL,
-               results=results, seconds=time.perf_counter() - t0)
+               results=results, host_state=host, seconds=time.perf_counter() - t0)
     with open(os.path.join(C.OUT, "threads.json"), "w") as fh:
         json.dump(doc, fh, indent=1, default=str)
     plot(results, args.threads, os.path.join(C.OUT, "threads.png"))
