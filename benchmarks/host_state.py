@@ -10,15 +10,17 @@ runs on the two cores at once, over the faster core's alone.  A 2-thread speed-u
 1.4x measured while ``pair_limit`` is 1.6 says something different from one measured at
 2.0.
 
-Method: a worker process per core (affinity set with ``os.sched_setaffinity``), each
-running frictionless one-thread MD of the N = 8192 reference packing (``_common.py``) in
-blocks of 50 steps for ``seconds``; first core 0 alone, then core 1 alone, then both
-started at the same instant.  Medians of the blocks, ns per particle-step.
+Method: one worker process per core (affinity set with ``os.sched_setaffinity``), each
+with frictionless one-thread MD of the N = 8192 reference packing (``_common.py``) set
+up once; then ``rounds`` rounds of three phases of ``seconds`` each: core 0 alone, core
+1 alone, both started at the same instant (blocks of 20 steps; medians per phase, ns
+per particle-step).  The host's state changes within seconds, so each round is
+compared within itself and the rounds' medians are reported.
 
 Usage::
 
     python benchmarks/host_state.py            # prints one line and the JSON
-    python benchmarks/host_state.py --seconds 2
+    python benchmarks/host_state.py --seconds 1 --rounds 9
 
 Other benchmarks call :func:`measure` at their start and end (``host_state`` entries of
 their JSON).
@@ -29,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import time
@@ -37,8 +40,10 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 
 
-def _worker(cpu, start_at, seconds):
-    """Inside the worker process: MD blocks on one core; prints the median ns."""
+def _worker(cpu):
+    """Inside a worker process: set up MD on one core, print READY, then for every line
+    ``START SECONDS`` on stdin wait until the time START, run blocks of MD for SECONDS
+    and print the median ns per particle-step."""
     sys.path[:0] = [HERE, ROOT]
     import numpy as np
     import _common as C
@@ -52,57 +57,70 @@ def _worker(cpu, start_at, seconds):
     e = Engine(p, 1)
     e.compute_forces(Mode.CONSERVATIVE)
     e.run_md(50, dt, Mode.CONSERVATIVE)
-    while time.time() < start_at:
-        time.sleep(0.001)
-    ns = []
-    t_end = time.perf_counter() + seconds
-    while time.perf_counter() < t_end:
-        t0 = time.perf_counter()
-        e.run_md(50, dt, Mode.CONSERVATIVE)
-        ns.append((time.perf_counter() - t0) * 1e9 / (50 * p.n))
-    print(json.dumps(dict(cpu=cpu, ns=float(np.median(ns)), blocks=len(ns))), flush=True)
+    print("READY", flush=True)
+    for line in sys.stdin:
+        start_at, seconds = map(float, line.split())
+        while time.time() < start_at:
+            time.sleep(0.0005)
+        ns = []
+        t_end = time.perf_counter() + seconds
+        while time.perf_counter() < t_end or not ns:
+            t0 = time.perf_counter()
+            e.run_md(20, dt, Mode.CONSERVATIVE)
+            ns.append((time.perf_counter() - t0) * 1e9 / (20 * p.n))
+        print(repr(float(np.median(ns))), flush=True)
 
 
-def _run(cpus, seconds):
-    """Medians of workers started together on ``cpus``, in that order."""
-    start_at = time.time() + 3.0          # after the workers' imports and set-up
-    procs = [subprocess.Popen([sys.executable, os.path.abspath(__file__), "--worker",
-                               str(c), repr(start_at), repr(seconds)],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                              env=dict(os.environ, OMP_NUM_THREADS="1",
-                                       OPENBLAS_NUM_THREADS="1"))
-             for c in cpus]
-    out = []
-    for pr in procs:
-        so, se = pr.communicate(timeout=120)
-        if pr.returncode != 0:
-            raise RuntimeError(f"host_state worker failed: {se.strip()[-300:]}")
-        out.append(json.loads(so.strip().splitlines()[-1])["ns"])
-    return out
+def _phase(workers, seconds):
+    """The workers given run together from the same instant; their median ns."""
+    start_at = time.time() + 0.05
+    for w in workers:
+        w.stdin.write(f"{start_at!r} {seconds!r}\n")
+        w.stdin.flush()
+    return [float(w.stdout.readline()) for w in workers]
 
 
-def measure(seconds=1.0, cpus=(0, 1)):
+def measure(seconds=0.5, rounds=5, cpus=(0, 1)):
     """ns per particle-step of one-thread MD on each of two cores alone and together.
 
-    Returns a dict: ``alone`` and ``together`` (ns, per core), ``interference``
-    (throughput together / sum of the throughputs alone: 1 means the cores do not slow
-    each other) and ``pair_limit`` (throughput together / that of the faster core
-    alone: the most a team of two threads could gain now); ``None`` where this machine
-    has fewer than two usable cores or no affinity call."""
+    Returns a dict: per round ``alone`` and ``together`` (ns, per core), and the
+    medians over the rounds of ``interference`` (throughput together / sum of the
+    throughputs alone in the same round: 1 means the cores do not slow each other) and
+    of ``pair_limit`` (throughput together / that of the round's faster core alone: the
+    most a team of two threads could gain then); ``None`` where this machine has fewer
+    than two usable cores or no affinity call."""
     if not hasattr(os, "sched_setaffinity"):
         return None
     usable = sorted(os.sched_getaffinity(0))
     if len(usable) < 2:
         return None
-    cpus = [c for c in cpus if c in usable][:2] or usable[:2]
+    cpus = [c for c in cpus if c in usable][:2]
     if len(cpus) < 2:
         cpus = usable[:2]
-    alone = [_run([c], seconds)[0] for c in cpus]
-    together = _run(cpus, seconds)
-    thr_alone = [1.0 / a for a in alone]
-    thr_tog = sum(1.0 / b for b in together)
-    return dict(cpus=cpus, alone=alone, together=together, seconds=seconds,
-                interference=thr_tog / sum(thr_alone), pair_limit=thr_tog / max(thr_alone),
+    env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
+    ws = [subprocess.Popen([sys.executable, os.path.abspath(__file__), "--worker", str(c)],
+                           stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
+          for c in cpus]
+    try:
+        for w in ws:
+            if w.stdout.readline().strip() != "READY":
+                raise RuntimeError("host_state worker failed to start")
+        alone, together, inter, limit = [], [], [], []
+        for _ in range(rounds):
+            a = [_phase([w], seconds)[0] for w in ws]
+            b = _phase(ws, seconds)
+            thr = sum(1.0 / x for x in b)
+            alone.append(a)
+            together.append(b)
+            inter.append(thr / sum(1.0 / x for x in a))
+            limit.append(thr / max(1.0 / x for x in a))
+    finally:
+        for w in ws:
+            w.stdin.close()
+            w.wait(timeout=60)
+    return dict(cpus=cpus, seconds=seconds, rounds=rounds, alone=alone, together=together,
+                interference=statistics.median(inter), pair_limit=statistics.median(limit),
+                interference_range=[min(inter), max(inter)],
                 at=time.strftime("%Y-%m-%d %H:%M:%S"))
 
 
@@ -110,23 +128,29 @@ def describe(h):
     """One line for a log."""
     if h is None:
         return "host state: not measurable here (fewer than two usable cores)"
-    return (f"host state: alone {h['alone'][0]:.1f} / {h['alone'][1]:.1f} ns, together "
-            f"{h['together'][0]:.1f} / {h['together'][1]:.1f} ns (interference "
-            f"{h['interference']:.2f}, a team of two can reach {h['pair_limit']:.2f}x)")
+    a = [statistics.median(r[c] for r in h["alone"]) for c in (0, 1)]
+    b = [statistics.median(r[c] for r in h["together"]) for c in (0, 1)]
+    lo, hi = h["interference_range"]
+    return (f"host state ({h['rounds']} rounds): alone {a[0]:.1f} / {a[1]:.1f} ns, "
+            f"together {b[0]:.1f} / {b[1]:.1f} ns; interference {h['interference']:.2f} "
+            f"({lo:.2f}-{hi:.2f}), a team of two could reach {h['pair_limit']:.2f}x")
 
 
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == "--worker":
-        _worker(int(argv[1]), float(argv[2]), float(argv[3]))
+        _worker(int(argv[1]))
         return 0
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--seconds", type=float, default=1.0,
-                    help="seconds of MD per worker and phase (default 1)")
+    ap.add_argument("--seconds", type=float, default=0.5,
+                    help="seconds of MD per phase (default 0.5)")
+    ap.add_argument("--rounds", type=int, default=5, help="rounds of three phases (default 5)")
     args = ap.parse_args(argv)
     if not args.seconds > 0:
         ap.error(f"--seconds must be > 0, got {args.seconds!r}")
-    h = measure(args.seconds)
+    if args.rounds < 1:
+        ap.error(f"--rounds must be >= 1, got {args.rounds!r}")
+    h = measure(args.seconds, args.rounds)
     print(describe(h))
     print(json.dumps(h, indent=1))
     return 0
