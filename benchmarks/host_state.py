@@ -8,14 +8,19 @@ and 14.2 alone: the host's placement, invisible from inside).  No team of two th
 can then run faster than ``pair_limit``: the throughput of two independent one-thread
 runs on the two cores at once, over the faster core's alone.  A 2-thread speed-up of
 1.4x measured while ``pair_limit`` is 1.6 says something different from one measured at
-2.0.
+2.0.  Kernels bound by memory traffic (FIRE's passes at N >= 131072, MD at N ~ 10^6)
+meet a second limit, the memory bandwidth the host gives one core and two:
+``bandwidth`` (numpy ``add`` over two arrays of 32 MB, read + write bytes per second)
+alone and together; on the AMD guest 18.3 GB/s for one core against 23.8 for two
+(1.3x).
 
 Method: one worker process per core (affinity set with ``os.sched_setaffinity``), each
 with frictionless one-thread MD of the N = 8192 reference packing (``_common.py``) set
 up once; then ``rounds`` rounds of three phases of ``seconds`` each: core 0 alone, core
 1 alone, both started at the same instant (blocks of 20 steps; medians per phase, ns
 per particle-step).  The host's state changes within seconds, so each round is
-compared within itself and the rounds' medians are reported.
+compared within itself and the rounds' medians are reported.  Then the same three
+phases once with the bandwidth loop.
 
 Usage::
 
@@ -57,25 +62,33 @@ def _worker(cpu):
     e = Engine(p, 1)
     e.compute_forces(Mode.CONSERVATIVE)
     e.run_md(50, dt, Mode.CONSERVATIVE)
+    a = np.ones(4_000_000)                # 32 MB: beyond the caches
+    b = np.empty_like(a)
     print("READY", flush=True)
     for line in sys.stdin:
-        start_at, seconds = map(float, line.split())
+        what, start_at, seconds = line.split()
+        start_at, seconds = float(start_at), float(seconds)
         while time.time() < start_at:
             time.sleep(0.0005)
-        ns = []
+        x = []
         t_end = time.perf_counter() + seconds
-        while time.perf_counter() < t_end or not ns:
+        while time.perf_counter() < t_end or not x:
             t0 = time.perf_counter()
-            e.run_md(20, dt, Mode.CONSERVATIVE)
-            ns.append((time.perf_counter() - t0) * 1e9 / (20 * p.n))
-        print(repr(float(np.median(ns))), flush=True)
+            if what == "md":
+                e.run_md(20, dt, Mode.CONSERVATIVE)
+                x.append((time.perf_counter() - t0) * 1e9 / (20 * p.n))
+            else:
+                np.add(a, 1.0, out=b)
+                x.append(2 * a.nbytes / (time.perf_counter() - t0) / 1e9)
+        print(repr(float(np.median(x))), flush=True)
 
 
-def _phase(workers, seconds):
-    """The workers given run together from the same instant; their median ns."""
+def _phase(workers, seconds, what="md"):
+    """The workers given run together from the same instant; their medians (ns per
+    particle-step of MD, or GB/s of the bandwidth loop)."""
     start_at = time.time() + 0.05
     for w in workers:
-        w.stdin.write(f"{start_at!r} {seconds!r}\n")
+        w.stdin.write(f"{what} {start_at!r} {seconds!r}\n")
         w.stdin.flush()
     return [float(w.stdout.readline()) for w in workers]
 
@@ -87,8 +100,10 @@ def measure(seconds=0.5, rounds=5, cpus=(0, 1)):
     medians over the rounds of ``interference`` (throughput together / sum of the
     throughputs alone in the same round: 1 means the cores do not slow each other) and
     of ``pair_limit`` (throughput together / that of the round's faster core alone: the
-    most a team of two threads could gain then); ``None`` where this machine has fewer
-    than two usable cores or no affinity call."""
+    most a team of two threads could gain then); ``bandwidth``: GB/s (read + write) of
+    each core alone and of each with the other running, and ``bandwidth_limit`` (the
+    sum together over the faster alone); ``None`` where this machine has fewer than two
+    usable cores or no affinity call."""
     if not hasattr(os, "sched_setaffinity"):
         return None
     usable = sorted(os.sched_getaffinity(0))
@@ -114,6 +129,8 @@ def measure(seconds=0.5, rounds=5, cpus=(0, 1)):
             together.append(b)
             inter.append(thr / sum(1.0 / x for x in a))
             limit.append(thr / max(1.0 / x for x in a))
+        bw_alone = [_phase([w], seconds, "bw")[0] for w in ws]
+        bw_together = _phase(ws, seconds, "bw")
     finally:
         for w in ws:
             w.stdin.close()
@@ -121,6 +138,8 @@ def measure(seconds=0.5, rounds=5, cpus=(0, 1)):
     return dict(cpus=cpus, seconds=seconds, rounds=rounds, alone=alone, together=together,
                 interference=statistics.median(inter), pair_limit=statistics.median(limit),
                 interference_range=[min(inter), max(inter)],
+                bandwidth=dict(alone=bw_alone, together=bw_together),
+                bandwidth_limit=sum(bw_together) / max(bw_alone),
                 at=time.strftime("%Y-%m-%d %H:%M:%S"))
 
 
@@ -133,7 +152,9 @@ def describe(h):
     lo, hi = h["interference_range"]
     return (f"host state ({h['rounds']} rounds): alone {a[0]:.1f} / {a[1]:.1f} ns, "
             f"together {b[0]:.1f} / {b[1]:.1f} ns; interference {h['interference']:.2f} "
-            f"({lo:.2f}-{hi:.2f}), a team of two could reach {h['pair_limit']:.2f}x")
+            f"({lo:.2f}-{hi:.2f}), a team of two could reach {h['pair_limit']:.2f}x; memory "
+            f"{max(h['bandwidth']['alone']):.1f} GB/s one core, "
+            f"{sum(h['bandwidth']['together']):.1f} both ({h['bandwidth_limit']:.2f}x)")
 
 
 def main(argv=None):
