@@ -460,3 +460,55 @@ def test_fire_split_min_rejects_a_negative_count():
     with pytest.raises(ValueError, match="-1"):
         _fire_split_min(-1)
     assert _fire_split_min() == old
+
+
+@pytest.mark.parametrize("when", ["last", "every", "end"])
+def test_team_blocks_leave_the_one_thread_overlap_sums(policy, bl, when):
+    """The team's plain MD and FIRE blocks write the per-pair overlaps only in the last
+    force pass they plan ("last"; "every": in every pass); a block that ends earlier (a
+    FIRE block that converges; "end": every block) takes them at its end from the
+    positions of its last pass: the overlap sums (read by the energies and the
+    protocols) equal the one-thread ones bit for bit after every block, for 2 and 3
+    threads."""
+    from granstoch._core._engine import _overlap_writes
+    from granstoch.engine.core import Engine, FireState, Mode, Status, time_step
+    old = _overlap_writes(when)
+    try:
+        policy("fixed")
+        hot = bl.replace(velocities=np.random.default_rng(2).normal(0, 1e-2, (bl.n, 2)))
+        dt = time_step(hot.scene)
+        squeezed = gs.Compressor(4e-3).scaled(bl)
+        dtf = time_step(squeezed.scene, None, squeezed.masses, damped=False)
+        params = gs.FIRE().fire_params(dtf)
+        out = []
+        for t in (1, 2, 3):
+            e = Engine(hot, t)
+            e.compute_forces(Mode.CONSERVATIVE)
+            md = []
+            for steps in (37, 1, 50):
+                assert e.run_md(steps, dt, Mode.CONSERVATIVE)[1] == steps
+                md.append((e.overlap_sum, e._core.overlap2_sum, e.energies()))
+            f = Engine(squeezed, t, velocities=np.zeros((bl.n, 2)))
+            f.compute_forces(Mode.CONSERVATIVE)
+            state, fire = FireState.start(dtf, params), []
+            while True:
+                st, state = f.run_fire(state.iteration + 40, 1e-9, params, state)
+                fire.append((state.iteration, f.overlap_sum, f._core.overlap2_sum))
+                if st != Status.OK:
+                    break
+            out.append((md, fire, st))
+        # the last FIRE block ended before its planned end, and the sums are not zero
+        assert out[0][2] == Status.CONVERGED and out[0][1][-1][0] % 40 != 0
+        assert out[0][1][-1][1] > 0.0 and out[0][0][-1][0] > 0.0
+        for k in (1, 2):
+            assert out[k] == out[0], k
+    finally:
+        _overlap_writes(old)
+
+
+def test_overlap_writes_rejects_an_unknown_setting():
+    from granstoch._core._engine import _overlap_writes
+    old = _overlap_writes()
+    with pytest.raises(ValueError, match="'sometimes'"):
+        _overlap_writes("sometimes")
+    assert _overlap_writes() == old

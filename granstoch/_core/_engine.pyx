@@ -294,6 +294,7 @@ cdef extern from "gs_threads.h":
     void gs_record(Sys* s, int w, int team, double sec, long steps, int bailed) noexcept nogil
     int gs_bal_shuffle
     long gs_fire_split_min
+    int gs_ov_writes
     int gs_bal_on
     int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int conv,
                         double tol, double vtol, int prep, double xt, double lam,
@@ -944,6 +945,22 @@ def _record_chunk(double est1, double estT, long since, int team, double sec, lo
     s.since[0] = since
     gs_record(&s, 0, team, sec, steps, bailed)
     return s.est1[0], s.estT[0], s.since[0]
+
+
+def _overlap_writes(when=None):
+    """Tests and benchmarks only: when the team's plain MD and FIRE blocks write the
+    per-pair overlaps (gs_threads.h): "last" (default) in the last force pass they plan,
+    "every" in every pass, "end" in none, every block then takes them at its end;
+    returns the old setting (``when`` None: unchanged).  All give the same bits.  Not
+    thread-safe: between engine calls."""
+    global gs_ov_writes
+    names = ("every", "last", "end")
+    old = names[gs_ov_writes]
+    if when is not None:
+        if when not in names:
+            raise ValueError(f"when must be one of {names}, got {when!r}")
+        gs_ov_writes = names.index(when)
+    return old
 
 
 def _fire_split_min(n=None):

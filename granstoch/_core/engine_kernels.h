@@ -48,7 +48,7 @@ static inline double gs_sep(int i, int j, long k, const double* restrict pos,
 
 /* frictionless pairs k0..k1-1: force on j (pf[2 (k - k0)], pf[2 (k - k0) + 1]: pf is
    relative to k0, so a caller can pass a small block buffer; 0 if not touching),
-   overlap (0 if not touching); prs[k] = R_i + R_j of the pair (kept by the list, so
+   overlap (pov[k - k0], relative to k0 as well; 0 if not touching); prs[k] = R_i + R_j of the pair (kept by the list, so
    the loop gathers no radii); returns the number of contacts */
 GS_CLONES static double gs_pairs_nf_ref(long k0, long k1, const double* restrict pos,
         const double* restrict vel, const double* restrict prs,
@@ -74,7 +74,7 @@ GS_CLONES static double gs_pairs_nf_ref(long k0, long k1, const double* restrict
             int c = d2 < rs * rs;
             pf[2 * (k - k0)] = c ? fn * dx : 0.0;
             pf[2 * (k - k0) + 1] = c ? fn * dy : 0.0;
-            pov[k] = c ? ov : 0.0;
+            pov[k - k0] = c ? ov : 0.0;
             nco += c ? 1.0 : 0.0;
         }
     } else {
@@ -91,7 +91,7 @@ GS_CLONES static double gs_pairs_nf_ref(long k0, long k1, const double* restrict
             int c = d2 < rs * rs;
             pf[2 * (k - k0)] = c ? fn * dx : 0.0;
             pf[2 * (k - k0) + 1] = c ? fn * dy : 0.0;
-            pov[k] = c ? ov : 0.0;
+            pov[k - k0] = c ? ov : 0.0;
             nco += c ? 1.0 : 0.0;
         }
     }
@@ -183,10 +183,19 @@ static int gs_avx2_usable(void)
     return gs_avx2_ok() > 0;
 }
 
+/* pairs per block of the blocked force passes (gs_forces_nf, below) */
+#define GS_BLK 256
+
+/* pov NULL: the overlaps are not wanted (the team's MD and FIRE steps before the last
+   of a block, gs_threads.h): they go to an L1 scratch instead of the list's per-pair
+   array (k1 - k0 <= GS_BLK, as every caller's blocks), so no memory traffic */
 static inline double gs_pairs_nf(long k0, long k1, const double* pos, const double* vel,
         const double* prs, const int* row, const int* nbr, const double* ox,
         const double* oy, double kn, double etan, int damped, double* pf, double* pov)
 {
+    double junk[GS_BLK];
+    if (!pov)
+        pov = junk;
 #ifdef GS_HAVE_AVX2
     if (gs_use_avx2 == 1)
         return gs_pairs_nf_x4(k0, k1, pos, vel, prs, row, nbr, ox, oy, kn, etan, damped,
@@ -307,7 +316,6 @@ static void gs_scatter_fr(long k0, long k1, const int* row, const int* nbr,
    this took MD at N = 991232 from 28 to 23 ns per particle-step on one core (at
    N = 8192, where everything sits in L2, it changes nothing).  Same pairs, same order,
    same arithmetic: the bits of one pair loop followed by one scatter. */
-#define GS_BLK 256
 static double gs_forces_nf(long k0, long k1, const double* pos, const double* vel,
         const double* prs, const int* row, const int* nbr, const double* ox,
         const double* oy, double kn, double etan, int damped, double* pov, double* fb)
@@ -317,7 +325,7 @@ static double gs_forces_nf(long k0, long k1, const double* pos, const double* ve
     for (k = k0; k < k1; k = kb) {
         kb = k + GS_BLK < k1 ? k + GS_BLK : k1;
         nco += gs_pairs_nf(k, kb, pos, vel, prs, row, nbr, ox, oy, kn, etan, damped,
-                           buf, pov);
+                           buf, pov + k);
         gs_scatter(k, kb, row, nbr, buf, fb, LONG_MAX);
     }
     return nco;
@@ -782,7 +790,8 @@ static double gs_forces_nf_fire(long n, long m, const double* pos, const double*
     long k, kb, done = 0, upto;
     for (k = 0; k < m; k = kb) {
         kb = k + GS_BLK < m ? k + GS_BLK : m;
-        nco += gs_pairs_nf(k, kb, pos, vel, prs, row, nbr, ox, oy, kn, 0.0, 0, buf, pov);
+        nco += gs_pairs_nf(k, kb, pos, vel, prs, row, nbr, ox, oy, kn, 0.0, 0, buf,
+                           pov + k);
         gs_scatter(k, kb, row, nbr, buf, fb, LONG_MAX);
         upto = kb < m ? row[kb] : n;
         if (upto > done) {

@@ -125,11 +125,12 @@ GS_X4 static double gs_pairs_nf_x4(long k0, long k1, const double* restrict pos,
         __m256d c = _mm256_cmp_pd(d2, _mm256_mul_pd(rs, rs), _CMP_LT_OQ);
         gs_x4_store_xy(pf + 2 * (k - k0), _mm256_and_pd(c, _mm256_mul_pd(fn, dx)),
                        _mm256_and_pd(c, _mm256_mul_pd(fn, dy)));
-        _mm256_storeu_pd(pov + k, _mm256_and_pd(c, ov));
+        _mm256_storeu_pd(pov + (k - k0), _mm256_and_pd(c, ov));
         nco += __builtin_popcount((unsigned)_mm256_movemask_pd(c));
     }
     return (double)nco + gs_pairs_nf_ref(kend, k1, pos, vel, prs, row, nbr, ox, oy, kn,
-                                         etan, damped, pf + 2 * (kend - k0), pov);
+                                         etan, damped, pf + 2 * (kend - k0),
+                                         pov + (kend - k0));
 }
 
 /* gs_pairs_fr_ref, four pairs at a time (same arguments, same outputs), in chunks of

@@ -359,7 +359,7 @@ static void gs_xin_update(const Sys* s, long p0, long p1, gs_xin* x)
    loop over this thread's rows; returns its contacts.  ``clean``: this thread's part
    of s->frc is zero already (its fused kick or FIRE move left it so) */
 static double gs_forces_own(Sys* s, const double* pos, int damped, long p0, long p1,
-                            gs_xin* x, int clean)
+                            gs_xin* x, int clean, int keep_ov)
 {
     double buf[2 * GS_BLK], f[2], nco = 0.0;
     double* fb = s->frc;
@@ -377,10 +377,32 @@ static double gs_forces_own(Sys* s, const double* pos, int damped, long p0, long
     for (k = s->start[p0]; k < k1; k = kb) {
         kb = k + GS_BLK < k1 ? k + GS_BLK : k1;
         nco += gs_pairs_nf(k, kb, pos, s->vel, s->prs, s->prow, s->nbr, s->offx,
-                           s->offy, s->kn, s->etan, damped, buf, s->pov);
+                           s->offy, s->kn, s->etan, damped, buf,
+                           keep_ov ? s->pov + k : NULL);
         gs_scatter(k, kb, s->prow, s->nbr, buf, fb, p1);
     }
     return nco;
+}
+
+/* The per-pair overlaps are read only by the overlap sums (energies, the jamming and
+   rescaling protocols), of the last force evaluation.  So the team's plain MD and FIRE
+   blocks write them (s->pov, 8 bytes a pair, about a tenth of the traffic of an MD
+   step at large N) only in the force pass of the last step they plan; a block that
+   ends earlier (converged, or a chunk cut short) takes them here, each thread for its
+   rows, from the positions of that last force pass, with the pair loop's own
+   arithmetic: the same bits as if every pass had written them.  gs_ov_writes: 1 as
+   described, 0 every pass writes them, 2 (tests) no planned pass does, every block
+   takes them at its end. */
+static int gs_ov_writes = 1;
+static void gs_overlaps_own(Sys* s, const double* pos, long p0, long p1)
+{
+    double buf[2 * GS_BLK];
+    long k, kb, k1 = s->start[p1];
+    for (k = s->start[p0]; k < k1; k = kb) {
+        kb = k + GS_BLK < k1 ? k + GS_BLK : k1;
+        gs_pairs_nf(k, kb, pos, s->vel, s->prs, s->prow, s->nbr, s->offx, s->offy, s->kn,
+                    s->etan, 0, buf, s->pov + k);
+    }
 }
 
 /* The frictional law by particle range: a pair's springs are advanced once per step,
@@ -658,7 +680,7 @@ void gs_forces_par(Sys* s, int mode, double dt)
             tm.slot[t].v[0] = gs_fr_own(s, dt, p0, p1, &x, 0, 1);
         } else {
             gs_xin x = {0, 0, 0, 0};
-            tm.slot[t].v[0] = gs_forces_own(s, s->pos, mode == 1, p0, p1, &x, 0);
+            tm.slot[t].v[0] = gs_forces_own(s, s->pos, mode == 1, p0, p1, &x, 0, 1);
         }
         gs_bar_wait(&tm.bar, &ls);   /* every slot written before thread 0 sums */
         if (t == 0)
@@ -701,6 +723,7 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
     {
         double lim = lim0;
         int t = gs_tid(), nt = gs_nteam(), ls = 0, st = GS_ST_OK, res = resume;
+        int ov_ok = 1;      /* this thread's last force pass wrote the overlaps */
         int fr = (mode == 2);
         long b[GS_MAXTHR + 1];
         gs_split_start(s, nt, b);
@@ -845,8 +868,12 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
                 gs_bar_timed(&tm.bar, &ls, &waited);
                 gs_step_slots(&tm, dn)[t].v[1] = gs_fr_own(s, dt, p0, p1, &xin, fclean, 0);
             } else {
+                /* the overlaps: on the last step planned, or every step where the
+                   block reads them (the protocols) or may end after any step */
+                ov_ok = gs_ov_writes == 0 || prep || conv || stop_next
+                        || (gs_ov_writes == 1 && dn + 1 >= nsteps);
                 gs_step_slots(&tm, dn)[t].v[1] = gs_forces_own(s, pc, mode == 1, p0, p1,
-                                                               &xin, clean);
+                                                               &xin, clean, ov_ok);
                 clean = 0;
             }
             /* the damped and frictional laws read partners' velocities, which their
@@ -949,6 +976,8 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
             if (stop_next || slow_end)
                 break;      /* the step is complete: end the chunk here */
         }
+        if (!ov_ok && (st == GS_ST_OK || st == GS_ST_CONVERGED))
+            gs_overlaps_own(s, pc, p0, p1);
         if (pc != pown)
             memcpy(pown + 2 * p0, pc + 2 * p0, 2 * np * sizeof(double));
         if (t == 0) {
@@ -1122,6 +1151,7 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
     #pragma omp parallel num_threads(s->nthr)
     {
         int t = gs_tid(), nt = gs_nteam(), ls = 0, st = GS_ST_OK, res = resume;
+        int ov_ok = 1;      /* this thread's last force pass wrote the overlaps */
         long b[GS_MAXTHR + 1];
         gs_split_start(s, nt, b);
         long n = s->n, p0 = b[t], p1 = b[t + 1];
@@ -1219,7 +1249,8 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
             res = 0;
             /* this thread's forces, then their terms (no barrier between: a
                particle's terms need only its own force and velocity) */
-            tm.slot[t].v[1] = gs_forces_own(s, s->pos, 0, p0, p1, &xin, clean);
+            ov_ok = gs_ov_writes == 0 || (gs_ov_writes == 1 && c.iteration + 1 >= until);
+            tm.slot[t].v[1] = gs_forces_own(s, s->pos, 0, p0, p1, &xin, clean, ov_ok);
             clean = 0;
             tm.slot[t].v[2] = gs_fire_terms_range(s, p0, p1, tp, tf, M);
             tm.slot[t].v[3] = c.iteration > f->iteration ? gs_slow(waited, t_step) : 0.0;
@@ -1262,6 +1293,8 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
             if (bail && gs_max_slots(&tm, nt, 3) > 0.0)
                 break;      /* the iteration is complete: end the chunk here */
         }
+        if (!ov_ok && (st == GS_ST_OK || st == GS_ST_CONVERGED || st == GS_ST_FIRE_STUCK))
+            gs_overlaps_own(s, s->pos, p0, p1);
         if (t == 0) {
             int u;
             tm.out_st = st;
