@@ -462,6 +462,17 @@ def test_fire_split_min_rejects_a_negative_count():
     assert _fire_split_min() == old
 
 
+def _overlap_sum(pos, r, box):
+    """Sum over touching pairs of R_i + R_j - |x_j - x_i| (minimum image)."""
+    from scipy.spatial import cKDTree
+    pos = np.mod(pos, box)
+    pairs = cKDTree(pos, boxsize=box).query_pairs(2 * float(np.max(r)), output_type="ndarray")
+    d = pos[pairs[:, 1]] - pos[pairs[:, 0]]
+    d -= box * np.round(d / box)
+    ov = r[pairs[:, 0]] + r[pairs[:, 1]] - np.hypot(d[:, 0], d[:, 1])
+    return float(np.sum(ov[ov > 0]))
+
+
 @pytest.mark.parametrize("when", ["last", "every", "end"])
 def test_team_blocks_leave_the_one_thread_overlap_sums(policy, bl, when):
     """The team's plain MD and FIRE blocks write the per-pair overlaps only in the last
@@ -500,6 +511,10 @@ def test_team_blocks_leave_the_one_thread_overlap_sums(policy, bl, when):
         # the last FIRE block ended before its planned end, and the sums are not zero
         assert out[0][2] == Status.CONVERGED and out[0][1][-1][0] % 40 != 0
         assert out[0][1][-1][1] > 0.0 and out[0][0][-1][0] > 0.0
+        # and they are the overlaps of the final positions (brute force, scipy)
+        for eng, box in ((e, hot.box), (f, squeezed.box)):
+            assert eng.overlap_sum == pytest.approx(_overlap_sum(eng.positions, eng.radii,
+                                                                 box), rel=1e-10)
         for k in (1, 2):
             assert out[k] == out[0], k
     finally:

@@ -255,6 +255,7 @@ cdef extern from "gs_threads.h":
         long ncont
         long nbuilds
         int sums_dirty
+        int ov_skip
         int last_mode
         double est1[2]
         double estT[2]
@@ -290,6 +291,7 @@ cdef extern from "gs_threads.h":
     void gs_transpose(long n, long m, const int* nbr, int* tstart, int* tk,
                       int* fill) noexcept nogil
     void gs_forces_par(Sys* s, int mode, double dt) noexcept nogil
+    void gs_overlaps_own(Sys* s, const double* pos, long p0, long p1) noexcept nogil
     int gs_team_here(const Sys* s) noexcept nogil
     void gs_record(Sys* s, int w, int team, double sec, long steps, int bailed) noexcept nogil
     int gs_bal_shuffle
@@ -525,8 +527,9 @@ cdef void _rows_frictionless(Sys* s, long i0, long i1, double* fb, bint damped,
     order of the former row-by-row kernel, hence the same bits.
     """
     cdef const int* start = s.start
+    cdef double* pov = NULL if s.ov_skip else s.pov
     acc[2] = gs_forces_nf(start[i0], start[i1], s.pos, s.vel, s.prs, s.prow, s.nbr,
-                          s.offx, s.offy, s.kn, s.etan, damped, s.pov, fb)
+                          s.offx, s.offy, s.kn, s.etan, damped, pov, fb)
 
 
 cdef void _rows_frictional(Sys* s, long i0, long i1, double* f4, double dt,
@@ -621,8 +624,9 @@ cdef void _forces_nf_clean_fire(Sys* s, double* sums, double* am2) noexcept nogi
     if s.frictional:
         memset(s.trq, 0, s.n * sizeof(double))
     s.ncont = <long>gs_forces_nf_fire(s.n, s.start[s.n], s.pos, s.vel, s.prs, s.prow,
-                                      s.nbr, s.offx, s.offy, s.kn, s.pov, s.frc,
-                                      s.invm, am2, sums)
+                                      s.nbr, s.offx, s.offy, s.kn,
+                                      NULL if s.ov_skip else s.pov, s.frc, s.invm, am2,
+                                      sums)
     s.last_mode = 0
     s.sums_dirty = 1
 
@@ -717,6 +721,14 @@ cdef int md_block(Sys* s, long nsteps, double dt, double gam, int mode, int conv
     return ST_OK
 
 
+cdef inline bint _ov_skip(bint not_last) noexcept nogil:
+    """Whether a one-thread force pass leaves the per-pair overlaps out: a pass before
+    the last one its block plans (_overlap_writes "last"), every pass ("end"), none
+    ("every"); the block then takes them at its end (gs_overlaps_own, the pair loop's
+    arithmetic: the same bits)."""
+    return gs_ov_writes == 2 or (gs_ov_writes == 1 and not_last)
+
+
 cdef int _md_block_fused(Sys* s, long nsteps, double dt, double gam, int mode, long* done,
                          int resume) noexcept nogil:
     """md_block for plain frictionless MD (no stopping test): the second half kick of a
@@ -731,6 +743,7 @@ cdef int _md_block_fused(Sys* s, long nsteps, double dt, double gam, int mode, l
     cdef bint clean = False      # gs_kick2_drift zeroed the forces
     if done[0] >= nsteps:
         return ST_OK
+    cdef bint stale
     if not resume:
         m2 = gs_kick_drift(n, h, dt, gam, s.vel, s.frc, s.invm, s.pos, s.ref)
     while True:
@@ -738,12 +751,18 @@ cdef int _md_block_fused(Sys* s, long nsteps, double dt, double gam, int mode, l
         resume = 0
         if st != ST_OK:
             return st
+        # the overlaps in the last step's pass only (gs_overlaps_own)
+        s.ov_skip = _ov_skip(done[0] + 1 < nsteps)
         if clean and not _team_forces(s):
             _forces_nf_clean(s, mode)
         else:
             compute_forces(s, mode, dt)
+        stale = s.ov_skip
+        s.ov_skip = 0
         done[0] += 1
         if done[0] >= nsteps:
+            if stale:
+                gs_overlaps_own(s, s.pos, 0, n)
             gs_kick2(n, h, c2, s.vel, s.frc, s.invm, mx)
             return ST_OK if (mx[0] < 1e300 and mx[1] < 1e300) else ST_NONFINITE
         m2 = gs_kick2_drift(n, h, c2, dt, gam, s.vel, s.frc, s.invm, s.pos, s.ref, mx)
@@ -799,6 +818,7 @@ cdef int fire_block(Sys* s, long until, double tol, FireCtl* f, int resume) noex
     cdef long ndelay = f.n_delay, nnegmax = f.n_neg_max
     cdef double sums[2]
     cdef bint clean = False     # gs_fire_move zeroed the forces
+    cdef bint stale = False     # the last force pass left the overlaps out
     dt = f.dt
     alpha = f.alpha
     P = 0.0
@@ -825,6 +845,8 @@ cdef int fire_block(Sys* s, long until, double tol, FireCtl* f, int resume) noex
                 if f.n_neg > nnegmax:
                     f.dt = dt
                     f.alpha = alpha
+                    if stale:
+                        gs_overlaps_own(s, s.pos, 0, n)
                     return ST_FIRE_STUCK
                 if f.iteration >= ndelay:
                     if dt * fdec >= dtmin:
@@ -853,12 +875,17 @@ cdef int fire_block(Sys* s, long until, double tol, FireCtl* f, int resume) noex
             f.alpha = alpha
             return st
         f.iteration += 1
+        # the overlaps in the pass of the last iteration planned only; a block that
+        # stops earlier takes them before it returns
+        s.ov_skip = _ov_skip(f.iteration < until)
         if clean and not _team_forces(s):
             # forces into the buffers gs_fire_move zeroed, FIRE's sums in the same pass
             _forces_nf_clean_fire(s, sums, &am2)
         else:
             forces_frictionless(s, False)
             am2 = gs_fire_terms(n, s.frc, s.vel, s.invm, sums)
+        stale = s.ov_skip
+        s.ov_skip = 0
         P = sums[0]
         fn2 = sums[1]
         f.max_acc = sqrt(am2)
@@ -869,9 +896,13 @@ cdef int fire_block(Sys* s, long until, double tol, FireCtl* f, int resume) noex
         if am2 < tol2:
             f.dt = dt
             f.alpha = alpha
+            if stale:
+                gs_overlaps_own(s, s.pos, 0, n)
             return ST_CONVERGED
     f.dt = dt
     f.alpha = alpha
+    if stale:
+        gs_overlaps_own(s, s.pos, 0, n)
     return ST_OK
 
 

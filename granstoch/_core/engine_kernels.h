@@ -325,7 +325,7 @@ static double gs_forces_nf(long k0, long k1, const double* pos, const double* ve
     for (k = k0; k < k1; k = kb) {
         kb = k + GS_BLK < k1 ? k + GS_BLK : k1;
         nco += gs_pairs_nf(k, kb, pos, vel, prs, row, nbr, ox, oy, kn, etan, damped,
-                           buf, pov + k);
+                           buf, pov ? pov + k : NULL);
         gs_scatter(k, kb, row, nbr, buf, fb, LONG_MAX);
     }
     return nco;
@@ -791,7 +791,7 @@ static double gs_forces_nf_fire(long n, long m, const double* pos, const double*
     for (k = 0; k < m; k = kb) {
         kb = k + GS_BLK < m ? k + GS_BLK : m;
         nco += gs_pairs_nf(k, kb, pos, vel, prs, row, nbr, ox, oy, kn, 0.0, 0, buf,
-                           pov + k);
+                           pov ? pov + k : NULL);
         gs_scatter(k, kb, row, nbr, buf, fb, LONG_MAX);
         upto = kb < m ? row[kb] : n;
         if (upto > done) {

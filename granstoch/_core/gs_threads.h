@@ -149,6 +149,9 @@ typedef struct gs_sys {
        window): each thread's busy seconds and the steps counted */
     double bal_busy[GS_MAXTHR];
     long bal_steps;
+    /* 1: the one-thread frictionless force passes leave the per-pair overlaps out (a
+       step before the last of a block, see gs_overlaps_own) */
+    int ov_skip;
 } Sys;
 
 /* 1 if this engine's team may run here (threads > 1, and this is its own process) */
