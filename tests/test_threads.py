@@ -527,3 +527,34 @@ def test_overlap_writes_rejects_an_unknown_setting():
     with pytest.raises(ValueError, match="'sometimes'"):
         _overlap_writes("sometimes")
     assert _overlap_writes() == old
+
+
+def test_fire_in_short_chunks_of_the_thread_choice(policy):
+    """The thread-count choice in chunks of two iterations (one thread and the team
+    alternating, each chunk taking F.v and |F|^2 from the one before instead of forming
+    them again): FIRE from random gives the one-thread bits."""
+    from granstoch._core._engine import _chunk_seconds
+    policy("auto")
+    sc = gs.Scene.preset("BL", n=403, seed=6)
+    rng = np.random.default_rng(6)
+    r = sc.sample_radii(rng)
+    box = float(np.sqrt(np.pi * np.sum(r ** 2) / 0.86))
+    p = gs.Packing(rng.uniform(0, box, (sc.n, 2)), r, box, scene=sc)
+    ref = gs.FIRE(threads=1).relax(p, tol=1e-9, max_steps=600, raise_on_failure=False,
+                                   require_jammed=False)
+    old = _chunk_seconds(1e-6)
+    try:
+        out = gs.FIRE(threads=2).relax(p, tol=1e-9, max_steps=600, raise_on_failure=False,
+                                       require_jammed=False)
+    finally:
+        _chunk_seconds(old)
+    assert ref.steps == 600 and ref.params["n_resets"] > 0
+    assert _same(ref.packing, out.packing) and out.params == ref.params
+
+
+def test_chunk_seconds_rejects_a_non_positive_length():
+    from granstoch._core._engine import _chunk_seconds
+    old = _chunk_seconds()
+    with pytest.raises(ValueError, match="-1"):
+        _chunk_seconds(-1.0)
+    assert _chunk_seconds() == old

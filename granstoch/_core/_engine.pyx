@@ -71,7 +71,7 @@ import os
 import numpy as np
 cimport numpy as cnp
 
-from ..validation import check_int, check_threads
+from ..validation import check_int, check_positive, check_threads
 
 cnp.import_array()
 
@@ -285,6 +285,10 @@ cdef extern from "gs_threads.h":
         double f_alpha
         long n_delay
         long n_neg_max
+        # F.v and |F|^2 handed from chunk to chunk inside one adaptive call
+        double P
+        double fn2
+        int sums_ok
 
     ctypedef int (*gs_build_fn)(Sys*) noexcept nogil
     double gs_now() noexcept nogil
@@ -296,6 +300,7 @@ cdef extern from "gs_threads.h":
     void gs_record(Sys* s, int w, int team, double sec, long steps, int bailed) noexcept nogil
     int gs_bal_shuffle
     long gs_fire_split_min
+    double gs_chunk_s
     int gs_ov_writes
     int gs_bal_on
     int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int conv,
@@ -823,7 +828,11 @@ cdef int fire_block(Sys* s, long until, double tol, FireCtl* f, int resume) noex
     alpha = f.alpha
     P = 0.0
     fn2 = 0.0
-    if not resume:
+    if not resume and f.sums_ok:
+        # the previous chunk of the same adaptive call formed them (gs_fire_adaptive)
+        P = f.P
+        fn2 = f.fn2
+    elif not resume:
         gs_fire_terms(n, s.frc, s.vel, s.invm, sums)
         P = sums[0]
         fn2 = sums[1]
@@ -847,6 +856,8 @@ cdef int fire_block(Sys* s, long until, double tol, FireCtl* f, int resume) noex
                     f.alpha = alpha
                     if stale:
                         gs_overlaps_own(s, s.pos, 0, n)
+                    f.P = P
+                    f.fn2 = fn2
                     return ST_FIRE_STUCK
                 if f.iteration >= ndelay:
                     if dt * fdec >= dtmin:
@@ -898,11 +909,15 @@ cdef int fire_block(Sys* s, long until, double tol, FireCtl* f, int resume) noex
             f.alpha = alpha
             if stale:
                 gs_overlaps_own(s, s.pos, 0, n)
+            f.P = P
+            f.fn2 = fn2
             return ST_CONVERGED
     f.dt = dt
     f.alpha = alpha
     if stale:
         gs_overlaps_own(s, s.pos, 0, n)
+    f.P = P
+    f.fn2 = fn2
     return ST_OK
 
 
@@ -991,6 +1006,18 @@ def _overlap_writes(when=None):
         if when not in names:
             raise ValueError(f"when must be one of {names}, got {when!r}")
         gs_ov_writes = names.index(when)
+    return old
+
+
+def _chunk_seconds(seconds=None):
+    """Tests only: the length [s] of the thread-count choice's timed chunks (default
+    16e-3; a short one makes a run switch between one thread and the team every few
+    steps); returns the old value (``seconds`` None: unchanged).  Not thread-safe:
+    between engine calls."""
+    global gs_chunk_s
+    old = gs_chunk_s
+    if seconds is not None:
+        gs_chunk_s = check_positive("seconds", seconds)
     return old
 
 
@@ -1563,6 +1590,9 @@ cdef class Engine:
         f.f_alpha = params.f_alpha
         f.n_delay = params.n_delay
         f.n_neg_max = params.n_neg_max
+        f.P = 0.0
+        f.fn2 = 0.0
+        f.sums_ok = 0
         self._load_rates()
         while True:
             with nogil:

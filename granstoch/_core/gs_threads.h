@@ -178,6 +178,13 @@ typedef struct {
     double f_alpha;
     long n_delay;
     long n_neg_max;
+    /* inside one adaptive call (gs_fire_adaptive): F.v and |F|^2 of the current forces
+       and velocities as the last chunk left them (sums_ok 1), so that the next chunk
+       does not form them again in a pass of its own (the same values, the same bits);
+       0 everywhere else */
+    double P;
+    double fn2;
+    int sums_ok;
 } FireCtl;
 
 typedef int (*gs_build_fn)(Sys*);
@@ -1174,7 +1181,10 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
         double *tp = s->ftmp, *tf = s->ftmp + 8 * M, *tv = s->ftmp + 16 * M;
         int split = nt > 1 && n >= gs_fire_split_min;
         __atomic_store_n(&tm.bar.n, nt, __ATOMIC_RELAXED);
-        if (!res) {
+        if (!res && c.sums_ok) {
+            P = c.P;
+            fn2 = c.fn2;
+        } else if (!res) {
             gs_fire_terms_range(s, p0, p1, tp, tf, M);
             gs_bar_wait(&tm.bar, &ls);
             gs_fire_totals(&tm, split, n, M, t, nt, tp, tf, 0, tot, &ls, &waited);
@@ -1303,6 +1313,8 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
             tm.out_st = st;
             c.dt = dt;
             c.alpha = alpha;
+            c.P = P;
+            c.fn2 = fn2;
             out = c;
             for (u = 0; u <= nt; u++)
                 s->split[u] = b[u];
@@ -1327,6 +1339,7 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
    whose threads do not get a core (a busy machine) thus falls back to one thread, and
    small systems, where the barriers cost more than the split saves, run on one. */
 #define GS_CHUNK_S 16e-3
+static double gs_chunk_s = GS_CHUNK_S;   /* tests may shorten the chunks */
 #define GS_PROBE_COST 0.03
 /* seconds per particle-step assumed before anything is measured */
 #define GS_GUESS_S 1.5e-8
@@ -1360,7 +1373,7 @@ static long gs_chunk(const Sys* s, int w, int team)
     double c;
     if (e <= 0.0)
         e = GS_GUESS_S;   /* not measured yet: a chunk long enough to time */
-    c = GS_CHUNK_S / (e * (double)s->n);
+    c = gs_chunk_s / (e * (double)s->n);
     if (o > 0.0 && o < e)
         c *= 0.25;
     if (c < 2.0)
@@ -1491,6 +1504,7 @@ int gs_fire_adaptive(Sys* s, long until, double tol, FireCtl* f, int resume,
     int st = GS_ST_OK, team;
     long end, d0;
     double t0, tb;
+    f->sums_ok = 0;
     if (s->estT[1] <= 0.0 && f->iteration < until) {
         /* a first team chunk (thread start-up): not timed */
         end = f->iteration + 2 < until ? f->iteration + 2 : until;
@@ -1498,8 +1512,11 @@ int gs_fire_adaptive(Sys* s, long until, double tol, FireCtl* f, int resume,
         st = gs_fire_block_par(s, end, tol, f, resume, build, 1);
         s->stepsT[1] += f->iteration - d0;
         resume = 0;
-        if (st != GS_ST_OK)
+        if (st != GS_ST_OK) {
+            f->sums_ok = 0;
             return st;
+        }
+        f->sums_ok = 1;
     }
     while (f->iteration < until) {
         team = gs_pick(s, 1);
@@ -1519,8 +1536,11 @@ int gs_fire_adaptive(Sys* s, long until, double tol, FireCtl* f, int resume,
         gs_account(s, 1, team, st, d0, f->iteration, end, t0, tb);
         resume = 0;
         if (st != GS_ST_OK)
-            return st;
+            break;
+        /* the chunk ended after a force pass: its F.v and |F|^2 hold for the next */
+        f->sums_ok = 1;
     }
+    f->sums_ok = 0;
     return st;
 }
 
