@@ -994,8 +994,9 @@ def _record_chunk(double est1, double estT, long since, int team, double sec, lo
 
 
 def _overlap_writes(when=None):
-    """Tests and benchmarks only: when the team's plain MD and FIRE blocks write the
-    per-pair overlaps (gs_threads.h): "last" (default) in the last force pass they plan,
+    """Tests and benchmarks only: when the plain MD and FIRE blocks (one thread and
+    team) write the per-pair overlaps (gs_threads.h): "last" (default) in the last force
+    pass they plan,
     "every" in every pass, "end" in none, every block then takes them at its end;
     returns the old setting (``when`` None: unchanged).  All give the same bits.  Not
     thread-safe: between engine calls."""

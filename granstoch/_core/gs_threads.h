@@ -395,12 +395,13 @@ static double gs_forces_own(Sys* s, const double* pos, int damped, long p0, long
 }
 
 /* The per-pair overlaps are read only by the overlap sums (energies, the jamming and
-   rescaling protocols), of the last force evaluation.  So the team's plain MD and FIRE
-   blocks write them (s->pov, 8 bytes a pair, about a tenth of the traffic of an MD
-   step at large N) only in the force pass of the last step they plan; a block that
-   ends earlier (converged, or a chunk cut short) takes them here, each thread for its
-   rows, from the positions of that last force pass, with the pair loop's own
-   arithmetic: the same bits as if every pass had written them.  gs_ov_writes: 1 as
+   rescaling protocols), of the last force evaluation.  So the plain MD and FIRE blocks
+   (the team's here, the one-thread ones in _engine.pyx) write them (s->pov, 8 bytes a
+   pair, about a tenth of the traffic of an MD step at large N) only in the force pass
+   of the last step they plan; a block that ends earlier (converged, or a chunk cut
+   short) takes them here, each thread for its rows, from the positions of that last
+   force pass, with the pair loop's own arithmetic: the same bits as if every pass had
+   written them.  gs_ov_writes: 1 as
    described, 0 every pass writes them, 2 (tests) no planned pass does, every block
    takes them at its end. */
 static int gs_ov_writes = 1;
