@@ -161,6 +161,16 @@ def test_fused_md_block_equals_step_by_step(policy, mode, gam):
         assert e.n_builds == ref.n_builds
 
 
+def _random_bl(n, seed):
+    """A BL packing of n disks at uniformly random positions, phi = 0.86 (overlapping:
+    FIRE from there resets often and rebuilds its list)."""
+    sc = gs.Scene.preset("BL", n=n, seed=seed)
+    rng = np.random.default_rng(seed)
+    r = sc.sample_radii(rng)
+    box = float(np.sqrt(np.pi * np.sum(r ** 2) / 0.86))
+    return gs.Packing(rng.uniform(0, box, (sc.n, 2)), r, box, scene=sc)
+
+
 @pytest.fixture(params=["every thread", "split"])
 def lane_split(request):
     """FIRE's team lane sums formed by every thread, or split between the threads (the
@@ -177,11 +187,7 @@ def test_fire_from_random_in_a_team_with_a_ragged_lane_tail(policy, lane_split):
     per-range terms and lane sums give the one-thread bits, whether every thread forms
     the eight lane sums or each its share of them (3 threads: 2, 3 and 3 lanes)."""
     policy("fixed")
-    sc = gs.Scene.preset("BL", n=403, seed=4)
-    rng = np.random.default_rng(4)
-    r = sc.sample_radii(rng)
-    box = float(np.sqrt(np.pi * np.sum(r ** 2) / 0.86))
-    p = gs.Packing(rng.uniform(0, box, (sc.n, 2)), r, box, scene=sc)
+    p = _random_bl(403, 4)
     out = [gs.FIRE(threads=t).relax(p, tol=1e-9, require_jammed=False) for t in (1, 2)]
     assert out[0].params["n_resets"] > 5 and out[0].params["neighbour_builds"] > 5
     assert _same(out[0].packing, out[1].packing)
@@ -535,11 +541,7 @@ def test_fire_in_short_chunks_of_the_thread_choice(policy):
     them again): FIRE from random gives the one-thread bits."""
     from granstoch._core._engine import _chunk_seconds
     policy("auto")
-    sc = gs.Scene.preset("BL", n=403, seed=6)
-    rng = np.random.default_rng(6)
-    r = sc.sample_radii(rng)
-    box = float(np.sqrt(np.pi * np.sum(r ** 2) / 0.86))
-    p = gs.Packing(rng.uniform(0, box, (sc.n, 2)), r, box, scene=sc)
+    p = _random_bl(403, 6)
     ref = gs.FIRE(threads=1).relax(p, tol=1e-9, max_steps=600, raise_on_failure=False,
                                    require_jammed=False)
     old = _chunk_seconds(1e-6)
