@@ -119,8 +119,6 @@ def test_list_build_scalar_and_simd_scan_agree_and_match_brute_force(n, phi, pol
         assert np.array_equal(a[k], b[k]), k
     rows = np.repeat(np.arange(n), np.diff(a["start"]))
     assert np.array_equal(a["prow"], rows)
-    assert np.array_equal(a["offx"], a["sh"][:, 0] * box)
-    assert np.array_equal(a["offy"], a["sh"][:, 1] * box)
     got = {(int(i), int(j), int(sx), int(sy))
            for i, j, (sx, sy) in zip(rows, a["nbr"], a["sh"])}
     assert len(got) == len(rows) and len(rows) > 0

@@ -116,18 +116,18 @@ cdef extern from "engine_kernels.h":
     int gs_avx2_default() noexcept nogil
     int gs_avx2_usable() noexcept nogil
     long gs_listed_contacts(long m, const double* pos, const double* prs,
-                            const int* row, const int* nbr, const double* ox,
-                            const double* oy, double min_ov, int* ci,
+                            const int* row, const int* nbr, const signed char* sh,
+                            double L, double min_ov, int* ci,
                             int* cj) noexcept nogil
     void gs_pair_radii(long m, const int* row, const int* nbr, const double* rad,
                        double* prs) noexcept nogil
     double gs_forces_nf(long k0, long k1, const double* pos, const double* vel,
                         const double* prs, const int* row, const int* nbr,
-                        const double* ox, const double* oy, double kn, double etan,
+                        const signed char* sh, double L, double kn, double etan,
                         int damped, double* pov, double* fb) noexcept nogil
     double gs_forces_fr(long k0, long k1, const double* pos, const double* vel,
                         const double* omr, const double* prs, const int* row,
-                        const int* nbr, const double* ox, const double* oy, double kn,
+                        const int* nbr, const signed char* sh, double L, double kn,
                         double etan, double kt, double etat, double mu, double dt,
                         double* hist, double* pov, double* pyt, double* f4) noexcept nogil
     void gs_unpack_fr(long n, const double* f4, const double* rad, double* frc,
@@ -162,7 +162,7 @@ cdef extern from "engine_kernels.h":
     int gs_all_finite(long m, const double* a) noexcept nogil
     double gs_forces_nf_fire(long n, long m, const double* pos, const double* vel,
                              const double* prs, const int* row, const int* nbr,
-                             const double* ox, const double* oy, double kn, double* pov,
+                             const signed char* sh, double L, double kn, double* pov,
                              double* fb, const double* invm, double* am2,
                              double* out) noexcept nogil
     double gs_fire_kick(long n, double dt, double* vel, const double* frc,
@@ -216,8 +216,6 @@ cdef extern from "gs_threads.h":
         i8* sh2
         double* hist2
         int* prow
-        double* offx
-        double* offy
         double* pf
         double* prs
         double* pfs
@@ -477,13 +475,11 @@ cdef int _build_list(Sys* s) noexcept nogil:
     memcpy(s.pos, s.wpos, 2 * n * sizeof(double))
     memcpy(s.ref, s.wpos, 2 * n * sizeof(double))
     if nc < 3:
-        # flat per-pair form for the SIMD force loop: row of each pair, image offset
-        # sh L (the cell scan writes it with the rows)
+        # flat per-pair form for the SIMD force loop: the row of each pair (the cell
+        # scan writes it with the rows)
         for i in range(n):
             for k in range(s.start[i], s.start[i + 1]):
                 s.prow[k] = <int>i
-                s.offx[k] = s.sh[2 * k] * L
-                s.offy[k] = s.sh[2 * k + 1] * L
     gs_pair_radii(cnt, s.prow, s.nbr, s.rad, s.prs)
     if s.nthr > 1:
         # the transposed list (from which the team collects its incoming pairs)
@@ -534,7 +530,7 @@ cdef void _rows_frictionless(Sys* s, long i0, long i1, double* fb, bint damped,
     cdef const int* start = s.start
     cdef double* pov = NULL if s.ov_skip else s.pov
     acc[2] = gs_forces_nf(start[i0], start[i1], s.pos, s.vel, s.prs, s.prow, s.nbr,
-                          s.offx, s.offy, s.kn, s.etan, damped, pov, fb)
+                          s.sh, s.L, s.kn, s.etan, damped, pov, fb)
 
 
 cdef void _rows_frictional(Sys* s, long i0, long i1, double* f4, double dt,
@@ -543,7 +539,7 @@ cdef void _rows_frictional(Sys* s, long i0, long i1, double* f4, double dt,
     f_t . t into the (N, 4) accumulators f4, block by block); acc[2] <- contacts."""
     cdef const int* start = s.start
     acc[2] = gs_forces_fr(start[i0], start[i1], s.pos, s.vel, s.omr, s.prs, s.prow,
-                          s.nbr, s.offx, s.offy, s.kn, s.etan, s.kt, s.etat, s.mu, dt,
+                          s.nbr, s.sh, s.L, s.kn, s.etan, s.kt, s.etat, s.mu, dt,
                           s.hist, s.pov, s.pyt, f4)
 
 
@@ -629,7 +625,7 @@ cdef void _forces_nf_clean_fire(Sys* s, double* sums, double* am2) noexcept nogi
     if s.frictional:
         memset(s.trq, 0, s.n * sizeof(double))
     s.ncont = <long>gs_forces_nf_fire(s.n, s.start[s.n], s.pos, s.vel, s.prs, s.prow,
-                                      s.nbr, s.offx, s.offy, s.kn,
+                                      s.nbr, s.sh, s.L, s.kn,
                                       NULL if s.ov_skip else s.pov, s.frc, s.invm, am2,
                                       sums)
     s.last_mode = 0
@@ -1136,7 +1132,7 @@ cdef int run_fire(Sys* s, long until, double tol, FireCtl* f, int resume) noexce
 cdef long _listed_contacts(Sys* s, double min_overlap, int* ci, int* cj) noexcept nogil:
     """Listed pairs with overlap > min_overlap into ci, cj (npairs slots); their count.
     The overlaps are those of the force loops (gs_pair_overlaps), in list order."""
-    return gs_listed_contacts(s.npairs, s.pos, s.prs, s.prow, s.nbr, s.offx, s.offy,
+    return gs_listed_contacts(s.npairs, s.pos, s.prs, s.prow, s.nbr, s.sh, s.L,
                               min_overlap, ci, cj)
 
 
@@ -1225,7 +1221,7 @@ cdef class Engine:
     cdef Sys s
     cdef object pos, vel, frc, rad, invm, omg, omr, trq, invI, ref, wpos, wrapk
     cdef object start, nbr, sh, hist, start2, nbr2, sh2, hist2, chead, cnext
-    cdef object prow, offx, offy, pf, prs, pfs, pov, pyt, pos2
+    cdef object prow, pf, prs, pfs, pov, pyt, pos2
     cdef object fbuf, ftmp, f4, ccell, cpk, tstart, tk, xk, xo, tfill
     cdef readonly int nthreads
 
@@ -1314,8 +1310,7 @@ cdef class Engine:
 
     cdef _alloc_list(self, long cap, bint keep):
         _sums(&self.s)      # the overlap sums read the per-pair buffers replaced here
-        old = ((self.nbr, self.sh, self.hist, self.prow, self.offx, self.offy, self.prs)
-               if keep else None)
+        old = (self.nbr, self.sh, self.hist, self.prow, self.prs) if keep else None
         # np.empty (no zeroing, no page touched) for the per-pair arrays that a build or a
         # force pass writes before anything reads them; only the springs start at zero
         self.nbr = np.empty(cap, dtype=np.intc)
@@ -1326,8 +1321,6 @@ cdef class Engine:
             self.nbr[:k] = old[0][:k]
             self.sh[:k] = old[1][:k]
         self.prow = np.empty(cap, dtype=np.intc)
-        self.offx = np.empty(cap)
-        self.offy = np.empty(cap)
         # per-pair forces: only the frictional team's outgoing pairs use them (one
         # thread, and each thread of a team, scatters each block from an L1 buffer:
         # gs_forces_nf, gs_forces_own, gs_fr_own)
@@ -1348,9 +1341,7 @@ cdef class Engine:
             # the flat per-pair form stays valid for the kept rows (reserve without
             # rebuild; after an OVERFLOW the rebuild that follows rewrites it)
             self.prow[:k] = old[3][:k]
-            self.offx[:k] = old[4][:k]
-            self.offy[:k] = old[5][:k]
-            self.prs[:k] = old[6][:k]
+            self.prs[:k] = old[4][:k]
         if self.s.frictional:
             self.pfs = np.empty(cap if team else 1)
             self.pyt = np.empty(cap)
@@ -1393,16 +1384,12 @@ cdef class Engine:
         cdef int[::1] ccell = self.ccell
         cdef double[::1] cpk = self.cpk
         cdef int[::1] prow = self.prow
-        cdef double[::1] offx = self.offx
-        cdef double[::1] offy = self.offy
         cdef double[::1] pf = self.pf
         cdef double[::1] prs = self.prs
         cdef double[::1] pfs = self.pfs
         cdef double[::1] pov = self.pov
         cdef double[::1] pyt = self.pyt
         self.s.prow = &prow[0]
-        self.s.offx = &offx[0]
-        self.s.offy = &offy[0]
         self.s.pf = &pf[0]
         self.s.prs = &prs[0]
         self.s.pfs = &pfs[0]
@@ -1686,12 +1673,11 @@ cdef class Engine:
     def list_arrays(self):
         """Copies of the neighbour list (internal ids; a diagnostic): dict of ``start``
         (N + 1,) row offsets, ``nbr`` (P,) partners j > i, ``sh`` (P, 2) image shifts of
-        j, and the flat form of the force loops, ``prow`` (P,) rows, ``offx``, ``offy``
-        (P,) image offsets sh L [sigma_bar]."""
+        j (the force loops form the partner's image offset sh L [sigma_bar] from them),
+        and the flat form of the force loops, ``prow`` (P,) rows."""
         m = int(self.s.npairs)
         return {"start": np.array(self.start), "nbr": np.array(self.nbr[:m]),
-                "sh": np.array(self.sh[:m]), "prow": np.array(self.prow[:m]),
-                "offx": np.array(self.offx[:m]), "offy": np.array(self.offy[:m])}
+                "sh": np.array(self.sh[:m]), "prow": np.array(self.prow[:m])}
 
     def contact_pairs(self, double min_overlap=0.0):
         """(i, j) int64 arrays of listed pairs with overlap > min_overlap (internal ids)."""

@@ -19,7 +19,9 @@
    Array layout: positions, velocities and forces are (N, 2) row-major doubles
    (x at 2 i, y at 2 i + 1); per-pair arrays are indexed by the list slot k; ``row[k]``
    and ``nbr[k]`` are the two particles of slot k (row[k] < nbr[k] up to the image
-   shift), ``ox[k]``, ``oy[k]`` the image offset of the partner [sigma_bar].  Units are
+   shift), ``sh[2 k]``, ``sh[2 k + 1]`` the partner's image shift (-1, 0, 1: the list
+   wraps the positions into the box when it is built), whose offset sh L [sigma_bar] the
+   loops form themselves (two bytes a pair read instead of two doubles).  Units are
    the scene's: lengths in sigma_bar, forces in k_n sigma_bar, time in the MD time unit.
 */
 #ifndef GRANSTOCH_ENGINE_KERNELS_H
@@ -33,14 +35,14 @@
 #define GS_CLONES
 #endif
 
-/* separation (dx, dy) = x_j + (ox, oy)[k] - x_i of listed pair k (partner j on the image
+/* separation (dx, dy) = x_j + sh[k] L - x_i of listed pair k (partner j on the image
    the list recorded); returns its square.  Every pair loop forms it this way, so a
    contact in one loop is a contact in all. */
 static inline double gs_sep(int i, int j, long k, const double* restrict pos,
-        const double* restrict ox, const double* restrict oy, double* dx, double* dy)
+        const signed char* restrict sh, double L, double* dx, double* dy)
 {
-    double x = pos[2 * j] + ox[k] - pos[2 * i];
-    double y = pos[2 * j + 1] + oy[k] - pos[2 * i + 1];
+    double x = pos[2 * j] + sh[2 * k] * L - pos[2 * i];
+    double y = pos[2 * j + 1] + sh[2 * k + 1] * L - pos[2 * i + 1];
     *dx = x;
     *dy = y;
     return x * x + y * y;
@@ -53,7 +55,7 @@ static inline double gs_sep(int i, int j, long k, const double* restrict pos,
 GS_CLONES static double gs_pairs_nf_ref(long k0, long k1, const double* restrict pos,
         const double* restrict vel, const double* restrict prs,
         const int* restrict row, const int* restrict nbr,
-        const double* restrict ox, const double* restrict oy, double kn, double etan,
+        const signed char* restrict sh, double L, double kn, double etan,
         int damped, double* restrict pf, double* restrict pov)
 {
     double nco = 0.0;
@@ -62,7 +64,7 @@ GS_CLONES static double gs_pairs_nf_ref(long k0, long k1, const double* restrict
         #pragma omp simd reduction(+:nco)
         for (k = k0; k < k1; k++) {
             int i = row[k], j = nbr[k];
-            double dx, dy, d2 = gs_sep(i, j, k, pos, ox, oy, &dx, &dy);
+            double dx, dy, d2 = gs_sep(i, j, k, pos, sh, L, &dx, &dy);
             double rs = prs[k];
             double d = sqrt(d2);
             double invd = 1.0 / d;
@@ -81,7 +83,7 @@ GS_CLONES static double gs_pairs_nf_ref(long k0, long k1, const double* restrict
         #pragma omp simd reduction(+:nco)
         for (k = k0; k < k1; k++) {
             int i = row[k], j = nbr[k];
-            double dx, dy, d2 = gs_sep(i, j, k, pos, ox, oy, &dx, &dy);
+            double dx, dy, d2 = gs_sep(i, j, k, pos, sh, L, &dx, &dy);
             double rs = prs[k];
             double d = sqrt(d2);
             double invd = 1.0 / d;
@@ -106,7 +108,7 @@ GS_CLONES static double gs_pairs_nf_ref(long k0, long k1, const double* restrict
 GS_CLONES static double gs_pairs_fr_ref(long k0, long k1, const double* restrict pos,
         const double* restrict vel, const double* restrict omr,
         const double* restrict prs, const int* restrict row, const int* restrict nbr,
-        const double* restrict ox, const double* restrict oy, double kn, double etan,
+        const signed char* restrict sh, double L, double kn, double etan,
         double kt, double etat, double mu, double dt, double* restrict hist,
         double* restrict pf, double* restrict pfs,
         double* restrict pov, double* restrict pyt)
@@ -116,7 +118,7 @@ GS_CLONES static double gs_pairs_fr_ref(long k0, long k1, const double* restrict
     #pragma omp simd reduction(+:nco)
     for (k = k0; k < k1; k++) {
         int i = row[k], j = nbr[k];
-        double dx, dy, d2 = gs_sep(i, j, k, pos, ox, oy, &dx, &dy);
+        double dx, dy, d2 = gs_sep(i, j, k, pos, sh, L, &dx, &dy);
         double rs = prs[k];
         int c = d2 < rs * rs;
         double d = sqrt(d2);
@@ -190,33 +192,33 @@ static int gs_avx2_usable(void)
    of a block, gs_threads.h): they go to an L1 scratch instead of the list's per-pair
    array (k1 - k0 <= GS_BLK, as every caller's blocks), so no memory traffic */
 static inline double gs_pairs_nf(long k0, long k1, const double* pos, const double* vel,
-        const double* prs, const int* row, const int* nbr, const double* ox,
-        const double* oy, double kn, double etan, int damped, double* pf, double* pov)
+        const double* prs, const int* row, const int* nbr, const signed char* sh,
+        double L, double kn, double etan, int damped, double* pf, double* pov)
 {
     double junk[GS_BLK];
     if (!pov)
         pov = junk;
 #ifdef GS_HAVE_AVX2
     if (gs_use_avx2 == 1)
-        return gs_pairs_nf_x4(k0, k1, pos, vel, prs, row, nbr, ox, oy, kn, etan, damped,
+        return gs_pairs_nf_x4(k0, k1, pos, vel, prs, row, nbr, sh, L, kn, etan, damped,
                               pf, pov);
 #endif
-    return gs_pairs_nf_ref(k0, k1, pos, vel, prs, row, nbr, ox, oy, kn, etan, damped, pf,
+    return gs_pairs_nf_ref(k0, k1, pos, vel, prs, row, nbr, sh, L, kn, etan, damped, pf,
                            pov);
 }
 
 static inline double gs_pairs_fr(long k0, long k1, const double* pos, const double* vel,
         const double* omr, const double* prs, const int* row, const int* nbr,
-        const double* ox, const double* oy, double kn, double etan, double kt,
+        const signed char* sh, double L, double kn, double etan, double kt,
         double etat, double mu, double dt, double* hist, double* pf, double* pfs,
         double* pov, double* pyt)
 {
 #ifdef GS_HAVE_AVX2
     if (gs_use_avx2 == 1)
-        return gs_pairs_fr_x4(k0, k1, pos, vel, omr, prs, row, nbr, ox, oy, kn, etan, kt,
+        return gs_pairs_fr_x4(k0, k1, pos, vel, omr, prs, row, nbr, sh, L, kn, etan, kt,
                               etat, mu, dt, hist, pf, pfs, pov, pyt);
 #endif
-    return gs_pairs_fr_ref(k0, k1, pos, vel, omr, prs, row, nbr, ox, oy, kn, etan, kt,
+    return gs_pairs_fr_ref(k0, k1, pos, vel, omr, prs, row, nbr, sh, L, kn, etan, kt,
                            etat, mu, dt, hist, pf, pfs, pov, pyt);
 }
 
@@ -317,14 +319,14 @@ static void gs_scatter_fr(long k0, long k1, const int* row, const int* nbr,
    N = 8192, where everything sits in L2, it changes nothing).  Same pairs, same order,
    same arithmetic: the bits of one pair loop followed by one scatter. */
 static double gs_forces_nf(long k0, long k1, const double* pos, const double* vel,
-        const double* prs, const int* row, const int* nbr, const double* ox,
-        const double* oy, double kn, double etan, int damped, double* pov, double* fb)
+        const double* prs, const int* row, const int* nbr, const signed char* sh,
+        double L, double kn, double etan, int damped, double* pov, double* fb)
 {
     double buf[2 * GS_BLK], nco = 0.0;
     long k, kb;
     for (k = k0; k < k1; k = kb) {
         kb = k + GS_BLK < k1 ? k + GS_BLK : k1;
-        nco += gs_pairs_nf(k, kb, pos, vel, prs, row, nbr, ox, oy, kn, etan, damped,
+        nco += gs_pairs_nf(k, kb, pos, vel, prs, row, nbr, sh, L, kn, etan, damped,
                            buf, pov ? pov + k : NULL);
         gs_scatter(k, kb, row, nbr, buf, fb, LONG_MAX);
     }
@@ -334,7 +336,7 @@ static double gs_forces_nf(long k0, long k1, const double* pos, const double* ve
 /* the same for the frictional law (spring history advanced in hist) */
 static double gs_forces_fr(long k0, long k1, const double* pos, const double* vel,
         const double* omr, const double* prs, const int* row, const int* nbr,
-        const double* ox, const double* oy, double kn, double etan, double kt,
+        const signed char* sh, double L, double kn, double etan, double kt,
         double etat, double mu, double dt, double* hist, double* pov, double* pyt,
         double* f4)
 {
@@ -342,7 +344,7 @@ static double gs_forces_fr(long k0, long k1, const double* pos, const double* ve
     long k, kb;
     for (k = k0; k < k1; k = kb) {
         kb = k + GS_BLK < k1 ? k + GS_BLK : k1;
-        nco += gs_pairs_fr(k, kb, pos, vel, omr, prs, row, nbr, ox, oy, kn, etan, kt,
+        nco += gs_pairs_fr(k, kb, pos, vel, omr, prs, row, nbr, sh, L, kn, etan, kt,
                            etat, mu, dt, hist, buf, bufs, pov, pyt);
         gs_scatter_fr(k, kb, row, nbr, buf, bufs, f4, LONG_MAX);
     }
@@ -375,13 +377,13 @@ static void gs_pair_radii(long m, const int* restrict row, const int* restrict n
    the arithmetic of gs_pairs_nf (so a contact here is a contact there) */
 GS_CLONES static void gs_pair_overlaps(long k0, long k1, const double* restrict pos,
         const double* restrict prs, const int* restrict row, const int* restrict nbr,
-        const double* restrict ox, const double* restrict oy, double* restrict ov)
+        const signed char* restrict sh, double L, double* restrict ov)
 {
     long k;
     #pragma omp simd
     for (k = k0; k < k1; k++) {
         int i = row[k], j = nbr[k];
-        double dx, dy, d2 = gs_sep(i, j, k, pos, ox, oy, &dx, &dy);
+        double dx, dy, d2 = gs_sep(i, j, k, pos, sh, L, &dx, &dy);
         double rs = prs[k];
         double d = sqrt(d2);
         ov[k - k0] = d2 < rs * rs ? rs - d : -HUGE_VAL;
@@ -390,14 +392,14 @@ GS_CLONES static void gs_pair_overlaps(long k0, long k1, const double* restrict 
 
 /* the listed pairs with overlap > min_ov, as (row, partner) into ci, cj; their count */
 static long gs_listed_contacts(long m, const double* pos, const double* prs,
-        const int* row, const int* nbr, const double* ox, const double* oy,
+        const int* row, const int* nbr, const signed char* sh, double L,
         double min_ov, int* ci, int* cj)
 {
     double buf[GS_BLK];
     long k, kb, q, c = 0;
     for (k = 0; k < m; k = kb) {
         kb = k + GS_BLK < m ? k + GS_BLK : m;
-        gs_pair_overlaps(k, kb, pos, prs, row, nbr, ox, oy, buf);
+        gs_pair_overlaps(k, kb, pos, prs, row, nbr, sh, L, buf);
         for (q = k; q < kb; q++) {
             ci[c] = row[q];
             cj[c] = nbr[q];
@@ -781,8 +783,8 @@ static double gs_fire_terms(long n, const double* frc, const double* vel,
    bits as gs_forces_nf followed by gs_fire_terms.  Returns the contacts; am2 <- max
    |F/m|^2, out[0] = sum F.v, out[1] = sum |F|^2. */
 static double gs_forces_nf_fire(long n, long m, const double* pos, const double* vel,
-        const double* prs, const int* row, const int* nbr, const double* ox,
-        const double* oy, double kn, double* pov, double* fb, const double* invm,
+        const double* prs, const int* row, const int* nbr, const signed char* sh,
+        double L, double kn, double* pov, double* fb, const double* invm,
         double* am2, double* out)
 {
     double buf[2 * GS_BLK], nco = 0.0, sp[GS_LANES] = {0.0}, sf[GS_LANES] = {0.0};
@@ -790,7 +792,7 @@ static double gs_forces_nf_fire(long n, long m, const double* pos, const double*
     long k, kb, done = 0, upto;
     for (k = 0; k < m; k = kb) {
         kb = k + GS_BLK < m ? k + GS_BLK : m;
-        nco += gs_pairs_nf(k, kb, pos, vel, prs, row, nbr, ox, oy, kn, 0.0, 0, buf,
+        nco += gs_pairs_nf(k, kb, pos, vel, prs, row, nbr, sh, L, kn, 0.0, 0, buf,
                            pov ? pov + k : NULL);
         gs_scatter(k, kb, row, nbr, buf, fb, LONG_MAX);
         upto = kb < m ? row[kb] : n;

@@ -84,7 +84,32 @@ GS_X4 static inline double gs_x4_hmax(__m256d a)
     return r;
 }
 
-/* (dx, dy) = x_j + (ox, oy)[k] - x_i of pairs k..k+3 (gs_sep, four at a time) and the
+/* the partners' image offsets (sh L) of pairs k..k+3: the eight shifts (sx, sy of each
+   pair, one byte each) in one 8-byte load; all zero (the four partners in the box, as
+   for all but the pairs of the rows at the box's edges: a well-predicted branch) gives
+   +0.0, as 0 * L; else they are widened, split into x and y and converted exactly, so
+   the products are those of the scalar sh[2 k] * L.  Without the branch (a sign-extend,
+   a permute, two converts and two multiplies every four pairs) the loop was slower than
+   with the two offset arrays it replaces; with it, paired in alternating processes,
+   the same at N = 8192 and 3-7 % faster at large N (less memory traffic) */
+GS_X4 static inline void gs_x4_images(const signed char* sh, long k, double L,
+                                      __m256d* ox, __m256d* oy)
+{
+    long long w;
+    memcpy(&w, sh + 2 * k, 8);
+    if (__builtin_expect(w == 0, 1)) {
+        *ox = _mm256_setzero_pd();
+        *oy = _mm256_setzero_pd();
+        return;
+    }
+    __m256i s = _mm256_cvtepi8_epi32(_mm_cvtsi64_si128(w));
+    s = _mm256_permutevar8x32_epi32(s, _mm256_setr_epi32(0, 2, 4, 6, 1, 3, 5, 7));
+    __m256d vl = _mm256_set1_pd(L);
+    *ox = _mm256_mul_pd(_mm256_cvtepi32_pd(_mm256_castsi256_si128(s)), vl);
+    *oy = _mm256_mul_pd(_mm256_cvtepi32_pd(_mm256_extracti128_si256(s, 1)), vl);
+}
+
+/* (dx, dy) = x_j + sh[k] L - x_i of pairs k..k+3 (gs_sep, four at a time) and the
    partners' and rows' indices */
 #define GS_X4_SEP(k_)                                                                  \
     int i0 = row[k_], i1 = row[k_ + 1], i2 = row[k_ + 2], i3 = row[k_ + 3];            \
@@ -92,15 +117,17 @@ GS_X4 static inline double gs_x4_hmax(__m256d a)
     __m256d xi, yi, xj, yj;                                                            \
     gs_x4_xy(pos, i0, i1, i2, i3, &xi, &yi);                                           \
     gs_x4_xy(pos, j0, j1, j2, j3, &xj, &yj);                                           \
-    __m256d dx = _mm256_sub_pd(_mm256_add_pd(xj, _mm256_loadu_pd(ox + k_)), xi);       \
-    __m256d dy = _mm256_sub_pd(_mm256_add_pd(yj, _mm256_loadu_pd(oy + k_)), yi);       \
+    __m256d ox, oy;                                                                    \
+    gs_x4_images(sh, k_, L, &ox, &oy);                                                 \
+    __m256d dx = _mm256_sub_pd(_mm256_add_pd(xj, ox), xi);                             \
+    __m256d dy = _mm256_sub_pd(_mm256_add_pd(yj, oy), yi);                             \
     __m256d d2 = _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy))
 
 /* gs_pairs_nf_ref, four pairs at a time (same arguments, same outputs) */
 GS_X4 static double gs_pairs_nf_x4(long k0, long k1, const double* restrict pos,
         const double* restrict vel, const double* restrict prs,
         const int* restrict row, const int* restrict nbr,
-        const double* restrict ox, const double* restrict oy, double kn, double etan,
+        const signed char* restrict sh, double L, double kn, double etan,
         int damped, double* restrict pf, double* restrict pov)
 {
     const __m256d one = _mm256_set1_pd(1.0), vkn = _mm256_set1_pd(kn),
@@ -128,7 +155,7 @@ GS_X4 static double gs_pairs_nf_x4(long k0, long k1, const double* restrict pos,
         _mm256_storeu_pd(pov + (k - k0), _mm256_and_pd(c, ov));
         nco += __builtin_popcount((unsigned)_mm256_movemask_pd(c));
     }
-    return (double)nco + gs_pairs_nf_ref(kend, k1, pos, vel, prs, row, nbr, ox, oy, kn,
+    return (double)nco + gs_pairs_nf_ref(kend, k1, pos, vel, prs, row, nbr, sh, L, kn,
                                          etan, damped, pf + 2 * (kend - k0),
                                          pov + (kend - k0));
 }
@@ -145,7 +172,7 @@ GS_X4 static double gs_pairs_nf_x4(long k0, long k1, const double* restrict pos,
 GS_X4 static double gs_pairs_fr_x4(long k0, long k1, const double* restrict pos,
         const double* restrict vel, const double* restrict omr,
         const double* restrict prs, const int* restrict row, const int* restrict nbr,
-        const double* restrict ox, const double* restrict oy, double kn, double etan,
+        const signed char* restrict sh, double L, double kn, double etan,
         double kt, double etat, double mu, double dt, double* restrict hist,
         double* restrict pf, double* restrict pfs,
         double* restrict pov, double* restrict pyt)
@@ -239,7 +266,7 @@ GS_X4 static double gs_pairs_fr_x4(long k0, long k1, const double* restrict pos,
                              _mm256_mul_pd(hx, hx), _mm256_mul_pd(hy, hy))));
         }
     }
-    return (double)nco + gs_pairs_fr_ref(kend, k1, pos, vel, omr, prs, row, nbr, ox, oy,
+    return (double)nco + gs_pairs_fr_ref(kend, k1, pos, vel, omr, prs, row, nbr, sh, L,
                                          kn, etan, kt, etat, mu, dt, hist,
                                          pf + 2 * (kend - k0), pfs + (kend - k0), pov,
                                          pyt);

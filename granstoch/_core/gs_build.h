@@ -7,8 +7,8 @@
        hit = j > i and ddx^2 + ddy^2 < rc^2,
    and the hits are appended in candidate order: row i of the half list.  A row of
    three cells away from the box edge is one contiguous range of candidates (sx = 0).
-   The flat per-pair form of the force loops is written with each row: prow[k] = i,
-   offx[k] = sx L, offy[k] = sy L (the partner's image offset).
+   The flat per-pair form of the force loops is written with each row: prow[k] = i
+   (the loops form the partner's image offset sh L from the shifts themselves).
 
    gs_scan_cells_v4 runs the same tests eight candidates at a time (AVX-512 F, VL, BW:
    masked loads, a compress of the hit ids into the row), so the list is the same,
@@ -137,16 +137,14 @@ static void gs_cell_order(long n, const double* pos, double box, long nc, long* 
         perm[cnt[key[i]]++] = i;
 }
 
-/* list slot c: partner j of row i with image shift (sx, sy), offsets sx L, sy L */
-static inline void gs_put(long c, long i, long j, int sx, int sy, double sxl, double syl,
-        int* tnbr, signed char* tsh, int* prow, double* offx, double* offy)
+/* list slot c: partner j of row i with image shift (sx, sy) */
+static inline void gs_put(long c, long i, long j, int sx, int sy, int* tnbr,
+        signed char* tsh, int* prow)
 {
     tnbr[c] = (int)j;
     tsh[2 * c] = (signed char)sx;
     tsh[2 * c + 1] = (signed char)sy;
     prow[c] = (int)i;
-    offx[c] = sxl;
-    offy[c] = syl;
 }
 
 /* one range k0..k1-1 of candidates for particle i, scalar; appends at cnt, returns the
@@ -154,7 +152,7 @@ static inline void gs_put(long c, long i, long j, int sx, int sy, double sxl, do
 static inline long gs_range_scalar(long i, long k0, long k1, int sx, int sy, double sxl,
         double syl, double xi, double yi, double ri, double skin, const int* cid,
         const double* cx, const double* cy, const double* cr, int* tnbr,
-        signed char* tsh, int* prow, double* offx, double* offy, long cnt, long cap)
+        signed char* tsh, int* prow, long cnt, long cap)
 {
     long k;
     if (cnt + (k1 - k0) <= cap) {
@@ -166,7 +164,7 @@ static inline long gs_range_scalar(long i, long k0, long k1, int sx, int sy, dou
             double ddy = cy[k] + syl - yi;
             double rc = ri + cr[k] + skin;
             int hit = (j > i) & (ddx * ddx + ddy * ddy < rc * rc);
-            gs_put(cnt, i, j, sx, sy, sxl, syl, tnbr, tsh, prow, offx, offy);
+            gs_put(cnt, i, j, sx, sy, tnbr, tsh, prow);
             cnt += hit;
         }
     } else {
@@ -177,7 +175,7 @@ static inline long gs_range_scalar(long i, long k0, long k1, int sx, int sy, dou
             double rc = ri + cr[k] + skin;
             if (j > i && ddx * ddx + ddy * ddy < rc * rc) {
                 if (cnt < cap)
-                    gs_put(cnt, i, j, sx, sy, sxl, syl, tnbr, tsh, prow, offx, offy);
+                    gs_put(cnt, i, j, sx, sy, tnbr, tsh, prow);
                 cnt += 1;
             }
         }
@@ -198,8 +196,6 @@ static inline long gs_range_scalar(long i, long k0, long k1, int sx, int sy, dou
     const double* cr = s->cpk + 2 * n;                                                 \
     const int* cend = s->chead;                                                        \
     int* prow = s->prow;                                                               \
-    double* offx = s->offx;                                                            \
-    double* offy = s->offy;                                                            \
     for (i = 0; i < n; i++) {                                                          \
         xi = s->wpos[2 * i];                                                           \
         yi = s->wpos[2 * i + 1];                                                       \
@@ -238,9 +234,9 @@ static inline long gs_range_scalar(long i, long k0, long k1, int sx, int sy, dou
 
 #define GS_RANGE_SCALAR(i_, k0_, k1_, sx_, sy_, sxl_, syl_)                            \
     cnt = gs_range_scalar(i_, k0_, k1_, sx_, sy_, sxl_, syl_, xi, yi, ri, skin, cid,   \
-                          cx, cy, cr, tnbr, tsh, prow, offx, offy, cnt, cap)
+                          cx, cy, cr, tnbr, tsh, prow, cnt, cap)
 
-/* rows of the half list into tstart, tnbr, tsh (and s->prow, offx, offy, also for a
+/* rows of the half list into tstart, tnbr, tsh (and s->prow, also for a
    frictional build, whose rows go to the second buffers: after an OVERFLOW the flat
    form is that of no list, as the rows of a frictionless build are, until the rebuild
    that always follows); returns the pair count (> cap: the
@@ -291,8 +287,6 @@ static int gs_scan_simd_ok(void)
                                 _mm256_maskz_compress_epi32(h_, j_));                  \
             _mm_storeu_si128((__m128i*)(tsh + 2 * cnt), pat);                          \
             _mm256_storeu_si256((__m256i*)(prow + cnt), vi);                           \
-            _mm512_storeu_pd(offx + cnt, vsxl);                                        \
-            _mm512_storeu_pd(offy + cnt, vsyl);                                        \
             cnt += __builtin_popcount((unsigned)h_);                                   \
             k_ += 8;                                                                   \
         } while (k_ < k1_);                                                            \

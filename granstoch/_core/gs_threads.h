@@ -81,8 +81,6 @@ typedef struct gs_sys {
     signed char* sh2;
     double* hist2;
     int* prow;
-    double* offx;
-    double* offy;
     double* pf;
     double* prs;
     double* pfs;
@@ -316,8 +314,8 @@ static inline void gs_pair_nf1(const Sys* s, const double* pos, long k, int damp
 {
     const double* vel = s->vel;
     int i = s->prow[k], j = s->nbr[k];
-    double dx = pos[2 * j] + s->offx[k] - pos[2 * i];
-    double dy = pos[2 * j + 1] + s->offy[k] - pos[2 * i + 1];
+    double dx = pos[2 * j] + s->sh[2 * k] * s->L - pos[2 * i];
+    double dy = pos[2 * j + 1] + s->sh[2 * k + 1] * s->L - pos[2 * i + 1];
     double d2 = dx * dx + dy * dy;
     double rs = s->prs[k];
     double d = sqrt(d2);
@@ -386,8 +384,8 @@ static double gs_forces_own(Sys* s, const double* pos, int damped, long p0, long
     }
     for (k = s->start[p0]; k < k1; k = kb) {
         kb = k + GS_BLK < k1 ? k + GS_BLK : k1;
-        nco += gs_pairs_nf(k, kb, pos, s->vel, s->prs, s->prow, s->nbr, s->offx,
-                           s->offy, s->kn, s->etan, damped, buf,
+        nco += gs_pairs_nf(k, kb, pos, s->vel, s->prs, s->prow, s->nbr, s->sh,
+                           s->L, s->kn, s->etan, damped, buf,
                            keep_ov ? s->pov + k : NULL);
         gs_scatter(k, kb, s->prow, s->nbr, buf, fb, p1);
     }
@@ -411,7 +409,7 @@ static void gs_overlaps_own(Sys* s, const double* pos, long p0, long p1)
     long k, kb, k1 = s->start[p1];
     for (k = s->start[p0]; k < k1; k = kb) {
         kb = k + GS_BLK < k1 ? k + GS_BLK : k1;
-        gs_pairs_nf(k, kb, pos, s->vel, s->prs, s->prow, s->nbr, s->offx, s->offy, s->kn,
+        gs_pairs_nf(k, kb, pos, s->vel, s->prs, s->prow, s->nbr, s->sh, s->L, s->kn,
                     s->etan, 0, buf, s->pov + k);
     }
 }
@@ -439,7 +437,8 @@ static void gs_fr_outgoing(Sys* s, double dt, long p0, long p1, gs_xin* x)
        springs advance in the copy only, and the forces go to pf / pfs at the pairs'
        own slots.  Per pair the same arithmetic, so the same bits. */
     int row[GS_XO_CH], nbr[GS_XO_CH];
-    double ox[GS_XO_CH], oy[GS_XO_CH], prs[GS_XO_CH], hist[2 * GS_XO_CH];
+    signed char sh[2 * GS_XO_CH];
+    double L = s->L, prs[GS_XO_CH], hist[2 * GS_XO_CH];
     double pf[2 * GS_XO_CH], pfs[GS_XO_CH], pov[GS_XO_CH], pyt[GS_XO_CH];
     long a, c, m, k0;
     gs_xin_update(s, p0, p1, x);
@@ -450,13 +449,13 @@ static void gs_fr_outgoing(Sys* s, double dt, long p0, long p1, gs_xin* x)
             long k = s->xo[k0 + a + c];
             row[c] = s->prow[k];
             nbr[c] = s->nbr[k];
-            ox[c] = s->offx[k];
-            oy[c] = s->offy[k];
+            sh[2 * c] = s->sh[2 * k];
+            sh[2 * c + 1] = s->sh[2 * k + 1];
             prs[c] = s->prs[k];
             hist[2 * c] = s->hist[2 * k];
             hist[2 * c + 1] = s->hist[2 * k + 1];
         }
-        gs_pairs_fr(0, m, s->pos, s->vel, s->omr, prs, row, nbr, ox, oy, s->kn, s->etan,
+        gs_pairs_fr(0, m, s->pos, s->vel, s->omr, prs, row, nbr, sh, L, s->kn, s->etan,
                     s->kt, s->etat, s->mu, dt, hist, pf, pfs, pov, pyt);
         for (c = 0; c < m; c++) {
             long k = s->xo[k0 + a + c];
@@ -488,7 +487,7 @@ static double gs_fr_own(Sys* s, double dt, long p0, long p1, const gs_xin* x, in
     for (k = s->start[p0]; k < k1; k = kb) {
         kb = k + GS_BLK < k1 ? k + GS_BLK : k1;
         nco += gs_pairs_fr(k, kb, s->pos, s->vel, s->omr, s->prs, s->prow, s->nbr,
-                           s->offx, s->offy, s->kn, s->etan, s->kt, s->etat, s->mu, dt,
+                           s->sh, s->L, s->kn, s->etan, s->kt, s->etat, s->mu, dt,
                            s->hist, buf, bufs, s->pov, s->pyt);
         gs_scatter_fr(k, kb, s->prow, s->nbr, buf, bufs, f4, p1);
     }
