@@ -35,14 +35,33 @@
 #define GS_CLONES
 #endif
 
-/* separation (dx, dy) = x_j + sh[k] L - x_i of listed pair k (partner j on the image
-   the list recorded); returns its square.  Every pair loop forms it this way, so a
-   contact in one loop is a contact in all. */
-static inline double gs_sep(int i, int j, long k, const double* restrict pos,
-        const signed char* restrict sh, double L, double* dx, double* dy)
+/* pairs per block of the blocked force passes (gs_forces_nf, below); every pair loop
+   is called on at most this many pairs */
+#define GS_BLK 256
+
+/* the image offsets sh L of pairs k0..k1-1 (k1 - k0 <= GS_BLK) into ox[k - k0],
+   oy[k - k0].  The compiler's pair loops read them from this L1 buffer rather than
+   converting the one-byte shifts inline: with a byte type in the loop GCC picks the
+   vector length by the byte (its AVX-512 clone went from 8 pairs a vector to 64 and
+   spilled, three times the instructions); the conversion alone vectorises well. */
+GS_CLONES static void gs_offsets(long k0, long k1, const signed char* restrict sh,
+        double L, double* restrict ox, double* restrict oy)
 {
-    double x = pos[2 * j] + sh[2 * k] * L - pos[2 * i];
-    double y = pos[2 * j + 1] + sh[2 * k + 1] * L - pos[2 * i + 1];
+    long k;
+    for (k = k0; k < k1; k++) {
+        ox[k - k0] = sh[2 * k] * L;
+        oy[k - k0] = sh[2 * k + 1] * L;
+    }
+}
+
+/* separation (dx, dy) = x_j + (ox, oy) - x_i of a listed pair (partner j on the image
+   the list recorded, offset sh L); returns its square.  Every pair loop forms it this
+   way, so a contact in one loop is a contact in all. */
+static inline double gs_sep(int i, int j, double ox, double oy, const double* restrict pos,
+        double* dx, double* dy)
+{
+    double x = pos[2 * j] + ox - pos[2 * i];
+    double y = pos[2 * j + 1] + oy - pos[2 * i + 1];
     *dx = x;
     *dy = y;
     return x * x + y * y;
@@ -58,13 +77,15 @@ GS_CLONES static double gs_pairs_nf_ref(long k0, long k1, const double* restrict
         const signed char* restrict sh, double L, double kn, double etan,
         int damped, double* restrict pf, double* restrict pov)
 {
+    double ox[GS_BLK], oy[GS_BLK];
+    gs_offsets(k0, k1, sh, L, ox, oy);
     double nco = 0.0;
     long k;
     if (damped) {
         #pragma omp simd reduction(+:nco)
         for (k = k0; k < k1; k++) {
             int i = row[k], j = nbr[k];
-            double dx, dy, d2 = gs_sep(i, j, k, pos, sh, L, &dx, &dy);
+            double dx, dy, d2 = gs_sep(i, j, ox[k - k0], oy[k - k0], pos, &dx, &dy);
             double rs = prs[k];
             double d = sqrt(d2);
             double invd = 1.0 / d;
@@ -83,7 +104,7 @@ GS_CLONES static double gs_pairs_nf_ref(long k0, long k1, const double* restrict
         #pragma omp simd reduction(+:nco)
         for (k = k0; k < k1; k++) {
             int i = row[k], j = nbr[k];
-            double dx, dy, d2 = gs_sep(i, j, k, pos, sh, L, &dx, &dy);
+            double dx, dy, d2 = gs_sep(i, j, ox[k - k0], oy[k - k0], pos, &dx, &dy);
             double rs = prs[k];
             double d = sqrt(d2);
             double invd = 1.0 / d;
@@ -113,12 +134,14 @@ GS_CLONES static double gs_pairs_fr_ref(long k0, long k1, const double* restrict
         double* restrict pf, double* restrict pfs,
         double* restrict pov, double* restrict pyt)
 {
+    double ox[GS_BLK], oy[GS_BLK];
+    gs_offsets(k0, k1, sh, L, ox, oy);
     double nco = 0.0, ikt = 1.0 / kt;
     long k;
     #pragma omp simd reduction(+:nco)
     for (k = k0; k < k1; k++) {
         int i = row[k], j = nbr[k];
-        double dx, dy, d2 = gs_sep(i, j, k, pos, sh, L, &dx, &dy);
+        double dx, dy, d2 = gs_sep(i, j, ox[k - k0], oy[k - k0], pos, &dx, &dy);
         double rs = prs[k];
         int c = d2 < rs * rs;
         double d = sqrt(d2);
@@ -184,9 +207,6 @@ static int gs_avx2_usable(void)
 {
     return gs_avx2_ok() > 0;
 }
-
-/* pairs per block of the blocked force passes (gs_forces_nf, below) */
-#define GS_BLK 256
 
 /* pov NULL: the overlaps are not wanted (the team's MD and FIRE steps before the last
    of a block, gs_threads.h): they go to an L1 scratch instead of the list's per-pair
@@ -379,11 +399,13 @@ GS_CLONES static void gs_pair_overlaps(long k0, long k1, const double* restrict 
         const double* restrict prs, const int* restrict row, const int* restrict nbr,
         const signed char* restrict sh, double L, double* restrict ov)
 {
+    double ox[GS_BLK], oy[GS_BLK];
+    gs_offsets(k0, k1, sh, L, ox, oy);
     long k;
     #pragma omp simd
     for (k = k0; k < k1; k++) {
         int i = row[k], j = nbr[k];
-        double dx, dy, d2 = gs_sep(i, j, k, pos, sh, L, &dx, &dy);
+        double dx, dy, d2 = gs_sep(i, j, ox[k - k0], oy[k - k0], pos, &dx, &dy);
         double rs = prs[k];
         double d = sqrt(d2);
         ov[k - k0] = d2 < rs * rs ? rs - d : -HUGE_VAL;
