@@ -164,7 +164,7 @@ cdef extern from "engine_kernels.h":
                              const double* prs, const int* row, const int* nbr,
                              const signed char* sh, double L, double kn, double* pov,
                              double* fb, const double* invm, double* am2,
-                             double* out) noexcept nogil
+                             double* out, double dts, double* spec) noexcept nogil
     double gs_fire_kick(long n, double dt, double* vel, const double* frc,
                         const double* invm) noexcept nogil
     double gs_fire_move(long n, double c1, double c2, double dt, double* vel,
@@ -197,6 +197,7 @@ cdef extern from "gs_threads.h":
         double* pos
         double* pos2
         double* vel
+        double* vel2
         double* frc
         double* rad
         double* invm
@@ -619,15 +620,18 @@ cdef void _forces_nf_clean(Sys* s, int mode) noexcept nogil:
     s.sums_dirty = 1
 
 
-cdef void _forces_nf_clean_fire(Sys* s, double* sums, double* am2) noexcept nogil:
+cdef void _forces_nf_clean_fire(Sys* s, double* sums, double* am2, double dts,
+                                double* spec) noexcept nogil:
     """_forces_nf_clean (conservative law) with FIRE's sums taken in the same pass
-    (gs_forces_nf_fire): sums[0] = F.v, sums[1] = |F|^2, am2 = max |F/m|^2."""
+    (gs_forces_nf_fire): sums[0] = F.v, sums[1] = |F|^2, am2 = max |F/m|^2; with spec
+    (not NULL) also the next kick formed ahead with step dts into spec, sums[2] = its
+    sum of |v'|^2."""
     if s.frictional:
         memset(s.trq, 0, s.n * sizeof(double))
     s.ncont = <long>gs_forces_nf_fire(s.n, s.start[s.n], s.pos, s.vel, s.prs, s.prow,
                                       s.nbr, s.sh, s.L, s.kn,
                                       NULL if s.ov_skip else s.pov, s.frc, s.invm, am2,
-                                      sums)
+                                      sums, dts, spec)
     s.last_mode = 0
     s.sums_dirty = 1
 
@@ -810,14 +814,33 @@ cdef int rescale_block(Sys* s, long nsteps, double dt, double gam, int mode, dou
 cdef int fire_block(Sys* s, long until, double tol, FireCtl* f, int resume) noexcept nogil:
     """FIRE 2.0 (Guenole et al. 2020, Alg. 2) with semi-implicit Euler, frictionless,
     until ``f.iteration`` reaches ``until``.  The mixing uses |v| |F| without any epsilon.
+
+    The iterations may leave their velocities in the second buffer (s.vel2: the kick
+    formed ahead, gs_fire_terms_kick_part); they are copied back before this returns.
     """
+    cdef double* v0 = s.vel
+    cdef double* v1 = s.vel2
+    cdef int st = _fire_iterations(s, until, tol, f, resume)
+    if s.vel != v0:
+        memcpy(v0, s.vel, 2 * s.n * sizeof(double))
+    s.vel = v0
+    s.vel2 = v1
+    return st
+
+
+cdef int _fire_iterations(Sys* s, long until, double tol, FireCtl* f,
+                          int resume) noexcept nogil:
+    """fire_block's iterations; the velocities in s.vel, which may point to either
+    buffer on return."""
     cdef long n = s.n, i
     cdef int st
-    cdef double P, vn2, fn2, c1, c2, dt, alpha, am2, tol2 = tol * tol, m2
+    cdef double P, vn2, fn2, c1, c2, dt, alpha, am2, tol2 = tol * tol, m2, dts
+    cdef double* vt
+    cdef bint ahead = False     # the last force pass formed the kick ahead (s.vel2)
     cdef double dtmax = f.dt_max, dtmin = f.dt_min, finc = f.f_inc, fdec = f.f_dec
     cdef double alpha0 = f.alpha0, falpha = f.f_alpha
     cdef long ndelay = f.n_delay, nnegmax = f.n_neg_max
-    cdef double sums[2]
+    cdef double sums[3]
     cdef bint clean = False     # gs_fire_move zeroed the forces
     cdef bint stale = False     # the last force pass left the overlaps out
     dt = f.dt
@@ -864,7 +887,14 @@ cdef int fire_block(Sys* s, long until, double tol, FireCtl* f, int resume) noex
                     s.pos[i] -= 0.5 * dt * s.vel[i]
                     s.vel[i] = 0.0
             # semi-implicit Euler: v(t+dt) = v(t) + dt F(t)/m, then the FIRE mixing
-            vn2 = gs_fire_kick(n, dt, s.vel, s.frc, s.invm)
+            if P > 0.0 and ahead:
+                # the force pass formed this kick already, with this dt
+                vt = s.vel
+                s.vel = s.vel2
+                s.vel2 = vt
+                vn2 = sums[2]
+            else:
+                vn2 = gs_fire_kick(n, dt, s.vel, s.frc, s.invm)
             if fn2 > 0.0:
                 c1 = 1.0 - alpha
                 c2 = alpha * sqrt(vn2) / sqrt(fn2)
@@ -885,9 +915,17 @@ cdef int fire_block(Sys* s, long until, double tol, FireCtl* f, int resume) noex
         # the overlaps in the pass of the last iteration planned only; a block that
         # stops earlier takes them before it returns
         s.ov_skip = _ov_skip(f.iteration < until)
+        # the next iteration's dt if F.v > 0 (as decided at the loop's top)
+        dts = dt
+        if f.n_pos + 1 > ndelay:
+            dts = dt * finc
+            if dts > dtmax:
+                dts = dtmax
+        ahead = clean and not _team_forces(s) and f.iteration < until
         if clean and not _team_forces(s):
             # forces into the buffers gs_fire_move zeroed, FIRE's sums in the same pass
-            _forces_nf_clean_fire(s, sums, &am2)
+            # (and the next kick, where the block goes on)
+            _forces_nf_clean_fire(s, sums, &am2, dts, s.vel2 if ahead else NULL)
         else:
             forces_frictionless(s, False)
             am2 = gs_fire_terms(n, s.frc, s.vel, s.invm, sums)
@@ -1219,7 +1257,7 @@ cdef class Engine:
     """
 
     cdef Sys s
-    cdef object pos, vel, frc, rad, invm, omg, omr, trq, invI, ref, wpos, wrapk
+    cdef object pos, vel, vel2, frc, rad, invm, omg, omr, trq, invI, ref, wpos, wrapk
     cdef object start, nbr, sh, hist, start2, nbr2, sh2, hist2, chead, cnext
     cdef object prow, pf, prs, pfs, pov, pyt, pos2
     cdef object fbuf, ftmp, f4, ccell, cpk, tstart, tk, xk, xo, tfill
@@ -1234,6 +1272,8 @@ cdef class Engine:
         # block own groups of 4 particles = whole cache lines of these (N, 2) arrays
         self.pos = _aligned_copy(positions, (n, 2))
         self.vel = _aligned_copy(velocities, (n, 2))
+        # FIRE's second velocity buffer (the kick formed ahead, fire_block)
+        self.vel2 = np.empty((n, 2))
         self.rad = np.array(radii, dtype=np.float64, order="C")
         m = np.asarray(masses, dtype=np.float64)
         self.invm = np.ascontiguousarray(1.0 / m)
@@ -1361,6 +1401,7 @@ cdef class Engine:
     cdef void _sync(self):
         cdef double[:, ::1] pos = self.pos
         cdef double[:, ::1] vel = self.vel
+        cdef double[:, ::1] vel2 = self.vel2
         cdef double[:, ::1] frc = self.frc
         cdef double[::1] rad = self.rad
         cdef double[::1] invm = self.invm
@@ -1406,6 +1447,7 @@ cdef class Engine:
         else:
             self.s.pos2 = NULL
         self.s.vel = &vel[0, 0]
+        self.s.vel2 = &vel2[0, 0]
         self.s.frc = &frc[0, 0]
         self.s.rad = &rad[0]
         self.s.invm = &invm[0]

@@ -787,6 +787,59 @@ GS_CLONES static double gs_fire_terms_part(long a, long b, const double* restric
     return am2;
 }
 
+/* FIRE's next kick formed ahead, with the terms.  Whenever F.v > 0 (nearly every
+   iteration of a relaxation) the next iteration starts with the kick v' = v + dts F/m
+   and the sum of |v'|^2, and its step size dts is known in advance (the current one,
+   or f_inc times it from n_delay on, capped at dt_max); so the pass that forms F.v can
+   form v' too, out of place (spec; v itself is still needed by the half step back if
+   F.v <= 0 after all), and |v'|^2 into lane q % GS_LANES of sv: the arithmetic and
+   lanes of gs_fire_kick, hence its bits.  The iteration then takes spec as its
+   velocities and skips its kick pass (gs_fire_block_par, fire_block). */
+static inline double gs_fire_term1_kick(long q, const double* frc, const double* vel,
+        const double* invm, double* sp, double* sf, double am2, double dts,
+        double* spec, double* sv)
+{
+    double vx = vel[2 * q] + dts * frc[2 * q] * invm[q];
+    double vy = vel[2 * q + 1] + dts * frc[2 * q + 1] * invm[q];
+    spec[2 * q] = vx;
+    spec[2 * q + 1] = vy;
+    sv[q % GS_LANES] += vx * vx + vy * vy;
+    return gs_fire_term1(q, frc, vel, invm, sp, sf, am2);
+}
+
+/* gs_fire_terms_part and the kick formed ahead (above) of particles a..b-1 */
+GS_CLONES static double gs_fire_terms_kick_part(long a, long b, const double* restrict frc,
+        const double* restrict vel, const double* restrict invm, double* restrict sp,
+        double* restrict sf, double am2, double dts, double* restrict spec,
+        double* restrict sv)
+{
+    long q, i, l, head = (a + GS_LANES - 1) / GS_LANES * GS_LANES;
+    if (head > b)
+        head = b;
+    for (q = a; q < head; q++)
+        am2 = gs_fire_term1_kick(q, frc, vel, invm, sp, sf, am2, dts, spec, sv);
+    for (i = head; i + GS_LANES <= b; i += GS_LANES) {
+        #pragma omp simd reduction(max:am2)
+        for (l = 0; l < GS_LANES; l++) {
+            long r = i + l;
+            double fx = frc[2 * r], fy = frc[2 * r + 1];
+            double f2 = fx * fx + fy * fy;
+            double a2 = f2 * invm[r] * invm[r];
+            double vx = vel[2 * r] + dts * fx * invm[r];
+            double vy = vel[2 * r + 1] + dts * fy * invm[r];
+            am2 = a2 > am2 ? a2 : am2;
+            sp[l] += fx * vel[2 * r] + fy * vel[2 * r + 1];
+            sf[l] += f2;
+            spec[2 * r] = vx;
+            spec[2 * r + 1] = vy;
+            sv[l] += vx * vx + vy * vy;
+        }
+    }
+    for (q = i > head ? i : head; q < b; q++)
+        am2 = gs_fire_term1_kick(q, frc, vel, invm, sp, sf, am2, dts, spec, sv);
+    return am2;
+}
+
 /* out[0] = sum F.v, out[1] = sum |F|^2; returns max |F/m|^2 */
 static double gs_fire_terms(long n, const double* frc, const double* vel,
         const double* invm, double* out)
@@ -803,13 +856,16 @@ static double gs_fire_terms(long n, const double* frc, const double* vel,
    every particle below row[kb] has all its pairs (rows are in order and partners lie
    above their row), so its terms are summed while its force is still in L1.  The same
    bits as gs_forces_nf followed by gs_fire_terms.  Returns the contacts; am2 <- max
-   |F/m|^2, out[0] = sum F.v, out[1] = sum |F|^2. */
+   |F/m|^2, out[0] = sum F.v, out[1] = sum |F|^2; with spec (not NULL) also the next
+   kick formed ahead with step dts (gs_fire_terms_kick_part) into spec, out[2] = its
+   sum |v'|^2. */
 static double gs_forces_nf_fire(long n, long m, const double* pos, const double* vel,
         const double* prs, const int* row, const int* nbr, const signed char* sh,
         double L, double kn, double* pov, double* fb, const double* invm,
-        double* am2, double* out)
+        double* am2, double* out, double dts, double* spec)
 {
     double buf[2 * GS_BLK], nco = 0.0, sp[GS_LANES] = {0.0}, sf[GS_LANES] = {0.0};
+    double sv[GS_LANES] = {0.0};
     double a2 = 0.0;
     long k, kb, done = 0, upto;
     for (k = 0; k < m; k = kb) {
@@ -819,14 +875,20 @@ static double gs_forces_nf_fire(long n, long m, const double* pos, const double*
         gs_scatter(k, kb, row, nbr, buf, fb, LONG_MAX);
         upto = kb < m ? row[kb] : n;
         if (upto > done) {
-            a2 = gs_fire_terms_part(done, upto, fb, vel, invm, sp, sf, a2);
+            a2 = spec ? gs_fire_terms_kick_part(done, upto, fb, vel, invm, sp, sf, a2, dts,
+                                                spec, sv)
+                      : gs_fire_terms_part(done, upto, fb, vel, invm, sp, sf, a2);
             done = upto;
         }
     }
     if (done < n)
-        a2 = gs_fire_terms_part(done, n, fb, vel, invm, sp, sf, a2);
+        a2 = spec ? gs_fire_terms_kick_part(done, n, fb, vel, invm, sp, sf, a2, dts, spec,
+                                            sv)
+                  : gs_fire_terms_part(done, n, fb, vel, invm, sp, sf, a2);
     out[0] = gs_lanes_total(sp);
     out[1] = gs_lanes_total(sf);
+    if (spec)
+        out[2] = gs_lanes_total(sv);
     *am2 = a2;
     return nco;
 }

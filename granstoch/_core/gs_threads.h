@@ -62,6 +62,7 @@ typedef struct gs_sys {
     double* pos;
     double* pos2;       /* the team's second position buffer (MD, mode 0) */
     double* vel;
+    double* vel2;       /* FIRE's second velocity buffer (the kick formed ahead) */
     double* frc;
     double* rad;
     double* invm;
