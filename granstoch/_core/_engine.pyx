@@ -301,6 +301,7 @@ cdef extern from "gs_threads.h":
     long gs_fire_split_min
     double gs_chunk_s
     int gs_ov_writes
+    int gs_fire_ahead
     int gs_bal_on
     int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int conv,
                         double tol, double vtol, int prep, double xt, double lam,
@@ -921,7 +922,7 @@ cdef int _fire_iterations(Sys* s, long until, double tol, FireCtl* f,
             dts = dt * finc
             if dts > dtmax:
                 dts = dtmax
-        ahead = clean and not _team_forces(s) and f.iteration < until
+        ahead = gs_fire_ahead and clean and not _team_forces(s) and f.iteration < until
         if clean and not _team_forces(s):
             # forces into the buffers gs_fire_move zeroed, FIRE's sums in the same pass
             # (and the next kick, where the block goes on)
@@ -1041,6 +1042,20 @@ def _overlap_writes(when=None):
         if when not in names:
             raise ValueError(f"when must be one of {names}, got {when!r}")
         gs_ov_writes = names.index(when)
+    return old
+
+
+def _fire_ahead(on=None):
+    """Tests and benchmarks only: whether FIRE's force passes form the next kick ahead
+    (True, default) or every iteration runs its own kick pass (False); returns the old
+    setting (``on`` None: unchanged).  Both give the same bits.  Not thread-safe:
+    between engine calls."""
+    global gs_fire_ahead
+    old = bool(gs_fire_ahead)
+    if on is not None:
+        if not isinstance(on, (bool, np.bool_)):
+            raise TypeError(f"on must be True, False or None, got {on!r}")
+        gs_fire_ahead = 1 if on else 0
     return old
 
 
@@ -1329,7 +1344,7 @@ cdef class Engine:
         self.tfill = np.zeros(n if self.nthreads > 1 else 1, dtype=np.intc)
         # per-particle FIRE terms of the team blocks (3 per particle, each array lane by
         # lane: eight lanes of ceil(n / 8), gs_threads.h)
-        self.ftmp = np.zeros(24 * ((n + 7) // 8) if self.nthreads > 1 else 1)
+        self.ftmp = np.zeros(32 * ((n + 7) // 8) if self.nthreads > 1 else 1)
         ncell_max = max(1, int(box / (2.0 * float(self.rad.max()) + skin)))
         self.chead = np.empty(max(9, (ncell_max + 2) ** 2), dtype=np.intc)
         # pairs within R_i + R_j + skin: 1.5 times the count of uniformly placed disks,

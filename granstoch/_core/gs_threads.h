@@ -102,7 +102,7 @@ typedef struct gs_sys {
     long npairs;
     int nthr;
     double* fbuf;
-    double* ftmp;       /* (3 N) per-particle FIRE terms of the team blocks */
+    double* ftmp;       /* (4 N) per-particle FIRE terms of the team blocks */
     double* f4;
     double kn;
     double etan;
@@ -529,7 +529,7 @@ typedef struct {
     int st;         /* status of a build, broadcast to the team */
     int out_st;     /* status of the call (thread 0) */
     long done;
-    double lanes[3][8];     /* FIRE's lane sums, each lane from its thread */
+    double lanes[4][8];     /* FIRE's lane sums, each lane from its thread */
 } gs_team;
 
 static inline double gs_max_at(const gs_slot* sl, int nt, int j)
@@ -1025,6 +1025,9 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
    thread reading all three arrays of 8 N bytes, half of them written by the other core
    in the same iteration, took about a tenth of the 2-thread iteration. */
 #define GS_FIRE_SPLIT_MIN 32768
+/* 1: FIRE's force passes form the next kick ahead (gs_fire_terms_kick_part; the team's
+   gs_fire_terms_range); 0 (tests, benchmarks): every iteration its own kick pass */
+static int gs_fire_ahead = 1;
 static long gs_fire_split_min = GS_FIRE_SPLIT_MIN;
 
 /* the slot of particle q's term in a lane-major array of lanes of length M */
@@ -1039,72 +1042,57 @@ static inline long gs_lane_count(long n, int l)
     return n > l ? (n - l + 7) >> 3 : 0;
 }
 
-/* acc[l], l0 <= l < l1: the chain of lane l of the lane-major array x (lanes of length
-   M; n particles) from 0.0 in ascending q, the lanes interleaved so that the chains'
-   adds overlap */
-static void gs_lanes_part(long n, long M, int l0, int l1, const double* restrict x,
-                          double* restrict acc)
+/* acc[8 u + l], l0 <= l < l1, u < c: the chain of lane l of field u of the lane-major
+   records x (the record of particle q, S doubles, at S gs_lm(q, M); n particles) from
+   0.0 in ascending q, the lanes and fields interleaved so that the chains' adds
+   overlap.  Inlined with constant S and c at every call. */
+static inline void gs_lanes_part(long n, long M, int S, int c, int l0, int l1,
+                                 const double* restrict x, double* restrict acc)
 {
-    double a[8] = {0.0};
+    double a[3][8] = {{0.0}};
     long m, cmin = l1 > l0 ? gs_lane_count(n, l1 - 1) : 0;   /* the last lane is shortest */
-    int l;
-    if (l1 - l0 == 8) {
-        for (m = 0; m < cmin; m++)
-            for (l = 0; l < 8; l++)
-                a[l] += x[l * M + m];
-    } else {
-        for (m = 0; m < cmin; m++)
-            for (l = l0; l < l1; l++)
-                a[l] += x[l * M + m];
-    }
-    for (l = l0; l < l1; l++) {
-        for (m = cmin; m < gs_lane_count(n, l); m++)
-            a[l] += x[l * M + m];
-        acc[l] = a[l];
-    }
+    int l, u;
+    for (m = 0; m < cmin; m++)
+        for (l = l0; l < l1; l++)
+            for (u = 0; u < c; u++)
+                a[u][l] += x[(l * M + m) * S + u];
+    for (l = l0; l < l1; l++)
+        for (u = 0; u < c; u++) {
+            for (m = cmin; m < gs_lane_count(n, l); m++)
+                a[u][l] += x[(l * M + m) * S + u];
+            acc[8 * u + l] = a[u][l];
+        }
 }
 
-/* the lane totals of x (and of y unless NULL) into out[0] (out[1]): every thread the
-   same bits; split: each thread its lanes, published in tm->lanes[j] (j + 1), then a
-   barrier */
-static void gs_fire_totals(gs_team* tm, int split, long n, long M, int t, int nt,
-                           const double* x, const double* y, int j, double* out,
-                           int* ls, double* waited)
+/* the lane totals of the first c (<= 3) fields of the lane-major records x (S doubles
+   each) into out[0 .. c): every thread the same bits; split: each thread its lanes,
+   published in tm->lanes[j .. j + c), then a barrier */
+static inline void gs_fire_totals(gs_team* tm, int split, long n, long M, int t, int nt,
+                                  const double* x, int S, int c, int j, double* out,
+                                  int* ls, double* waited)
 {
-    double acc[8];
+    double acc[24];
+    int u, l, l0 = split ? 8 * t / nt : 0, l1 = split ? 8 * (t + 1) / nt : 8;
+    gs_lanes_part(n, M, S, c, l0, l1, x, acc);
     if (!split) {
-        gs_lanes_part(n, M, 0, 8, x, acc);
-        out[0] = gs_lanes_total(acc);
-        if (y) {
-            gs_lanes_part(n, M, 0, 8, y, acc);
-            out[1] = gs_lanes_total(acc);
-        }
+        for (u = 0; u < c; u++)
+            out[u] = gs_lanes_total(acc + 8 * u);
         return;
     }
-    {
-        int l, l0 = 8 * t / nt, l1 = 8 * (t + 1) / nt;
-        gs_lanes_part(n, M, l0, l1, x, acc);
+    for (u = 0; u < c; u++)
         for (l = l0; l < l1; l++)
-            tm->lanes[j][l] = acc[l];
-        if (y) {
-            gs_lanes_part(n, M, l0, l1, y, acc);
-            for (l = l0; l < l1; l++)
-                tm->lanes[j + 1][l] = acc[l];
-        }
-        gs_bar_timed(&tm->bar, ls, waited);
-        out[0] = gs_lanes_total(tm->lanes[j]);
-        if (y)
-            out[1] = gs_lanes_total(tm->lanes[j + 1]);
-    }
+            tm->lanes[j + u][l] = acc[8 * u + l];
+    gs_bar_timed(&tm->bar, ls, waited);
+    for (u = 0; u < c; u++)
+        out[u] = gs_lanes_total(tm->lanes[j + u]);
 }
 
-/* v += dt F/m on particles p0..p1-1; v2 lane-major (lanes of length M) = |v_q|^2 (the
-   terms of gs_fire_kick) */
-static void gs_fire_kick_range(const Sys* s, long p0, long p1, double dt,
-                               double* restrict v2, long M)
+/* v += dt F/m on particles p0..p1-1 (vel: the velocities in use); v2 lane-major (lanes
+   of length M) = |v_q|^2 (the terms of gs_fire_kick) */
+static void gs_fire_kick_range(const Sys* s, double* restrict vel, long p0, long p1,
+                               double dt, double* restrict v2, long M)
 {
     long q;
-    double* restrict vel = s->vel;
     const double* restrict frc = s->frc;
     const double* restrict invm = s->invm;
     for (q = p0; q < p1; q++) {
@@ -1116,36 +1104,58 @@ static void gs_fire_kick_range(const Sys* s, long p0, long p1, double dt,
     }
 }
 
-/* FIRE's terms of particles p0..p1-1 (as gs_fire_terms), lane-major (lanes of length
-   M): F.v into tp, |F|^2 into tf; returns the range's max |F/m|^2 */
-static double gs_fire_terms_range(const Sys* s, long p0, long p1, double* restrict tp,
-                                  double* restrict tf, long M)
+/* FIRE's terms of particles p0..p1-1 (as gs_fire_terms; vel: the velocities in use)
+   into the lane-major records tq of three doubles (lanes of length M): F.v, |F|^2, and
+   with spec (not NULL) the next kick formed ahead with step dts (as
+   gs_fire_terms_kick_part) into spec and its |v'|^2; returns the range's max |F/m|^2.
+   One record a particle keeps the pass at 8 store streams (with one array per term,
+   24 and the spec's: 12 % slower FIRE team at N = 131072) */
+static double gs_fire_terms_range(const Sys* s, const double* restrict vel, long p0,
+                                  long p1, double* restrict tq, long M, double dts,
+                                  double* restrict spec)
 {
     long q;
     double am2 = 0.0;
-    const double* restrict vel = s->vel;
     const double* restrict frc = s->frc;
     const double* restrict invm = s->invm;
+    if (spec) {
+        for (q = p0; q < p1; q++) {
+            double fx = frc[2 * q], fy = frc[2 * q + 1];
+            double f2 = fx * fx + fy * fy;
+            double a2 = f2 * invm[q] * invm[q];
+            double vx = vel[2 * q] + dts * fx * invm[q];
+            double vy = vel[2 * q + 1] + dts * fy * invm[q];
+            double* r = tq + 3 * gs_lm(q, M);
+            am2 = a2 > am2 ? a2 : am2;
+            r[0] = fx * vel[2 * q] + fy * vel[2 * q + 1];
+            r[1] = f2;
+            r[2] = vx * vx + vy * vy;
+            spec[2 * q] = vx;
+            spec[2 * q + 1] = vy;
+        }
+        return am2;
+    }
     for (q = p0; q < p1; q++) {
         double fx = frc[2 * q], fy = frc[2 * q + 1];
         double f2 = fx * fx + fy * fy;
         double a2 = f2 * invm[q] * invm[q];
+        double* r = tq + 3 * gs_lm(q, M);
         am2 = a2 > am2 ? a2 : am2;
-        tp[gs_lm(q, M)] = fx * vel[2 * q] + fy * vel[2 * q + 1];
-        tf[gs_lm(q, M)] = f2;
+        r[0] = fx * vel[2 * q] + fy * vel[2 * q + 1];
+        r[1] = f2;
     }
     return am2;
 }
 
 /* the half step back of FIRE on particles p0..p1-1: x -= dt/2 v, v = 0 */
-static void gs_fire_back_range(const Sys* s, long p0, long p1, double dt)
+static void gs_fire_back_range(const Sys* s, double* vel, long p0, long p1, double dt)
 {
     long q;
     for (q = p0; q < p1; q++) {
-        s->pos[2 * q] -= 0.5 * dt * s->vel[2 * q];
-        s->vel[2 * q] = 0.0;
-        s->pos[2 * q + 1] -= 0.5 * dt * s->vel[2 * q + 1];
-        s->vel[2 * q + 1] = 0.0;
+        s->pos[2 * q] -= 0.5 * dt * vel[2 * q];
+        vel[2 * q] = 0.0;
+        s->pos[2 * q + 1] -= 0.5 * dt * vel[2 * q + 1];
+        vel[2 * q + 1] = 0.0;
     }
 }
 
@@ -1174,21 +1184,28 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
         double lim = lim0;
         FireCtl c = *f;   /* every thread keeps the same copy of the state */
         double dt = c.dt, alpha = c.alpha;
-        double P = 0.0, fn2 = 0.0, vn2, c1, c2, am2, m2, tol2 = tol * tol, tot[2];
+        double P = 0.0, fn2 = 0.0, vn2, c1, c2, am2, m2, tol2 = tol * tol, tot[3];
         int clean = 0;      /* gs_fire_move zeroed this thread's forces */
-        /* per-particle terms, lane-major: F.v, |F|^2, |v|^2 (three arrays: a thread may
-           still be forming the lane sums of one while a faster one writes the next) */
+        /* per-particle terms, lane-major: records (F.v, |F|^2, |v'|^2 of the kick formed
+           ahead) of the force pass in tq, |v|^2 of the kick pass in tv (two arrays: a
+           thread may still be forming the lane sums of one while a faster one writes
+           the next) */
         long M = (n + 7) / 8;
-        double *tp = s->ftmp, *tf = s->ftmp + 8 * M, *tv = s->ftmp + 16 * M;
+        double *tq = s->ftmp, *tv = s->ftmp + 24 * M;
+        /* the velocities in use and the other buffer, which the force pass fills with
+           the next kick formed ahead (every thread swaps the two at the same
+           iteration, on the same decision) */
+        double *vc = s->vel, *vs = s->vel2, *vt, dts, vn2s = 0.0;
+        int ahead = 0;
         int split = nt > 1 && n >= gs_fire_split_min;
         __atomic_store_n(&tm.bar.n, nt, __ATOMIC_RELAXED);
         if (!res && c.sums_ok) {
             P = c.P;
             fn2 = c.fn2;
         } else if (!res) {
-            gs_fire_terms_range(s, p0, p1, tp, tf, M);
+            gs_fire_terms_range(s, vc, p0, p1, tq, M, 0.0, NULL);
             gs_bar_wait(&tm.bar, &ls);
-            gs_fire_totals(&tm, split, n, M, t, nt, tp, tf, 0, tot, &ls, &waited);
+            gs_fire_totals(&tm, split, n, M, t, nt, tq, 3, 2, 1, tot, &ls, &waited);
             P = tot[0];
             fn2 = tot[1];
         }
@@ -1224,13 +1241,22 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
                         alpha = c.alpha0;
                     }
                     c.n_resets += 1;
-                    gs_fire_back_range(s, p0, p1, dt);
+                    gs_fire_back_range(s, vc, p0, p1, dt);
                 }
-                /* tv was last read before the barrier after the previous move */
-                gs_fire_kick_range(s, p0, p1, dt, tv, M);
-                gs_bar_timed(&tm.bar, &ls, &waited);
-                gs_fire_totals(&tm, split, n, M, t, nt, tv, NULL, 2, tot, &ls, &waited);
-                vn2 = tot[0];
+                if (P > 0.0 && ahead) {
+                    /* the last force pass formed this kick (this dt) into vs: no pass,
+                       no barrier */
+                    vt = vc;
+                    vc = vs;
+                    vs = vt;
+                    vn2 = vn2s;
+                } else {
+                    /* tv was last read before the barrier after the previous move */
+                    gs_fire_kick_range(s, vc, p0, p1, dt, tv, M);
+                    gs_bar_timed(&tm.bar, &ls, &waited);
+                    gs_fire_totals(&tm, split, n, M, t, nt, tv, 1, 1, 0, tot, &ls, &waited);
+                    vn2 = tot[0];
+                }
                 if (fn2 > 0.0) {
                     c1 = 1.0 - alpha;
                     c2 = alpha * sqrt(vn2) / sqrt(fn2);
@@ -1238,7 +1264,7 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
                     c1 = 1.0;
                     c2 = 0.0;
                 }
-                tm.slot[t].v[0] = gs_fire_move(p1 - p0, c1, c2, dt, s->vel + 2 * p0,
+                tm.slot[t].v[0] = gs_fire_move(p1 - p0, c1, c2, dt, vc + 2 * p0,
                                                s->frc + 2 * p0, s->pos + 2 * p0,
                                                s->ref + 2 * p0);
                 clean = 1;
@@ -1266,7 +1292,18 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
             ov_ok = gs_ov_writes == 0 || (gs_ov_writes == 1 && c.iteration + 1 >= until);
             tm.slot[t].v[1] = gs_forces_own(s, s->pos, 0, p0, p1, &xin, clean, ov_ok);
             clean = 0;
-            tm.slot[t].v[2] = gs_fire_terms_range(s, p0, p1, tp, tf, M);
+            /* the next kick formed ahead where the block goes on (its dt if F.v > 0, as
+               decided at the loop's top); vs is read by nobody now (the last pass
+               that read it, as vc, ended before the barrier after the move) */
+            ahead = gs_fire_ahead && c.iteration + 1 < until;
+            dts = dt;
+            if (c.n_pos + 1 > c.n_delay) {
+                dts = dt * c.f_inc;
+                if (dts > c.dt_max)
+                    dts = c.dt_max;
+            }
+            tm.slot[t].v[2] = gs_fire_terms_range(s, vc, p0, p1, tq, M, dts,
+                                                  ahead ? vs : NULL);
             tm.slot[t].v[3] = c.iteration > f->iteration ? gs_slow(waited, t_step) : 0.0;
             /* the window's last iteration: its busy time so far (the end barrier
                left out, as for MD, where the window closes at a step's first one) */
@@ -1289,9 +1326,13 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
                 t_prev = 0.0;   /* the next window starts at the next iteration */
             }
             c.iteration += 1;
-            gs_fire_totals(&tm, split, n, M, t, nt, tp, tf, 0, tot, &ls, &waited);
+            if (ahead)
+                gs_fire_totals(&tm, split, n, M, t, nt, tq, 3, 3, 1, tot, &ls, &waited);
+            else
+                gs_fire_totals(&tm, split, n, M, t, nt, tq, 3, 2, 1, tot, &ls, &waited);
             P = tot[0];
             fn2 = tot[1];
+            vn2s = ahead ? tot[2] : 0.0;
             am2 = gs_max_slots(&tm, nt, 2);
             c.max_acc = sqrt(am2);
             if (t == 0)
@@ -1309,6 +1350,10 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
         }
         if (!ov_ok && (st == GS_ST_OK || st == GS_ST_CONVERGED || st == GS_ST_FIRE_STUCK))
             gs_overlaps_own(s, s->pos, p0, p1);
+        /* the velocities back into s->vel, each thread its range (the ranges are every
+           thread's same copy, so they cover every particle once) */
+        if (vc != s->vel)
+            memcpy(s->vel + 2 * p0, vc + 2 * p0, 2 * (p1 - p0) * sizeof(double));
         if (t == 0) {
             int u;
             tm.out_st = st;
