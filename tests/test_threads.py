@@ -460,6 +460,48 @@ def test_a_bailed_team_chunk_counts_as_at_most_twice_one_thread():
         pytest.approx(11.2e-9, rel=1e-12)
 
 
+@pytest.mark.parametrize("threads", [1, 2])
+def test_fire_kick_formed_ahead_gives_the_kick_pass_bits(policy, lane_split, threads):
+    """FIRE's force pass forms the next iteration's kick ahead (its step size predicted
+    for F.v > 0: unchanged during the first n_delay iterations, then f_inc times, capped
+    at dt_max) and the iteration takes it instead of running its own kick pass.  From
+    random positions (resets, where the prediction is dropped, and list builds), one
+    thread and a team, against the kick pass in every iteration: the same bits, and the
+    kick formed ahead taken wherever it can be."""
+    from granstoch._core._engine import _fire_ahead, _fire_ahead_count
+    policy("fixed")
+    p = _random_bl(403, 7)
+    out = {}
+    old = _fire_ahead()
+    try:
+        for on in (False, True):
+            _fire_ahead(on)
+            _fire_ahead_count()
+            out[on] = gs.FIRE(threads=threads).relax(p, tol=1e-9, max_steps=3000,
+                                                     raise_on_failure=False,
+                                                     require_jammed=False)
+            out[on, "n"] = _fire_ahead_count()
+    finally:
+        _fire_ahead(old)
+    off, on = out[False], out[True]
+    assert off.params["n_resets"] > 5 and off.params["neighbour_builds"] > 5
+    assert off.params["dt_largest"] == off.params["dt"] * off.params["dt_max_factor"]
+    assert out[False, "n"] == 0
+    # one block: every iteration takes it but the resets (the first one included, at
+    # v = 0), which run their own kick
+    assert out[True, "n"] == on.steps - off.params["n_resets"]
+    assert _same(off.packing, on.packing)
+    assert on.steps == off.steps and on.params == off.params
+
+
+def test_fire_ahead_rejects_a_non_boolean():
+    from granstoch._core._engine import _fire_ahead
+    old = _fire_ahead()
+    with pytest.raises(TypeError, match="'yes'"):
+        _fire_ahead("yes")
+    assert _fire_ahead() == old
+
+
 def test_fire_split_min_rejects_a_negative_count():
     from granstoch._core._engine import _fire_split_min
     old = _fire_split_min()

@@ -302,6 +302,7 @@ cdef extern from "gs_threads.h":
     double gs_chunk_s
     int gs_ov_writes
     int gs_fire_ahead
+    long gs_fire_ahead_n
     int gs_bal_on
     int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int conv,
                         double tol, double vtol, int prep, double xt, double lam,
@@ -833,6 +834,7 @@ cdef int _fire_iterations(Sys* s, long until, double tol, FireCtl* f,
                           int resume) noexcept nogil:
     """fire_block's iterations; the velocities in s.vel, which may point to either
     buffer on return."""
+    global gs_fire_ahead_n
     cdef long n = s.n, i
     cdef int st
     cdef double P, vn2, fn2, c1, c2, dt, alpha, am2, tol2 = tol * tol, m2, dts
@@ -894,6 +896,7 @@ cdef int _fire_iterations(Sys* s, long until, double tol, FireCtl* f,
                 s.vel = s.vel2
                 s.vel2 = vt
                 vn2 = sums[2]
+                gs_fire_ahead_n += 1
             else:
                 vn2 = gs_fire_kick(n, dt, s.vel, s.frc, s.invm)
             if fn2 > 0.0:
@@ -1057,6 +1060,15 @@ def _fire_ahead(on=None):
             raise TypeError(f"on must be True, False or None, got {on!r}")
         gs_fire_ahead = 1 if on else 0
     return old
+
+
+def _fire_ahead_count():
+    """Tests only: FIRE iterations that took the kick formed ahead since the last call
+    (one-thread blocks and teams); resets the count."""
+    global gs_fire_ahead_n
+    c = int(gs_fire_ahead_n)
+    gs_fire_ahead_n = 0
+    return c
 
 
 def _chunk_seconds(seconds=None):

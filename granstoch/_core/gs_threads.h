@@ -1028,6 +1028,9 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
 /* 1: FIRE's force passes form the next kick ahead (gs_fire_terms_kick_part; the team's
    gs_fire_terms_range); 0 (tests, benchmarks): every iteration its own kick pass */
 static int gs_fire_ahead = 1;
+/* iterations that took the kick formed ahead (one-thread blocks, and thread 0 of a
+   team), for tests */
+static long gs_fire_ahead_n = 0;
 static long gs_fire_split_min = GS_FIRE_SPLIT_MIN;
 
 /* the slot of particle q's term in a lane-major array of lanes of length M */
@@ -1250,6 +1253,8 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
                     vc = vs;
                     vs = vt;
                     vn2 = vn2s;
+                    if (t == 0)
+                        gs_fire_ahead_n += 1;
                 } else {
                     /* tv was last read before the barrier after the previous move */
                     gs_fire_kick_range(s, vc, p0, p1, dt, tv, M);
