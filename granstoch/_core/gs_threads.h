@@ -1012,8 +1012,10 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
    chain in ascending q, lanes added in a fixed tree: gs_fire_terms, gs_fire_kick).  The
    team computes every per-particle term on its own contiguous range of particles into
    ftmp, lane by lane (the term of particle q at (q % 8) M + q / 8, M = ceil(N / 8), so
-   that a lane is one contiguous segment), and after a barrier forms the lane sums: the
-   same chains, hence the one-thread bits.  The per-particle updates thus stay on the
+   that a lane is one contiguous segment; the force pass's three terms of a particle as
+   one record at 3 ((q % 8) M + q / 8), so its stores fill 8 cache lines at a time, not
+   24), and after a barrier forms the lane sums: the same chains, hence the one-thread
+   bits.  The per-particle updates thus stay on the
    ranges whose forces the thread computed: before, the team updated the particles of
    its lanes (q % 8), so every cache line of the state moved between the cores at every
    iteration and 2 threads ran FIRE slower than 1 (N = 32768, 2000 iterations: 1.25 s
@@ -1022,7 +1024,7 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
    further barrier); from there on the lanes are split between the threads (thread t
    the lanes 8 t / nt .. 8 (t + 1) / nt - 1), each publishes its lane sums and a second
    barrier lets every thread add the same eight in the same tree.  At N = 131072 every
-   thread reading all three arrays of 8 N bytes, half of them written by the other core
+   thread reading all the terms (3 x 8 N bytes), half of them written by the other core
    in the same iteration, took about a tenth of the 2-thread iteration. */
 #define GS_FIRE_SPLIT_MIN 32768
 /* 1: FIRE's force passes form the next kick ahead (gs_fire_terms_kick_part; the team's
