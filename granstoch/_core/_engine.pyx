@@ -840,6 +840,7 @@ cdef int _fire_iterations(Sys* s, long until, double tol, FireCtl* f,
     cdef double P, vn2, fn2, c1, c2, dt, alpha, am2, tol2 = tol * tol, m2, dts
     cdef double* vt
     cdef bint ahead = False     # the last force pass formed the kick ahead (s.vel2)
+    cdef bint fused
     cdef double dtmax = f.dt_max, dtmin = f.dt_min, finc = f.f_inc, fdec = f.f_dec
     cdef double alpha0 = f.alpha0, falpha = f.f_alpha
     cdef long ndelay = f.n_delay, nnegmax = f.n_neg_max
@@ -925,8 +926,9 @@ cdef int _fire_iterations(Sys* s, long until, double tol, FireCtl* f,
             dts = dt * finc
             if dts > dtmax:
                 dts = dtmax
-        ahead = gs_fire_ahead and clean and not _team_forces(s) and f.iteration < until
-        if clean and not _team_forces(s):
+        fused = clean and not _team_forces(s)
+        ahead = gs_fire_ahead and fused and f.iteration < until
+        if fused:
             # forces into the buffers gs_fire_move zeroed, FIRE's sums in the same pass
             # (and the next kick, where the block goes on)
             _forces_nf_clean_fire(s, sums, &am2, dts, s.vel2 if ahead else NULL)
@@ -1300,7 +1302,7 @@ cdef class Engine:
         self.pos = _aligned_copy(positions, (n, 2))
         self.vel = _aligned_copy(velocities, (n, 2))
         # FIRE's second velocity buffer (the kick formed ahead, fire_block)
-        self.vel2 = np.empty((n, 2))
+        self.vel2 = _aligned_copy(None, (n, 2))
         self.rad = np.array(radii, dtype=np.float64, order="C")
         m = np.asarray(masses, dtype=np.float64)
         self.invm = np.ascontiguousarray(1.0 / m)
@@ -1354,8 +1356,9 @@ cdef class Engine:
         # transposed list (partner -> pairs) of the multi-threaded blocks
         self.tstart = np.zeros(n + 1 if self.nthreads > 1 else 1, dtype=np.intc)
         self.tfill = np.zeros(n if self.nthreads > 1 else 1, dtype=np.intc)
-        # per-particle FIRE terms of the team blocks (3 per particle, each array lane by
-        # lane: eight lanes of ceil(n / 8), gs_threads.h)
+        # per-particle FIRE terms of the team blocks, lane by lane (eight lanes of
+        # ceil(n / 8)): records of three of the force pass, then |v|^2 of the kick pass
+        # (gs_threads.h)
         self.ftmp = np.zeros(32 * ((n + 7) // 8) if self.nthreads > 1 else 1)
         ncell_max = max(1, int(box / (2.0 * float(self.rad.max()) + skin)))
         self.chead = np.empty(max(9, (ncell_max + 2) ** 2), dtype=np.intc)

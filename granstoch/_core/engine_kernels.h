@@ -67,7 +67,8 @@ static inline double gs_sep(int i, int j, double ox, double oy, const double* re
     return x * x + y * y;
 }
 
-/* frictionless pairs k0..k1-1: force on j (pf[2 (k - k0)], pf[2 (k - k0) + 1]: pf is
+/* frictionless pairs k0..k1-1 (k1 - k0 <= GS_BLK, as for every pair loop here: the
+   offsets' buffer; every caller runs blocks of at most GS_BLK): force on j (pf[2 (k - k0)], pf[2 (k - k0) + 1]: pf is
    relative to k0, so a caller can pass a small block buffer; 0 if not touching),
    overlap (pov[k - k0], relative to k0 as well; 0 if not touching); prs[k] = R_i + R_j of the pair (kept by the list, so
    the loop gathers no radii); returns the number of contacts */

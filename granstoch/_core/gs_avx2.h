@@ -27,6 +27,7 @@
 
 #if (defined(__GNUC__) || defined(__clang__)) && defined(__x86_64__)
 #include <immintrin.h>
+#include <string.h>
 #define GS_HAVE_AVX2 1
 
 /* 1 if this CPU can run these loops (AVX2); 2 if it also takes them by default (no
