@@ -758,36 +758,6 @@ static inline double gs_fire_term1(long q, const double* frc, const double* vel,
     return a2 > am2 ? a2 : am2;
 }
 
-/* FIRE's sums over particles a..b-1 added into the lanes sp (F.v) and sf (|F|^2),
-   particle q into lane q % GS_LANES, in increasing q; returns max(am2, max |F/m|^2).
-   Consecutive ranges give the bits of one range (each lane is the same sequence of
-   adds), so a force pass can take the particles whose forces are complete. */
-GS_CLONES static double gs_fire_terms_part(long a, long b, const double* restrict frc,
-        const double* restrict vel, const double* restrict invm, double* restrict sp,
-        double* restrict sf, double am2)
-{
-    long q, i, l, head = (a + GS_LANES - 1) / GS_LANES * GS_LANES;
-    if (head > b)
-        head = b;
-    for (q = a; q < head; q++)
-        am2 = gs_fire_term1(q, frc, vel, invm, sp, sf, am2);
-    for (i = head; i + GS_LANES <= b; i += GS_LANES) {
-        #pragma omp simd reduction(max:am2)
-        for (l = 0; l < GS_LANES; l++) {
-            long r = i + l;
-            double fx = frc[2 * r], fy = frc[2 * r + 1];
-            double f2 = fx * fx + fy * fy;
-            double a2 = f2 * invm[r] * invm[r];
-            am2 = a2 > am2 ? a2 : am2;
-            sp[l] += fx * vel[2 * r] + fy * vel[2 * r + 1];
-            sf[l] += f2;
-        }
-    }
-    for (q = i > head ? i : head; q < b; q++)
-        am2 = gs_fire_term1(q, frc, vel, invm, sp, sf, am2);
-    return am2;
-}
-
 /* FIRE's next kick formed ahead, with the terms.  Whenever F.v > 0 (nearly every
    iteration of a relaxation) the next iteration starts with the kick v' = v + dts F/m
    and the sum of |v'|^2, and its step size dts is known in advance (the current one,
@@ -808,17 +778,20 @@ static inline double gs_fire_term1_kick(long q, const double* frc, const double*
     return gs_fire_term1(q, frc, vel, invm, sp, sf, am2);
 }
 
-/* gs_fire_terms_part and the kick formed ahead (above) of particles a..b-1 */
-GS_CLONES static double gs_fire_terms_kick_part(long a, long b, const double* restrict frc,
-        const double* restrict vel, const double* restrict invm, double* restrict sp,
-        double* restrict sf, double am2, double dts, double* restrict spec,
-        double* restrict sv)
+/* the body of both passes below: kick (a constant at each call, so the compiler drops
+   the other branch and vectorises each form on its own) 0 for the terms alone, 1 for
+   the terms and the kick formed ahead */
+__attribute__((always_inline)) static inline double gs_fire_terms_body(long a, long b,
+        const double* restrict frc, const double* restrict vel,
+        const double* restrict invm, double* restrict sp, double* restrict sf,
+        double am2, int kick, double dts, double* restrict spec, double* restrict sv)
 {
     long q, i, l, head = (a + GS_LANES - 1) / GS_LANES * GS_LANES;
     if (head > b)
         head = b;
     for (q = a; q < head; q++)
-        am2 = gs_fire_term1_kick(q, frc, vel, invm, sp, sf, am2, dts, spec, sv);
+        am2 = kick ? gs_fire_term1_kick(q, frc, vel, invm, sp, sf, am2, dts, spec, sv)
+                   : gs_fire_term1(q, frc, vel, invm, sp, sf, am2);
     for (i = head; i + GS_LANES <= b; i += GS_LANES) {
         #pragma omp simd reduction(max:am2)
         for (l = 0; l < GS_LANES; l++) {
@@ -826,19 +799,42 @@ GS_CLONES static double gs_fire_terms_kick_part(long a, long b, const double* re
             double fx = frc[2 * r], fy = frc[2 * r + 1];
             double f2 = fx * fx + fy * fy;
             double a2 = f2 * invm[r] * invm[r];
-            double vx = vel[2 * r] + dts * fx * invm[r];
-            double vy = vel[2 * r + 1] + dts * fy * invm[r];
             am2 = a2 > am2 ? a2 : am2;
             sp[l] += fx * vel[2 * r] + fy * vel[2 * r + 1];
             sf[l] += f2;
-            spec[2 * r] = vx;
-            spec[2 * r + 1] = vy;
-            sv[l] += vx * vx + vy * vy;
+            if (kick) {
+                double vx = vel[2 * r] + dts * fx * invm[r];
+                double vy = vel[2 * r + 1] + dts * fy * invm[r];
+                spec[2 * r] = vx;
+                spec[2 * r + 1] = vy;
+                sv[l] += vx * vx + vy * vy;
+            }
         }
     }
     for (q = i > head ? i : head; q < b; q++)
-        am2 = gs_fire_term1_kick(q, frc, vel, invm, sp, sf, am2, dts, spec, sv);
+        am2 = kick ? gs_fire_term1_kick(q, frc, vel, invm, sp, sf, am2, dts, spec, sv)
+                   : gs_fire_term1(q, frc, vel, invm, sp, sf, am2);
     return am2;
+}
+
+/* FIRE's sums over particles a..b-1 added into the lanes sp (F.v) and sf (|F|^2),
+   particle q into lane q % GS_LANES, in increasing q; returns max(am2, max |F/m|^2).
+   Consecutive ranges give the bits of one range (each lane is the same sequence of
+   adds), so a force pass can take the particles whose forces are complete. */
+GS_CLONES static double gs_fire_terms_part(long a, long b, const double* restrict frc,
+        const double* restrict vel, const double* restrict invm, double* restrict sp,
+        double* restrict sf, double am2)
+{
+    return gs_fire_terms_body(a, b, frc, vel, invm, sp, sf, am2, 0, 0.0, NULL, NULL);
+}
+
+/* gs_fire_terms_part and the kick formed ahead (above) of particles a..b-1 */
+GS_CLONES static double gs_fire_terms_kick_part(long a, long b, const double* restrict frc,
+        const double* restrict vel, const double* restrict invm, double* restrict sp,
+        double* restrict sf, double am2, double dts, double* restrict spec,
+        double* restrict sv)
+{
+    return gs_fire_terms_body(a, b, frc, vel, invm, sp, sf, am2, 1, dts, spec, sv);
 }
 
 /* out[0] = sum F.v, out[1] = sum |F|^2; returns max |F/m|^2 */
