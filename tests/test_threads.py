@@ -602,3 +602,59 @@ def test_chunk_seconds_rejects_a_non_positive_length():
     with pytest.raises(ValueError, match="-1"):
         _chunk_seconds(-1.0)
     assert _chunk_seconds() == old
+
+
+@pytest.fixture(params=[1.0, 0.3, 0.0])
+def build_scratch(request):
+    """The share of its scratch slice each thread t > 0 of a team build gets: all of
+    it, or so little that some (0.3) or all (0.0) of its rows are scanned again in
+    place (gs_list_build)."""
+    from granstoch._core._engine import _build_scratch
+    old = _build_scratch(request.param)
+    yield request.param
+    _build_scratch(old)
+
+
+@pytest.mark.parametrize("mu", [0.0, 0.5])
+def test_team_list_build_gives_the_serial_list(policy, build_scratch, mu):
+    """The neighbour list built by a team (each thread the rows of its particles, copied
+    after those of the threads before it, or scanned again in place where they overflow
+    the thread's scratch) is the one-thread list slot for slot: at set-up (N above the
+    standalone team build's 8192) and at the builds inside hot MD blocks, 2 and 3
+    threads, in the random index order of the raw engine (rows of every length in
+    every thread); with springs (mu > 0) carried the same way."""
+    from granstoch._core._engine import _team_build_count
+    policy("fixed")
+    mode = 2 if mu else 0
+    _team_build_count()
+    ref = _engine(9000, 1, seed=7, v=0.2, mu=mu)
+    assert _team_build_count() == 0
+    ref_list0 = ref.list_arrays()
+    ref.compute_forces(mode)
+    b0 = ref.n_builds
+    ref.md(120, 0.02, 0.0, mode)
+    assert ref.n_builds > b0 + 1          # hot enough to rebuild inside the block
+    for t in (2, 3):
+        e = _engine(9000, t, seed=7, v=0.2, mu=mu)
+        assert _team_build_count() == 1   # the set-up build ran on the team
+        lists = e.list_arrays()
+        for key, a in ref_list0.items():
+            assert np.array_equal(lists[key], a), (t, key)
+        e.compute_forces(mode)
+        e.md(120, 0.02, 0.0, mode)
+        assert e.n_builds == ref.n_builds
+        assert _team_build_count() == e.n_builds - b0
+        for key, a in ref.list_arrays().items():
+            assert np.array_equal(e.list_arrays()[key], a), (t, key)
+        assert np.array_equal(e.positions, ref.positions)
+        if mu:
+            h0, h1 = ref.history(), e.history()
+            assert len(h0[0]) > 0
+            assert np.array_equal(h0[0], h1[0]) and np.array_equal(h0[1], h1[1])
+
+
+def test_build_scratch_rejects_a_fraction_outside_0_1():
+    from granstoch._core._engine import _build_scratch
+    with pytest.raises(ValueError, match="1.5"):
+        _build_scratch(1.5)
+    assert _build_scratch() == 1.0

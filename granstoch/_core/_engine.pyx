@@ -231,6 +231,7 @@ cdef extern from "gs_threads.h":
         int* xk
         int* xo
         int* tfill
+        i8* bsh
         long ccap
         long cap
         long need
@@ -328,17 +329,15 @@ cdef extern from "gs_rigid.h":
 
 cdef extern from "gs_build.h":
     int gs_scan_simd_ok() noexcept nogil
-    long gs_scan_cells(Sys* s, long nc, int* tstart, int* tnbr, i8* tsh) noexcept nogil
-    long gs_scan_cells_v4(Sys* s, long nc, int* tstart, int* tnbr, i8* tsh) noexcept nogil
-    double gs_wrap(long n, const double* pos, double L, const double* rad, double* wpos,
-                   i8* wrapk) noexcept nogil
-    void gs_cell_index(long n, const double* wpos, double cs, long nc,
-                       int* ccell) noexcept nogil
+    int gs_simd_scan
+    double gs_build_scratch
+    long gs_build_team_n
+    int gs_build_now(Sys* s, gs_build_fn pre, int fixed) noexcept nogil
     void gs_cell_order(long n, const double* pos, double box, long nc, long* key,
                        long* cnt, long* perm) noexcept nogil
 
 # 1: the list build scans candidates with AVX-512 (gs_build.h; the same list)
-cdef int _simd_scan = gs_scan_simd_ok()
+gs_simd_scan = gs_scan_simd_ok()
 
 
 def simd_scan(enable=None):
@@ -347,10 +346,10 @@ def simd_scan(enable=None):
     ``enable`` False forces the scalar loop, True restores it where the CPU has it;
     returns the setting in force.
     """
-    global _simd_scan
+    global gs_simd_scan
     if enable is not None:
-        _simd_scan = gs_scan_simd_ok() if enable else 0
-    return bool(_simd_scan)
+        gs_simd_scan = gs_scan_simd_ok() if enable else 0
+    return bool(gs_simd_scan)
 
 # 1: the pair loops, the MD step's fused second kick and drift and the frictional
 # half-step passes run their hand-written AVX2 forms (gs_avx2.h, the reference loops'
@@ -373,125 +372,24 @@ def avx2_loops(enable=None):
     return gs_use_avx2 == 1
 
 
+# 1: engines with nthreads > 1 always run the team (set_thread_policy)
+cdef int _fixed_policy = 0
+
+
+cdef int _build_pre(Sys* s) noexcept nogil:
+    """Run by thread 0 before a list build: the overlap sums of the old list."""
+    _sums(s)
+    return 0
+
+
 cdef int build(Sys* s) noexcept nogil:
     """Rebuild the neighbour list (and carry frictional history). Status 0 or OVERFLOW.
 
-    Timed into ``s.tbuild``: the thread-count choice leaves builds out of its chunk
-    timings (they run on one thread either way, and a chunk that happens to hold one
-    would otherwise look slow)."""
-    cdef double t0 = gs_now()
-    cdef int st = _build_list(s)
-    s.tbuild += gs_now() - t0
-    return st
-
-
-cdef int _build_list(Sys* s) noexcept nogil:
-    cdef long n = s.n, i, j, k, cnt = 0, nc, c, a, b
-    cdef int sx, sy, jsx, jsy
-    cdef double L = s.L, rmax = 0.0, xi, yi, ri, ddx, ddy, rc, cs
-    cdef int* tstart
-    cdef int* tnbr
-    cdef i8* tsh
-    cdef bint fr = s.frictional
-    _sums(s)
-    # wrapped coordinates into scratch (pos itself is only touched on success)
-    rmax = gs_wrap(n, s.pos, L, s.rad, s.wpos, s.wrapk)
-    if fr:
-        tstart = s.start2
-        tnbr = s.nbr2
-        tsh = s.sh2
-    else:
-        tstart = s.start
-        tnbr = s.nbr
-        tsh = s.sh
-    nc = <long>floor(L / (2.0 * rmax + s.skin))
-    while nc * nc + 1 > s.ccap:
-        nc -= 1
-    if nc >= 3:
-        cs = L / nc
-        # counting sort into cells (stable: ascending ids within a cell, the order of the
-        # former linked list, hence the same list); cell c holds slots
-        # [chead[c-1], chead[c]) of cnext (ids) and of cpk's x, y, R (three blocks of n)
-        memset(s.chead, 0, (nc * nc + 1) * sizeof(int))
-        gs_cell_index(n, s.wpos, cs, nc, s.ccell)
-        for i in range(n):
-            s.chead[s.ccell[i] + 1] += 1
-        for c in range(nc * nc):
-            s.chead[c + 1] += s.chead[c]
-        for i in range(n):
-            c = s.ccell[i]
-            a = s.chead[c]
-            s.chead[c] = <int>(a + 1)
-            s.cnext[a] = <int>i
-            s.cpk[a] = s.wpos[2 * i]
-            s.cpk[n + a] = s.wpos[2 * i + 1]
-            s.cpk[2 * n + a] = s.rad[i]
-        # now cell c ends at chead[c] and starts at chead[c - 1] (0 for c = 0)
-        # the candidate scan (gs_build.h): pairs j > i within R_i + R_j + skin
-        if _simd_scan:
-            cnt = gs_scan_cells_v4(s, nc, tstart, tnbr, tsh)
-        else:
-            cnt = gs_scan_cells(s, nc, tstart, tnbr, tsh)
-    else:
-        # tiny box: every pair, every one of the 9 images
-        for i in range(n):
-            tstart[i] = <int>cnt
-            xi = s.wpos[2 * i]
-            yi = s.wpos[2 * i + 1]
-            ri = s.rad[i]
-            for j in range(i + 1, n):
-                rc = ri + s.rad[j] + s.skin
-                for sy in range(-1, 2):
-                    for sx in range(-1, 2):
-                        ddx = s.wpos[2 * j] + sx * L - xi
-                        ddy = s.wpos[2 * j + 1] + sy * L - yi
-                        if ddx * ddx + ddy * ddy < rc * rc:
-                            if cnt < s.cap:
-                                tnbr[cnt] = <int>j
-                                tsh[2 * cnt] = <i8>sx
-                                tsh[2 * cnt + 1] = <i8>sy
-                            cnt += 1
-    tstart[n] = <int>cnt
-    if cnt > s.cap:
-        s.need = cnt
-        return ST_OVERFLOW
-    if fr:
-        # carry springs: old pair (i, j, sh_old) in old coordinates is the new pair
-        # (i, j, sh_old + k_j - k_i) after this wrap
-        for i in range(n):
-            for a in range(s.start2[i], s.start2[i + 1]):
-                s.hist2[2 * a] = 0.0
-                s.hist2[2 * a + 1] = 0.0
-                j = s.nbr2[a]
-                for b in range(s.start[i], s.start[i + 1]):
-                    if s.nbr[b] == j and (s.hist[2 * b] != 0.0 or s.hist[2 * b + 1] != 0.0):
-                        jsx = s.sh[2 * b] + s.wrapk[2 * j] - s.wrapk[2 * i]
-                        jsy = s.sh[2 * b + 1] + s.wrapk[2 * j + 1] - s.wrapk[2 * i + 1]
-                        if jsx == s.sh2[2 * a] and jsy == s.sh2[2 * a + 1]:
-                            s.hist2[2 * a] = s.hist[2 * b]
-                            s.hist2[2 * a + 1] = s.hist[2 * b + 1]
-                            break
-        memcpy(s.start, s.start2, (n + 1) * sizeof(int))
-        memcpy(s.nbr, s.nbr2, cnt * sizeof(int))
-        memcpy(s.sh, s.sh2, 2 * cnt * sizeof(i8))
-        memcpy(s.hist, s.hist2, 2 * cnt * sizeof(double))
-    memcpy(s.pos, s.wpos, 2 * n * sizeof(double))
-    memcpy(s.ref, s.wpos, 2 * n * sizeof(double))
-    if nc < 3:
-        # flat per-pair form for the SIMD force loop: the row of each pair (the cell
-        # scan writes it with the rows)
-        for i in range(n):
-            for k in range(s.start[i], s.start[i + 1]):
-                s.prow[k] = <int>i
-    gs_pair_radii(cnt, s.prow, s.nbr, s.rad, s.prs)
-    if s.nthr > 1:
-        # the transposed list (from which the team collects its incoming pairs)
-        gs_transpose(n, cnt, s.nbr, s.tstart, s.tk, s.tfill)
-    s.rmax_ref = rmax
-    s.rmax_cur = rmax
-    s.npairs = cnt
-    s.nbuilds += 1
-    return ST_OK
+    gs_list_build (gs_build.h), with the engine's team where it runs here (the same
+    list); the team blocks call it on their own threads.  Timed into ``s.tbuild``: the
+    thread-count choice leaves builds out of its chunk timings (a chunk that happens to
+    hold one would otherwise look slow)."""
+    return gs_build_now(s, _build_pre, _fixed_policy)
 
 
 cdef inline double _disp2(Sys* s, long i) noexcept nogil:
@@ -510,8 +408,6 @@ cdef bint need_rebuild(Sys* s, double m2) noexcept nogil:
 
 
 # ------------------------------------------------------------------------- forces
-# 1: engines with nthreads > 1 always run the team (set_thread_policy)
-cdef int _fixed_policy = 0
 
 
 cdef void _zero_buffers(Sys* s) noexcept nogil:
@@ -1073,6 +969,31 @@ def _fire_ahead_count():
     return c
 
 
+def _build_scratch(fraction=None):
+    """Tests only: the part of its share of the scratch each thread t > 0 of a team's
+    list build scans its rows into (1.0, default); less makes rows overflow their slice
+    and be scanned again in place (gs_list_build).  The same list either way.  Returns
+    the old value (``fraction`` None: unchanged).  Not thread-safe: between engine
+    calls."""
+    global gs_build_scratch
+    old = float(gs_build_scratch)
+    if fraction is not None:
+        f = float(fraction)
+        if not 0.0 <= f <= 1.0:
+            raise ValueError(f"fraction must be in [0, 1], got {fraction!r}")
+        gs_build_scratch = f
+    return old
+
+
+def _team_build_count():
+    """Tests only: list builds run by a team of two or more threads since the last call
+    (in the team blocks and standalone); resets the count."""
+    global gs_build_team_n
+    c = int(gs_build_team_n)
+    gs_build_team_n = 0
+    return c
+
+
 def _chunk_seconds(seconds=None):
     """Tests only: the length [s] of the thread-count choice's timed chunks (default
     16e-3; a short one makes a run switch between one thread and the team every few
@@ -1179,10 +1100,10 @@ cdef int run_md(Sys* s, long nsteps, double dt, double gam, int mode, int conv,
     thread or the team (gs_threads.h)."""
     if gs_team_here(s) and _fixed_policy:
         return gs_md_block_par(s, nsteps, dt, gam, mode, conv, tol, vtol, prep, xt, lam,
-                               rtol, done, resume, build, 0)
+                               rtol, done, resume, _build_pre, 0)
     if gs_team_here(s):
         return gs_md_adaptive(s, nsteps, dt, gam, mode, conv, tol, vtol, prep, xt, lam,
-                              rtol, done, resume, _md_serial, build)
+                              rtol, done, resume, _md_serial, _build_pre)
     return _md_serial(s, nsteps, dt, gam, mode, conv, tol, vtol, prep, xt, lam, rtol, done,
                       resume)
 
@@ -1190,9 +1111,9 @@ cdef int run_md(Sys* s, long nsteps, double dt, double gam, int mode, int conv,
 cdef int run_fire(Sys* s, long until, double tol, FireCtl* f, int resume) noexcept nogil:
     """fire_block with one thread, or in timed chunks with one thread or the team."""
     if gs_team_here(s) and _fixed_policy:
-        return gs_fire_block_par(s, until, tol, f, resume, build, 0)
+        return gs_fire_block_par(s, until, tol, f, resume, _build_pre, 0)
     if gs_team_here(s):
-        return gs_fire_adaptive(s, until, tol, f, resume, fire_block, build)
+        return gs_fire_adaptive(s, until, tol, f, resume, fire_block, _build_pre)
     return fire_block(s, until, tol, f, resume)
 
 
@@ -1289,7 +1210,7 @@ cdef class Engine:
     cdef object pos, vel, vel2, frc, rad, invm, omg, omr, trq, invI, ref, wpos, wrapk
     cdef object start, nbr, sh, hist, start2, nbr2, sh2, hist2, chead, cnext
     cdef object prow, pf, prs, pfs, pov, pyt, pos2
-    cdef object fbuf, ftmp, f4, ccell, cpk, tstart, tk, xk, xo, tfill
+    cdef object fbuf, ftmp, f4, ccell, cpk, tstart, tk, xk, xo, tfill, bsh
     cdef readonly int nthreads
 
     def __init__(self, positions, velocities, radii, masses, double box, double kn,
@@ -1405,6 +1326,9 @@ cdef class Engine:
         self.xk = np.empty(cap if self.nthreads > 1 else 1, dtype=np.intc)
         self.xo = np.empty(cap if self.nthreads > 1 and self.s.frictional else 1,
                            dtype=np.intc)
+        # a team build's scratch: the image shifts of the rows of threads t > 0 (their
+        # partners and rows go to tk and xk, free during a build)
+        self.bsh = np.empty((cap if self.nthreads > 1 else 1, 2), dtype=np.int8)
         if k and self.nthreads > 1:
             self.tk[:k] = old_tk[:k]     # the transposed list of the kept rows
         if k:
@@ -1506,11 +1430,13 @@ cdef class Engine:
         cdef int[::1] xk = self.xk
         cdef int[::1] xo = self.xo
         cdef int[::1] tfill = self.tfill
+        cdef i8[:, ::1] bsh = self.bsh
         self.s.tstart = &tstart[0]
         self.s.tk = &tk[0]
         self.s.xk = &xk[0]
         self.s.xo = &xo[0]
         self.s.tfill = &tfill[0]
+        self.s.bsh = &bsh[0, 0]
         self.s.fbuf = &fbuf[0]
         self.s.f4 = &f4[0]
         self.s.ftmp = &ftmp[0]

@@ -187,7 +187,7 @@ static inline long gs_range_scalar(long i, long k0, long k1, int sx, int sy, dou
    and updates cnt.  cpk holds the cells' x, y, R as three blocks of n; cell c holds
    slots [chead[c - 1], chead[c]) (0 for c = 0). */
 #define GS_SCAN_CELLS_BODY(RANGE)                                                     \
-    long n = s->n, i, k0, k1, cnt = 0, cap = s->cap, cxi, cyi, ccx, ccy, c;            \
+    long n = s->n, i, k0, k1, cxi, cyi, ccx, ccy, c;                                   \
     int dxc, dyc, sx, sy;                                                              \
     double L = s->L, skin = s->skin, xi, yi, ri, sxl, syl;                             \
     const int* cid = s->cnext;                                                         \
@@ -195,8 +195,7 @@ static inline long gs_range_scalar(long i, long k0, long k1, int sx, int sy, dou
     const double* cy = s->cpk + n;                                                     \
     const double* cr = s->cpk + 2 * n;                                                 \
     const int* cend = s->chead;                                                        \
-    int* prow = s->prow;                                                               \
-    for (i = 0; i < n; i++) {                                                          \
+    for (i = i0; i < i1; i++) {                                                        \
         xi = s->wpos[2 * i];                                                           \
         yi = s->wpos[2 * i + 1];                                                       \
         ri = s->rad[i];                                                                \
@@ -236,12 +235,11 @@ static inline long gs_range_scalar(long i, long k0, long k1, int sx, int sy, dou
     cnt = gs_range_scalar(i_, k0_, k1_, sx_, sy_, sxl_, syl_, xi, yi, ri, skin, cid,   \
                           cx, cy, cr, tnbr, tsh, prow, cnt, cap)
 
-/* rows of the half list into tstart, tnbr, tsh (and s->prow, also for a
-   frictional build, whose rows go to the second buffers: after an OVERFLOW the flat
-   form is that of no list, as the rows of a frictionless build are, until the rebuild
-   that always follows); returns the pair count (> cap: the
-   list overflowed, nothing beyond cap written) */
-static long gs_scan_cells(Sys* s, long nc, int* tstart, int* tnbr, signed char* tsh)
+/* rows i0..i1-1 of the half list into tstart, tnbr, tsh and prow, appended from slot
+   cnt; returns the slot after the last pair (> cap: the rows overflowed, nothing at
+   or beyond slot cap written) */
+static long gs_scan_cells(const Sys* s, long nc, long i0, long i1, long cnt, long cap,
+        int* tstart, int* tnbr, signed char* tsh, int* prow)
 {
     GS_SCAN_CELLS_BODY(GS_RANGE_SCALAR)
 }
@@ -295,7 +293,8 @@ static int gs_scan_simd_ok(void)
     }
 
 __attribute__((target("avx512f,avx512vl,avx512bw")))
-static long gs_scan_cells_v4(Sys* s, long nc, int* tstart, int* tnbr, signed char* tsh)
+static long gs_scan_cells_v4(const Sys* s, long nc, long i0, long i1, long cnt, long cap,
+        int* tstart, int* tnbr, signed char* tsh, int* prow)
 {
     __m512d vxi, vyi, vri, vskin;
     __m256i vi;
@@ -308,9 +307,293 @@ static long gs_scan_cells_v4(Sys* s, long nc, int* tstart, int* tnbr, signed cha
 }
 #else
 static int gs_scan_simd_ok(void) { return 0; }
-static long gs_scan_cells_v4(Sys* s, long nc, int* tstart, int* tnbr, signed char* tsh)
+static long gs_scan_cells_v4(const Sys* s, long nc, long i0, long i1, long cnt, long cap,
+        int* tstart, int* tnbr, signed char* tsh, int* prow)
 {
-    return gs_scan_cells(s, nc, tstart, tnbr, tsh);
+    return gs_scan_cells(s, nc, i0, i1, cnt, cap, tstart, tnbr, tsh, prow);
 }
 #endif
+
+/* 1: the scan runs gs_scan_cells_v4 (set at import where the CPU has AVX-512; the
+   simd_scan hook of _engine.pyx) */
+static int gs_simd_scan = 0;
+
+static inline long gs_scan_rows(const Sys* s, long nc, long i0, long i1, long cnt,
+        long cap, int* tstart, int* tnbr, signed char* tsh, int* prow)
+{
+    if (gs_simd_scan)
+        return gs_scan_cells_v4(s, nc, i0, i1, cnt, cap, tstart, tnbr, tsh, prow);
+    return gs_scan_cells(s, nc, i0, i1, cnt, cap, tstart, tnbr, tsh, prow);
+}
+
+/* a barrier of a team's build; none for one thread (bar NULL) */
+static inline void gs_bsync(gs_bar* bar, int* ls)
+{
+    if (bar)
+        gs_bar_wait(bar, ls);
+}
+
+/* a box of fewer than 3 cells a side: every pair, every one of the 9 images, into the
+   rows tstart, tnbr, tsh and prow; returns the pair count (as gs_scan_cells) */
+static long gs_scan_all(const Sys* s, int* tstart, int* tnbr, signed char* tsh)
+{
+    long n = s->n, i, j, cnt = 0;
+    int sx, sy;
+    double L = s->L;
+    for (i = 0; i < n; i++) {
+        double xi = s->wpos[2 * i], yi = s->wpos[2 * i + 1], ri = s->rad[i];
+        tstart[i] = (int)cnt;
+        for (j = i + 1; j < n; j++) {
+            double rc = ri + s->rad[j] + s->skin;
+            for (sy = -1; sy < 2; sy++)
+                for (sx = -1; sx < 2; sx++) {
+                    double ddx = s->wpos[2 * j] + sx * L - xi;
+                    double ddy = s->wpos[2 * j + 1] + sy * L - yi;
+                    if (ddx * ddx + ddy * ddy < rc * rc) {
+                        if (cnt < s->cap)
+                            gs_put(cnt, i, j, sx, sy, tnbr, tsh, s->prow);
+                        cnt += 1;
+                    }
+                }
+        }
+    }
+    return cnt;
+}
+
+/* the stable counting sort of the particles into their cells (ascending ids within a
+   cell, so the rows list their candidates in the order of the former linked list):
+   cell c holds slots [chead[c - 1], chead[c]) (0 for c = 0) of cnext (ids) and of
+   cpk's x, y, R (three blocks of n) */
+static void gs_cell_sort(Sys* s, long nc)
+{
+    long n = s->n, i, c, a;
+    memset(s->chead, 0, (nc * nc + 1) * sizeof(int));
+    for (i = 0; i < n; i++)
+        s->chead[s->ccell[i] + 1] += 1;
+    for (c = 0; c < nc * nc; c++)
+        s->chead[c + 1] += s->chead[c];
+    for (i = 0; i < n; i++) {
+        c = s->ccell[i];
+        a = s->chead[c];
+        s->chead[c] = (int)(a + 1);
+        s->cnext[a] = (int)i;
+        s->cpk[a] = s->wpos[2 * i];
+        s->cpk[n + a] = s->wpos[2 * i + 1];
+        s->cpk[2 * n + a] = s->rad[i];
+    }
+    /* now cell c ends at chead[c] and starts at chead[c - 1] (0 for c = 0) */
+}
+
+/* Frictional builds: carry the springs of rows p0..p1-1 (new rows in the second
+   buffers): the old pair (i, j, sh_old) in the old coordinates is the new pair
+   (i, j, sh_old + k_j - k_i) after this wrap.  Reads only the old rows of the same
+   particles. */
+static void gs_carry_springs(Sys* s, long p0, long p1)
+{
+    long i, a, b;
+    for (i = p0; i < p1; i++) {
+        for (a = s->start2[i]; a < s->start2[i + 1]; a++) {
+            int j = s->nbr2[a];
+            s->hist2[2 * a] = 0.0;
+            s->hist2[2 * a + 1] = 0.0;
+            for (b = s->start[i]; b < s->start[i + 1]; b++) {
+                if (s->nbr[b] == j && (s->hist[2 * b] != 0.0 || s->hist[2 * b + 1] != 0.0)) {
+                    int jsx = s->sh[2 * b] + s->wrapk[2 * j] - s->wrapk[2 * i];
+                    int jsy = s->sh[2 * b + 1] + s->wrapk[2 * j + 1] - s->wrapk[2 * i + 1];
+                    if (jsx == s->sh2[2 * a] && jsy == s->sh2[2 * a + 1]) {
+                        s->hist2[2 * a] = s->hist[2 * b];
+                        s->hist2[2 * a + 1] = s->hist[2 * b + 1];
+                        break;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/* test hook: the part of their share of the scratch the threads t > 0 of a team build
+   get (1: all; less forces the rescan of rows that overflow it) */
+static double gs_build_scratch = 1.0;
+/* builds run by a team of two or more (thread 0 counts them), for tests */
+static long gs_build_team_n = 0;
+
+/* The neighbour-list build (status GS_ST_OK or 2, OVERFLOW, with s->need set) of the
+   positions pos (wrapped in place on success), by thread t of a team of nt over its
+   particles p0..p1-1 (every particle in one thread's range; one thread: t = 0,
+   nt = 1, 0..n, bar NULL).  The list is the serial one, slot for slot, for every team
+   and split:
+     1. each thread wraps its particles (largest radius: the maximum of the threads')
+        and finds their cells; thread 0 sorts the particles into cells;
+     2. each thread scans its particles' rows: thread 0 into the list itself, thread
+        t > 0 into its slice of the scratch (tk, xk, bsh: partners, rows, shifts),
+        sized by its share of the particles after thread 0's;
+     3. the rows of thread t start after those of threads 0..t-1: it copies its rows
+        there (or, where they did not fit its slice, scans them again in place) and
+        shifts their row starts;
+     4. its particles' springs (frictional), positions, reference positions and
+        per-pair radii; thread 0 the transposed list (teams) and the totals.
+   The counts the threads share make every thread take the same decisions (OVERFLOW
+   included).  Thread 0 adds the build's seconds to s->tbuild.  A team's caller
+   passes a barrier after the call before anyone reads the list. */
+static int gs_list_build(Sys* s, double* pos, int t, int nt, long p0, long p1,
+                         gs_bar* bar, int* ls, gs_bshare* bs)
+{
+    long n = s->n, nc, tot = 0, off = 0, i, k, k0, k1;
+    int u, fr = s->frictional;
+    double L = s->L, rmax, t0 = t == 0 ? gs_now() : 0.0;
+    int* tstart = fr ? s->start2 : s->start;
+    int* tnbr = fr ? s->nbr2 : s->nbr;
+    signed char* tsh = fr ? s->sh2 : s->sh;
+    /* 1. wrapped coordinates into scratch (pos itself is only touched on success) */
+    bs->p0[t] = p0;
+    bs->rmax[t] = gs_wrap(p1 - p0, pos + 2 * p0, L, s->rad + p0, s->wpos + 2 * p0,
+                          s->wrapk + 2 * p0);
+    gs_bsync(bar, ls);
+    rmax = bs->rmax[0];
+    for (u = 1; u < nt; u++)
+        rmax = bs->rmax[u] > rmax ? bs->rmax[u] : rmax;
+    nc = (long)floor(L / (2.0 * rmax + s->skin));
+    while (nc * nc + 1 > s->ccap)
+        nc -= 1;
+    if (nc < 3) {
+        /* a tiny box (a few particles): thread 0 alone, the others wait at the
+           caller's barrier */
+        if (t != 0)
+            return GS_ST_OK;    /* the status is thread 0's (broadcast by the caller) */
+        tot = gs_scan_all(s, tstart, tnbr, tsh);
+        tstart[n] = (int)tot;
+        if (tot > s->cap) {
+            s->need = tot;
+            s->tbuild += gs_now() - t0;
+            return 2;
+        }
+        for (i = 0; i < n; i++)
+            for (k = tstart[i]; k < tstart[i + 1]; k++)
+                s->prow[k] = (int)i;
+        p0 = 0;
+        p1 = n;
+        nt = 1;
+        bar = NULL;
+    } else {
+        double cs = L / nc;
+        long c1 = 0, e1 = 0;
+        gs_cell_index(p1 - p0, s->wpos + 2 * p0, cs, nc, s->ccell + p0);
+        gs_bsync(bar, ls);
+        if (t == 0)
+            gs_cell_sort(s, nc);
+        gs_bsync(bar, ls);
+        /* 2. the candidate scan: pairs j > i within R_i + R_j + skin */
+        if (t == 0) {
+            bs->cnt[0] = gs_scan_rows(s, nc, p0, p1, 0, s->cap, tstart, tnbr, tsh,
+                                      s->prow);
+        } else {
+            /* thread t's slice of the scratch, c1..e1-1: its share of the particles
+               from the first of thread 1 on */
+            double q = (double)bs->p0[1], w = (double)s->cap * gs_build_scratch;
+            c1 = (long)(w * ((double)p0 - q) / ((double)n - q));
+            e1 = (long)(w * ((double)p1 - q) / ((double)n - q));
+            bs->cnt[t] = gs_scan_rows(s, nc, p0, p1, c1, e1, tstart, s->tk, s->bsh,
+                                      s->xk) - c1;
+        }
+        gs_bsync(bar, ls);
+        for (u = 0; u < nt; u++) {
+            if (u < t)
+                off += bs->cnt[u];
+            tot += bs->cnt[u];
+        }
+        if (tot > s->cap) {
+            /* every thread sees the same counts: all return OVERFLOW */
+            if (t == 0) {
+                tstart[n] = (int)tot;
+                s->need = tot;
+                s->tbuild += gs_now() - t0;
+            }
+            return 2;
+        }
+        /* 3. thread t's rows to their place, after those of the threads before it */
+        if (t > 0) {
+            long m = bs->cnt[t];
+            if (c1 + m <= e1) {
+                memcpy(tnbr + off, s->tk + c1, m * sizeof(int));
+                memcpy(s->prow + off, s->xk + c1, m * sizeof(int));
+                memcpy(tsh + 2 * off, s->bsh + 2 * c1, 2 * m);
+                for (i = p0; i < p1; i++)
+                    tstart[i] += (int)(off - c1);
+            } else {
+                /* they did not fit the slice: scan them again, in place (the slots
+                   off .. off + m - 1 are exactly theirs) */
+                gs_scan_rows(s, nc, p0, p1, off, off + m, tstart, tnbr, tsh, s->prow);
+            }
+        } else {
+            tstart[n] = (int)tot;
+        }
+        gs_bsync(bar, ls);
+    }
+    /* 4. this thread's particles: springs, positions, per-pair radii */
+    k0 = tstart[p0];
+    k1 = tstart[p1];
+    if (fr) {
+        gs_carry_springs(s, p0, p1);
+        /* every thread's carry has read the old rows it needs */
+        gs_bsync(bar, ls);
+        memcpy(s->start + p0, s->start2 + p0, (p1 - p0) * sizeof(int));
+        if (p1 == n)
+            s->start[n] = s->start2[n];
+        memcpy(s->nbr + k0, s->nbr2 + k0, (k1 - k0) * sizeof(int));
+        memcpy(s->sh + 2 * k0, s->sh2 + 2 * k0, 2 * (k1 - k0));
+        memcpy(s->hist + 2 * k0, s->hist2 + 2 * k0, 2 * (k1 - k0) * sizeof(double));
+    }
+    memcpy(pos + 2 * p0, s->wpos + 2 * p0, 2 * (p1 - p0) * sizeof(double));
+    memcpy(s->ref + 2 * p0, s->wpos + 2 * p0, 2 * (p1 - p0) * sizeof(double));
+    gs_pair_radii(k1 - k0, s->prow + k0, s->nbr + k0, s->rad, s->prs + k0);
+    gs_bsync(bar, ls);
+    if (t == 0) {
+        if (s->nthr > 1)
+            /* the transposed list (from which the team collects its incoming pairs) */
+            gs_transpose(n, tot, s->nbr, s->tstart, s->tk, s->tfill);
+        s->rmax_ref = rmax;
+        s->rmax_cur = rmax;
+        s->npairs = tot;
+        s->nbuilds += 1;
+        if (nt > 1)
+            gs_build_team_n += 1;
+        s->tbuild += gs_now() - t0;
+    }
+    return GS_ST_OK;
+}
+
+/* below this many particles a standalone build runs on one thread (a team's start-up
+   costs more than half of the scan at N = 4096) */
+#define GS_BUILD_TEAM_MIN 8192
+
+/* A list build outside the blocks (engine set-up, set_state, after OVERFLOW): with the
+   engine's team where it may run here and is not measured slower than one thread
+   (any "fixed" policy: team), else on one thread; ``pre`` first, on thread 0 (the
+   overlap sums of the old list).  Status as gs_list_build. */
+int gs_build_now(Sys* s, gs_build_fn pre, int fixed)
+{
+    gs_bshare bs;
+    int slower = (s->est1[0] > 0.0 && s->estT[0] > s->est1[0])
+                 || (s->est1[1] > 0.0 && s->estT[1] > s->est1[1]);
+    if (s->nthr > 1 && !s->serial_only && s->n >= GS_BUILD_TEAM_MIN && gs_team_here(s)
+            && (fixed || !slower)) {
+        gs_bar bar;
+        int out = GS_ST_OK;
+        memset(&bar, 0, sizeof bar);
+        #pragma omp parallel num_threads(s->nthr)
+        {
+            int t = gs_tid(), nt = gs_nteam(), ls = 0, r;
+            long p0 = s->n * t / nt, p1 = s->n * (t + 1) / nt;
+            __atomic_store_n(&bar.n, nt, __ATOMIC_RELAXED);
+            if (t == 0)
+                pre(s);
+            r = gs_list_build(s, s->pos, t, nt, p0, p1, &bar, &ls, &bs);
+            if (t == 0)
+                out = r;
+        }
+        return out;
+    }
+    pre(s);
+    return gs_list_build(s, s->pos, 0, 1, 0, s->n, NULL, NULL, &bs);
+}
 #endif

@@ -35,9 +35,12 @@
      and for every split of the particles into ranges, so the MD and FIRE teams move
      their ranges while they run, to where the threads finish a step together (cores
      of a virtual machine whose speeds wander apart: gs_rebalance, below).
-     The only serial pieces left inside a block are the neighbour-list build (thread 0,
-     rare in MD and relaxations) and, in the radius-rescaling preparation, the overlap
-     sum in list order (thread 0).
+   * The neighbour-list build runs on the team too (gs_list_build, gs_build.h: each
+     thread wraps and scans the rows of its own particles, the rows then copied after
+     those of the threads before it, so the list is the serial one slot for slot).
+     The serial pieces left inside a block are the build's sort into cells and its
+     transposed list (thread 0, about a fifth of a team build at N = 131072) and, in
+     the radius-rescaling preparation, the overlap sum in list order (thread 0).
 */
 #ifndef GS_THREADS_H
 #define GS_THREADS_H
@@ -96,6 +99,8 @@ typedef struct gs_sys {
     int* xk;            /* incoming pairs of each thread's particles (gs_xin_update) */
     int* xo;            /* frictional team: each thread's outgoing pairs (gs_xin_update) */
     int* tfill;         /* scratch of the transposition (n ints) */
+    signed char* bsh;   /* team builds: the image shifts of the rows of threads t > 0
+                           (their partners and rows go to tk and xk, gs_list_build) */
     long ccap;
     long cap;
     long need;
@@ -186,6 +191,7 @@ typedef struct {
     int sums_ok;
 } FireCtl;
 
+/* run by thread 0 before a list build (the overlap sums of the old list) */
 typedef int (*gs_build_fn)(Sys*);
 
 /* ------------------------------------------------------------------ barrier */
@@ -521,12 +527,25 @@ static inline int gs_need_rebuild(const Sys* s, double m2)
 #define GS_ST_CONVERGED 1
 #define GS_ST_NONFINITE 4
 
+/* what the threads of a list build share (gs_list_build in gs_build.h) */
+typedef struct {
+    double rmax[GS_MAXTHR];     /* largest radius of each thread's particles */
+    long p0[GS_MAXTHR];         /* each thread's first particle */
+    long cnt[GS_MAXTHR];        /* pairs of each thread's rows */
+} gs_bshare;
+
+/* the neighbour-list build, thread t of nt over particles p0..p1-1 (gs_build.h) */
+static int gs_list_build(Sys* s, double* pos, int t, int nt, long p0, long p1,
+                         gs_bar* bar, int* ls, gs_bshare* bs);
+
 /* state shared by the team of one call */
 typedef struct {
     gs_bar bar;
+    gs_bshare bs;   /* of a build inside the call */
     /* two sets: the MD block alternates them by step (gs_step_slots) */
     gs_slot slot[2 * GS_MAXTHR];
     int st;         /* status of a build, broadcast to the team */
+    int bflag;      /* rescaling MD: thread 0's decision to build */
     int out_st;     /* status of the call (thread 0) */
     long done;
     double lanes[4][8];     /* FIRE's lane sums, each lane from its thread */
@@ -724,7 +743,7 @@ static void gs_pair_sums(Sys* s, int mode)
 /* md_block of _engine.pyx with the team: same arguments, same results */
 int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int conv,
                     double tol, double vtol, int prep, double xt, double lam, double rtol,
-                    long* done, int resume, gs_build_fn build, int bail)
+                    long* done, int resume, gs_build_fn pre, int bail)
 {
     gs_team tm;
     double lim0 = gs_need_lim(s);   /* read before any thread can build */
@@ -844,12 +863,18 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
                    radii and thread 0 the largest radius rmax_cur, which the limit
                    reads, after the step's last barrier) */
                 if (t == 0)
-                    tm.st = (res || gs_need_rebuild(s, m2)) ? build(s) + 16 : GS_ST_OK;
+                    tm.bflag = res || gs_need_rebuild(s, m2);
                 gs_bar_wait(&tm.bar, &ls);
-                st = tm.st;
-                if (st >= 16) {
+                if (tm.bflag) {
+                    int r;
+                    if (t == 0)
+                        pre(s);
+                    r = gs_list_build(s, s->pos, t, nt, p0, p1, &tm.bar, &ls, &tm.bs);
+                    if (t == 0)
+                        tm.st = r;
+                    gs_bar_wait(&tm.bar, &ls);
                     built = 1;
-                    st -= 16;
+                    st = tm.st;
                     if (st != GS_ST_OK)
                         break;
                 }
@@ -857,12 +882,13 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
                 /* every thread takes the same decision from the same m2 and its own
                    copy of the limit (as FIRE's team): the team waits for thread 0 only
                    on the steps that build a list, one barrier per step fewer */
-                if (t == 0) {
-                    /* the build wraps the current positions in place */
-                    s->pos = pc;
-                    tm.st = build(s);
-                    s->pos = pown;
-                }
+                int r;
+                if (t == 0)
+                    pre(s);
+                /* the build wraps the current positions in place */
+                r = gs_list_build(s, pc, t, nt, p0, p1, &tm.bar, &ls, &tm.bs);
+                if (t == 0)
+                    tm.st = r;
                 gs_bar_wait(&tm.bar, &ls);
                 built = 1;
                 st = tm.st;
@@ -1168,7 +1194,7 @@ static void gs_fire_back_range(const Sys* s, double* vel, long p0, long p1, doub
 
 /* fire_block of _engine.pyx with the team: same arguments, same results */
 int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
-                      gs_build_fn build, int bail)
+                      gs_build_fn pre, int bail)
 {
     gs_team tm;
     FireCtl out = *f;
@@ -1284,8 +1310,12 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
                of the limit (taken while nobody builds: thread 0's build rewrites
                rmax_ref / rmax_cur, which gs_need_rebuild reads) */
             if (res || gs_rebuild_past(lim, m2)) {
+                int r;
                 if (t == 0)
-                    tm.st = build(s);
+                    pre(s);
+                r = gs_list_build(s, s->pos, t, nt, p0, p1, &tm.bar, &ls, &tm.bs);
+                if (t == 0)
+                    tm.st = r;
                 gs_bar_wait(&tm.bar, &ls);
                 built = 1;
                 st = tm.st;
@@ -1509,7 +1539,7 @@ typedef int (*gs_fire_fn)(Sys*, long, double, FireCtl*, int);
 /* md_block in timed chunks, each with one thread (serial) or the team */
 int gs_md_adaptive(Sys* s, long nsteps, double dt, double gam, int mode, int conv,
                    double tol, double vtol, int prep, double xt, double lam, double rtol,
-                   long* done, int resume, gs_md_fn serial, gs_build_fn build)
+                   long* done, int resume, gs_md_fn serial, gs_build_fn pre)
 {
     int st = GS_ST_OK, team;
     long end, d0;
@@ -1519,7 +1549,7 @@ int gs_md_adaptive(Sys* s, long nsteps, double dt, double gam, int mode, int con
         end = *done + 2 < nsteps ? *done + 2 : nsteps;
         d0 = *done;
         st = gs_md_block_par(s, end, dt, gam, mode, conv, tol, vtol, prep, xt, lam, rtol,
-                             done, resume, build, 1);
+                             done, resume, pre, 1);
         s->stepsT[0] += *done - d0;
         resume = 0;
         if (st != GS_ST_OK)
@@ -1535,7 +1565,7 @@ int gs_md_adaptive(Sys* s, long nsteps, double dt, double gam, int mode, int con
         t0 = gs_now();
         if (team)
             st = gs_md_block_par(s, end, dt, gam, mode, conv, tol, vtol, prep, xt, lam,
-                                 rtol, done, resume, build, 1);
+                                 rtol, done, resume, pre, 1);
         else {
             s->serial_only = 1;
             st = serial(s, end, dt, gam, mode, conv, tol, vtol, prep, xt, lam, rtol, done,
@@ -1552,7 +1582,7 @@ int gs_md_adaptive(Sys* s, long nsteps, double dt, double gam, int mode, int con
 
 /* fire_block in timed chunks (as gs_md_adaptive) */
 int gs_fire_adaptive(Sys* s, long until, double tol, FireCtl* f, int resume,
-                     gs_fire_fn serial, gs_build_fn build)
+                     gs_fire_fn serial, gs_build_fn pre)
 {
     int st = GS_ST_OK, team;
     long end, d0;
@@ -1562,7 +1592,7 @@ int gs_fire_adaptive(Sys* s, long until, double tol, FireCtl* f, int resume,
         /* a first team chunk (thread start-up): not timed */
         end = f->iteration + 2 < until ? f->iteration + 2 : until;
         d0 = f->iteration;
-        st = gs_fire_block_par(s, end, tol, f, resume, build, 1);
+        st = gs_fire_block_par(s, end, tol, f, resume, pre, 1);
         s->stepsT[1] += f->iteration - d0;
         resume = 0;
         if (st != GS_ST_OK) {
@@ -1580,7 +1610,7 @@ int gs_fire_adaptive(Sys* s, long until, double tol, FireCtl* f, int resume,
         tb = s->tbuild;
         t0 = gs_now();
         if (team)
-            st = gs_fire_block_par(s, end, tol, f, resume, build, 1);
+            st = gs_fire_block_par(s, end, tol, f, resume, pre, 1);
         else {
             s->serial_only = 1;
             st = serial(s, end, tol, f, resume);
