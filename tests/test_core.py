@@ -1,4 +1,7 @@
 """granstoch.engine.core: the spatial order of the engine's particles, springs loaded."""
+import os
+import platform
+
 import numpy as np
 import pytest
 
@@ -169,6 +172,47 @@ def test_heap_pad_arguments():
                          capture_output=True, text=True)
     assert out.returncode != 0
     assert "GRANSTOCH_HEAP_PAD_MIB must be an integer number of MiB, got 'lots'" in out.stderr
+
+
+_FAULTS_OF_A_SECOND_ENGINE = """
+import resource, numpy as np
+from granstoch._core._engine import Engine
+rng = np.random.default_rng(0)
+n = 40000
+r = np.where(rng.random(n) < 0.5, 0.5, 0.7) / 1.2
+box = float(np.sqrt(np.pi * np.sum(r ** 2) / 0.84))
+args = (rng.uniform(0, box, (n, 2)), np.zeros((n, 2)), r, np.ones(n), box, 1.0, 0.2,
+        0.5, 0.05, 0.0, False, 0.2, 1)
+e = Engine(*args)
+del e
+f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+e = Engine(*args)
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0)
+"""
+
+
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="glibc's malloc only")
+def test_a_second_engine_reuses_the_first_ones_pages():
+    """With the heap pad (the default) glibc's mmap and trim thresholds are raised, so
+    an engine built after another of the same size gets the pages the first left
+    (about 6 MB of buffers at N = 40000, every one above glibc's 128 KiB mmap
+    threshold); GRANSTOCH_HEAP_PAD_MIB=0 leaves glibc's defaults, and it faults them in
+    afresh."""
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items()
+           if not k.startswith("MALLOC_") and k != "GRANSTOCH_HEAP_PAD_MIB"}
+
+    def faults(**extra):
+        out = subprocess.run([sys.executable, "-c", _FAULTS_OF_A_SECOND_ENGINE],
+                             env={**env, **extra}, capture_output=True, text=True,
+                             check=True)
+        return int(out.stdout.split()[-1])
+
+    kept, fresh = faults(), faults(GRANSTOCH_HEAP_PAD_MIB="0")
+    assert fresh > 500          # 4 KiB pages (fewer where huge pages back them)
+    assert kept < fresh / 10
 
 
 def test_build_wraps_positions_as_the_floor_formula():

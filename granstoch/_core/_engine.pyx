@@ -77,11 +77,14 @@ cnp.import_array()
 
 cdef extern from "gs_heap.h":
     int gs_keep_heap(long nbytes) noexcept nogil
+    int gs_heap_threshold(int which) noexcept nogil
 
 #: MiB of freed heap the process keeps (glibc's M_TOP_PAD), set at import: engines are
 #: built and freed once per relaxation, and fresh pages cost page faults (gs_heap.h).
-#: ``GRANSTOCH_HEAP_PAD_MIB`` changes it (0: left at glibc's default); a ``MALLOC_TOP_PAD_`` of
-#: the user's own is left alone.
+#: With it, blocks up to 32 MiB come from the heap, which keeps up to 512 MiB of freed
+#: memory (M_MMAP_THRESHOLD, M_TRIM_THRESHOLD).  ``GRANSTOCH_HEAP_PAD_MIB`` changes the pad
+#: (0: glibc's defaults, all three left alone); a ``MALLOC_TOP_PAD_``,
+#: ``MALLOC_MMAP_THRESHOLD_`` or ``MALLOC_TRIM_THRESHOLD_`` of the user's own is left alone.
 HEAP_PAD_MIB = 16
 
 
@@ -106,6 +109,12 @@ def _keep_heap_at_import():
                          f"got {raw!r}") from None
     if mib:
         keep_heap(mib)
+        # the pad alone freezes glibc's mmap and trim thresholds at 128 KiB: an
+        # engine's larger buffers would be mapped afresh each time (gs_heap.h)
+        if "MALLOC_MMAP_THRESHOLD_" not in os.environ:
+            gs_heap_threshold(0)
+        if "MALLOC_TRIM_THRESHOLD_" not in os.environ:
+            gs_heap_threshold(1)
 
 
 _keep_heap_at_import()
@@ -467,10 +476,14 @@ cdef inline void _sums(Sys* s) noexcept nogil:
 
 cdef inline bint _team_forces(Sys* s) noexcept nogil:
     """True where a standalone force evaluation runs on the team (gs_threads.h, with the
-    one-thread bits): always with the policy "fixed", else when the timed blocks
-    measured it faster; never inside a one-thread chunk."""
+    one-thread bits): always with the policy "fixed", else when the timed MD or FIRE
+    blocks measured the team faster (FIRE's iterations are mostly force passes: a
+    relaxation's first forces then go to the team too); never inside a one-thread
+    chunk."""
     return (s.nthr > 1 and not s.serial_only
-            and (_fixed_policy or 0.0 < s.estT[0] < s.est1[0]) and gs_team_here(s))
+            and (_fixed_policy or 0.0 < s.estT[0] < s.est1[0]
+                 or (s.est1[0] == 0.0 and 0.0 < s.estT[1] < s.est1[1]))
+            and gs_team_here(s))
 
 
 cdef void _fr_pairs(Sys* s, double dt, bint clean=False) noexcept nogil:
@@ -1294,6 +1307,9 @@ cdef class Engine:
                                                      + skin * skin)
         self._alloc_list(max(64, int(1.5 * est) + 64), False)
         self._sync()
+        # the thread-count rates this process measured at this size: the set-up build
+        # and a first standalone force evaluation use the team only where it paid
+        self._load_rates()
         self.build_now()
         if frictional and hist_pairs is not None and len(hist_pairs):
             self._load_history(np.asarray(hist_pairs, dtype=np.int64),
