@@ -486,14 +486,16 @@ static int gs_list_build(Sys* s, double* pos, int t, int nt, long p0, long p1,
         if (t == 0) {
             bs->cnt[0] = gs_scan_rows(s, nc, p0, p1, 0, s->cap, tstart, tnbr, tsh,
                                       s->prow);
-        } else {
+        } else if (p1 > p0) {
             /* thread t's slice of the scratch, c1..e1-1: its share of the particles
-               from the first of thread 1 on */
+               from the first of thread 1 on (n > p0[1] here) */
             double q = (double)bs->p0[1], w = (double)s->cap * gs_build_scratch;
             c1 = (long)(w * ((double)p0 - q) / ((double)n - q));
             e1 = (long)(w * ((double)p1 - q) / ((double)n - q));
             bs->cnt[t] = gs_scan_rows(s, nc, p0, p1, c1, e1, tstart, s->tk, s->bsh,
                                       s->xk) - c1;
+        } else {
+            bs->cnt[t] = 0;     /* an empty range */
         }
         gs_bsync(bar, ls);
         for (u = 0; u < nt; u++) {
