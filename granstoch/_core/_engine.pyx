@@ -1346,7 +1346,10 @@ cdef class Engine:
         # partners and rows go to tk and xk, free during a build)
         self.bsh = np.empty((cap if self.nthreads > 1 else 1, 2), dtype=np.int8)
         if k and self.nthreads > 1:
-            self.tk[:k] = old_tk[:k]     # the transposed list of the kept rows
+            # the transposed list of the kept rows (reserve without rebuild; after an
+            # OVERFLOW tk holds a team build's scratch, and the rebuild that follows
+            # rewrites it)
+            self.tk[:k] = old_tk[:k]
         if k:
             # the flat per-pair form stays valid for the kept rows (reserve without
             # rebuild; after an OVERFLOW the rebuild that follows rewrites it)

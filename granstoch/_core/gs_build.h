@@ -539,7 +539,7 @@ static int gs_list_build(Sys* s, double* pos, int t, int nt, long p0, long p1,
         /* every thread's carry has read the old rows it needs */
         gs_bsync(bar, ls);
         memcpy(s->start + p0, s->start2 + p0, (p1 - p0) * sizeof(int));
-        if (p1 == n)
+        if (t == nt - 1)
             s->start[n] = s->start2[n];
         memcpy(s->nbr + k0, s->nbr2 + k0, (k1 - k0) * sizeof(int));
         memcpy(s->sh + 2 * k0, s->sh2 + 2 * k0, 2 * (k1 - k0));
