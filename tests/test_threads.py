@@ -620,14 +620,14 @@ def test_team_list_build_gives_the_serial_list(policy, build_scratch, mu):
     """The neighbour list built by a team (each thread the rows of its particles, copied
     after those of the threads before it, or scanned again in place where they overflow
     the thread's scratch) is the one-thread list slot for slot: at set-up (N above the
-    standalone team build's 8192) and at the builds inside hot MD blocks, 2 and 3
+    standalone team build's 16384) and at the builds inside hot MD blocks, 2 and 3
     threads, in the random index order of the raw engine (rows of every length in
     every thread); with springs (mu > 0) carried the same way."""
     from granstoch._core._engine import _team_build_count
     policy("fixed")
     mode = 2 if mu else 0
     _team_build_count()
-    ref = _engine(9000, 1, seed=7, v=0.2, mu=mu)
+    ref = _engine(17000, 1, seed=7, v=0.2, mu=mu)
     assert _team_build_count() == 0
     ref_list0 = ref.list_arrays()
     ref.compute_forces(mode)
@@ -635,7 +635,7 @@ def test_team_list_build_gives_the_serial_list(policy, build_scratch, mu):
     ref.md(120, 0.02, 0.0, mode)
     assert ref.n_builds > b0 + 1          # hot enough to rebuild inside the block
     for t in (2, 3):
-        e = _engine(9000, t, seed=7, v=0.2, mu=mu)
+        e = _engine(17000, t, seed=7, v=0.2, mu=mu)
         assert _team_build_count() == 1   # the set-up build ran on the team
         lists = e.list_arrays()
         for key, a in ref_list0.items():

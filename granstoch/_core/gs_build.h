@@ -564,9 +564,10 @@ static int gs_list_build(Sys* s, double* pos, int t, int nt, long p0, long p1,
     return GS_ST_OK;
 }
 
-/* below this many particles a standalone build runs on one thread (a team's start-up
-   costs more than half of the scan at N = 4096) */
-#define GS_BUILD_TEAM_MIN 8192
+/* below this many particles a standalone build runs on one thread: on the 2-core AMD
+   EPYC guest a build of N = 8192 took 0.64 ms either way (the team's start-up eats its
+   gain), at 32768 2.52 ms against 1.59 on two threads */
+#define GS_BUILD_TEAM_MIN 16384
 
 /* A list build outside the blocks (engine set-up, set_state, after OVERFLOW): with the
    engine's team where it may run here and is not measured slower than one thread
