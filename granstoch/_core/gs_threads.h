@@ -1448,6 +1448,17 @@ static int gs_pick(const Sys* s, int w)
     return s->since[w] >= every ? !best : best;
 }
 
+/* a team measured at least GS_CLEAR times faster than one thread runs chunks
+   GS_LONG times longer: each team chunk costs a parallel region, a first step or
+   iteration without its fused or formed-ahead pass and the regathering of the incoming
+   pairs, and with 16 ms chunks at N = 131072 (14 MD steps) the choice ran 1.06x and
+   0.98x the fixed team's time against 1.01x and 0.92x with 64 ms chunks (2 threads,
+   two in-process runs of 8 rounds, AMD EPYC guest).  A team that slows down still
+   ends its chunk at the first slow step (bail), and the probes of one thread keep
+   their length, a quarter of GS_CHUNK_S */
+#define GS_CLEAR 1.3
+#define GS_LONG 4.0
+
 /* steps of the next chunk (a quarter of it to time the slower choice again) */
 static long gs_chunk(const Sys* s, int w, int team)
 {
@@ -1459,6 +1470,8 @@ static long gs_chunk(const Sys* s, int w, int team)
     c = gs_chunk_s / (e * (double)s->n);
     if (o > 0.0 && o < e)
         c *= 0.25;
+    else if (team && o > GS_CLEAR * e)
+        c *= GS_LONG;
     if (c < 2.0)
         return 2;
     if (c > 1e6)
