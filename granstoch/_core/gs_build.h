@@ -326,13 +326,6 @@ static inline long gs_scan_rows(const Sys* s, long nc, long i0, long i1, long cn
     return gs_scan_cells(s, nc, i0, i1, cnt, cap, tstart, tnbr, tsh, prow);
 }
 
-/* a barrier of a team's build; none for one thread (bar NULL) */
-static inline void gs_bsync(gs_bar* bar, int* ls)
-{
-    if (bar)
-        gs_bar_wait(bar, ls);
-}
-
 /* a box of fewer than 3 cells a side: every pair, every one of the 9 images, into the
    rows tstart, tnbr, tsh and prow; returns the pair count (as gs_scan_cells) */
 static long gs_scan_all(const Sys* s, int* tstart, int* tnbr, signed char* tsh)
@@ -360,26 +353,61 @@ static long gs_scan_all(const Sys* s, int* tstart, int* tnbr, signed char* tsh)
     return cnt;
 }
 
-/* the stable counting sort of the particles into their cells (ascending ids within a
+/* a barrier of a team's build; none for one thread (bar NULL) */
+static inline void gs_bsync(gs_bar* bar, int* ls)
+{
+    if (bar)
+        gs_bar_wait(bar, ls);
+}
+
+/* The stable counting sort of the particles into their cells (ascending ids within a
    cell, so the rows list their candidates in the order of the former linked list):
    cell c holds slots [chead[c - 1], chead[c]) (0 for c = 0) of cnext (ids) and of
-   cpk's x, y, R (three blocks of n) */
-static void gs_cell_sort(Sys* s, long nc)
+   cpk's x, y, R (three blocks of n).  By a team: thread t owns the cells
+   nc^2 t / nt .. nc^2 (t + 1) / nt - 1 and, reading every particle's cell, counts,
+   places and copies the particles of its own cells only (their slots follow those of
+   the cells of threads 0..t-1), so every thread writes only its own entries of chead
+   and slots of cnext and cpk; one barrier (the thread totals) inside. */
+static void gs_cell_sort(Sys* s, long nc, int t, int nt, gs_bar* bar, int* ls,
+                         gs_bshare* bs)
 {
-    long n = s->n, i, c, a;
-    memset(s->chead, 0, (nc * nc + 1) * sizeof(int));
-    for (i = 0; i < n; i++)
-        s->chead[s->ccell[i] + 1] += 1;
-    for (c = 0; c < nc * nc; c++)
-        s->chead[c + 1] += s->chead[c];
+    long n = s->n, i, c, a, run = 0, nc2 = nc * nc;
+    long c0 = nc2 * t / nt, c1 = nc2 * (t + 1) / nt;
+    int u;
+    const int* cc = s->ccell;
+    int* head = s->chead;
+    for (c = c0; c < c1; c++)
+        head[c] = 0;
     for (i = 0; i < n; i++) {
-        c = s->ccell[i];
-        a = s->chead[c];
-        s->chead[c] = (int)(a + 1);
-        s->cnext[a] = (int)i;
-        s->cpk[a] = s->wpos[2 * i];
-        s->cpk[n + a] = s->wpos[2 * i + 1];
-        s->cpk[2 * n + a] = s->rad[i];
+        c = cc[i];
+        if (c >= c0 && c < c1)
+            head[c] += 1;
+    }
+    for (c = c0; c < c1; c++)
+        run += head[c];
+    bs->ccnt[t] = run;
+    gs_bsync(bar, ls);
+    run = 0;
+    for (u = 0; u < t; u++)
+        run += bs->ccnt[u];
+    /* the first slot of each own cell */
+    for (c = c0; c < c1; c++) {
+        a = head[c];
+        head[c] = (int)run;
+        run += a;
+    }
+    if (t == nt - 1)
+        head[nc2] = (int)n;
+    for (i = 0; i < n; i++) {
+        c = cc[i];
+        if (c >= c0 && c < c1) {
+            a = head[c];
+            head[c] = (int)(a + 1);
+            s->cnext[a] = (int)i;
+            s->cpk[a] = s->wpos[2 * i];
+            s->cpk[n + a] = s->wpos[2 * i + 1];
+            s->cpk[2 * n + a] = s->rad[i];
+        }
     }
     /* now cell c ends at chead[c] and starts at chead[c - 1] (0 for c = 0) */
 }
@@ -479,8 +507,7 @@ static int gs_list_build(Sys* s, double* pos, int t, int nt, long p0, long p1,
         long c1 = 0, e1 = 0;
         gs_cell_index(p1 - p0, s->wpos + 2 * p0, cs, nc, s->ccell + p0);
         gs_bsync(bar, ls);
-        if (t == 0)
-            gs_cell_sort(s, nc);
+        gs_cell_sort(s, nc, t, nt, bar, ls, bs);
         gs_bsync(bar, ls);
         /* 2. the candidate scan: pairs j > i within R_i + R_j + skin */
         if (t == 0) {

@@ -38,9 +38,9 @@
    * The neighbour-list build runs on the team too (gs_list_build, gs_build.h: each
      thread wraps and scans the rows of its own particles, the rows then copied after
      those of the threads before it, so the list is the serial one slot for slot).
-     The serial pieces left inside a block are the build's sort into cells and its
-     transposed list (thread 0, about a fifth of a team build at N = 131072) and, in
-     the radius-rescaling preparation, the overlap sum in list order (thread 0).
+     The serial pieces left inside a block are the build's transposed list (thread
+     0, about a seventh of a team build at N = 131072) and, in the radius-rescaling
+     preparation, the overlap sum in list order (thread 0).
 */
 #ifndef GS_THREADS_H
 #define GS_THREADS_H
@@ -532,6 +532,7 @@ typedef struct {
     double rmax[GS_MAXTHR];     /* largest radius of each thread's particles */
     long p0[GS_MAXTHR];         /* each thread's first particle */
     long cnt[GS_MAXTHR];        /* pairs of each thread's rows */
+    long ccnt[GS_MAXTHR];       /* particles in each thread's cells (gs_cell_sort) */
 } gs_bshare;
 
 /* the neighbour-list build, thread t of nt over particles p0..p1-1 (gs_build.h) */
