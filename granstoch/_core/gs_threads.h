@@ -552,6 +552,22 @@ typedef struct {
     double lanes[4][8];     /* FIRE's lane sums, each lane from its thread */
 } gs_team;
 
+/* a list build by the team of a block, of the positions pos: thread 0 runs pre (the
+   old list's overlap sums) first; every thread returns thread 0's status after a
+   barrier, past which the new list is everyone's */
+static inline int gs_team_build(Sys* s, double* pos, int t, int nt, long p0, long p1,
+                                gs_team* tm, int* ls, gs_build_fn pre)
+{
+    int r;
+    if (t == 0)
+        pre(s);
+    r = gs_list_build(s, pos, t, nt, p0, p1, &tm->bar, ls, &tm->bs);
+    if (t == 0)
+        tm->st = r;
+    gs_bar_wait(&tm->bar, ls);
+    return tm->st;
+}
+
 static inline double gs_max_at(const gs_slot* sl, int nt, int j)
 {
     double m = sl[0].v[j];
@@ -867,15 +883,8 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
                     tm.bflag = res || gs_need_rebuild(s, m2);
                 gs_bar_wait(&tm.bar, &ls);
                 if (tm.bflag) {
-                    int r;
-                    if (t == 0)
-                        pre(s);
-                    r = gs_list_build(s, s->pos, t, nt, p0, p1, &tm.bar, &ls, &tm.bs);
-                    if (t == 0)
-                        tm.st = r;
-                    gs_bar_wait(&tm.bar, &ls);
+                    st = gs_team_build(s, s->pos, t, nt, p0, p1, &tm, &ls, pre);
                     built = 1;
-                    st = tm.st;
                     if (st != GS_ST_OK)
                         break;
                 }
@@ -883,16 +892,9 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
                 /* every thread takes the same decision from the same m2 and its own
                    copy of the limit (as FIRE's team): the team waits for thread 0 only
                    on the steps that build a list, one barrier per step fewer */
-                int r;
-                if (t == 0)
-                    pre(s);
                 /* the build wraps the current positions in place */
-                r = gs_list_build(s, pc, t, nt, p0, p1, &tm.bar, &ls, &tm.bs);
-                if (t == 0)
-                    tm.st = r;
-                gs_bar_wait(&tm.bar, &ls);
+                st = gs_team_build(s, pc, t, nt, p0, p1, &tm, &ls, pre);
                 built = 1;
-                st = tm.st;
                 if (st != GS_ST_OK)
                     break;
                 lim = gs_need_lim(s);
@@ -1311,15 +1313,8 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
                of the limit (taken while nobody builds: thread 0's build rewrites
                rmax_ref / rmax_cur, which gs_need_rebuild reads) */
             if (res || gs_rebuild_past(lim, m2)) {
-                int r;
-                if (t == 0)
-                    pre(s);
-                r = gs_list_build(s, s->pos, t, nt, p0, p1, &tm.bar, &ls, &tm.bs);
-                if (t == 0)
-                    tm.st = r;
-                gs_bar_wait(&tm.bar, &ls);
+                st = gs_team_build(s, s->pos, t, nt, p0, p1, &tm, &ls, pre);
                 built = 1;
-                st = tm.st;
                 if (st != GS_ST_OK)
                     break;
                 lim = gs_need_lim(s);
