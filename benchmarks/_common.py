@@ -107,12 +107,17 @@ def gs_md(pos, r, box, kind, n_steps, threads, velocities, warmup=100):
     if warmup:
         run_nve(p, warmup, threads=threads, sample_every=warmup)
     c0 = time.thread_time()
+    q0 = time.process_time()
     t0 = time.perf_counter()
     out, _ = run_nve(p, n_steps, threads=threads, sample_every=n_steps)
     wall = time.perf_counter() - t0
     steps_wall = out.metadata["nve_wall_time"]
     per = 1e9 / (n_steps * len(r))
-    return dict(wall=wall, cpu=time.thread_time() - c0, steps=n_steps,
+    # process_cpu: every thread's CPU time (a team's spinning barriers included), so
+    # process_cpu / wall is about the number of threads that ran: 1 where the timed
+    # thread choice kept one thread
+    return dict(wall=wall, cpu=time.thread_time() - c0,
+                process_cpu=time.process_time() - q0, steps=n_steps,
                 ns_per_particle_step=steps_wall * per, call_ns_per_particle_step=wall * per,
                 setup_s=wall - steps_wall,
                 neighbour_builds=out.metadata.get("neighbour_builds"))

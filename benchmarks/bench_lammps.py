@@ -321,9 +321,13 @@ def run_two_cores(sizes, repeats, quick, out, ranks=2):
                 lammps=C.summarize(lm, [key]),
                 speedup=_ratio_block(gs, lm, key))
             e = out[f"md{ranks}_{kind}_n{n}"]
+            # CPU seconds of all granstoch threads per wall second: about ``ranks`` for
+            # the team, 1 where the timed choice ran one thread
+            e["granstoch_cores_busy"] = statistics.median(
+                g["process_cpu"] / g["wall"] for g in gs)
             C.log(f"  granstoch {e['granstoch'][key]:.1f} ns (whole call "
-                  f"{e['granstoch']['call_ns_per_particle_step']:.1f}), LAMMPS "
-                  f"{e['lammps'][key]:.1f} ns")
+                  f"{e['granstoch']['call_ns_per_particle_step']:.1f}; cores busy "
+                  f"{e['granstoch_cores_busy']:.2f}), LAMMPS {e['lammps'][key]:.1f} ns")
     host.append(HS.measure())
     C.log(HS.describe(host[-1]))
     return host
