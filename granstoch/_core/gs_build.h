@@ -451,7 +451,8 @@ static long gs_build_team_n = 0;
    nt = 1, 0..n, bar NULL).  The list is the serial one, slot for slot, for every team
    and split:
      1. each thread wraps its particles (largest radius: the maximum of the threads')
-        and finds their cells; thread 0 sorts the particles into cells;
+        and finds their cells, then sorts the particles of its share of the cells
+        into them (gs_cell_sort);
      2. each thread scans its particles' rows: thread 0 into the list itself, thread
         t > 0 into its slice of the scratch (tk, xk, bsh: partners, rows, shifts),
         sized by its share of the particles after thread 0's;
