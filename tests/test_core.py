@@ -95,9 +95,10 @@ def _brute_list(pos, r, box, skin):
 
 @pytest.mark.parametrize("n, phi, poly", [(300, 0.85, False), (700, 0.6, True),
                                           (40, 0.3, False), (6, 0.5, False)])
-def test_list_build_scalar_and_simd_scan_agree_and_match_brute_force(n, phi, poly):
-    # the AVX-512 scan must give the scalar scan's list slot for slot (the force sums
-    # run in list order), and both the pairs of an O(N^2) reference
+def test_list_build_scalar_and_simd_scans_agree_and_match_brute_force(n, phi, poly):
+    # the AVX2 and AVX-512 scans (those this CPU has) must give the scalar scan's list
+    # slot for slot (the force sums run in list order), and all the pairs of an O(N^2)
+    # reference
     from granstoch._core._engine import Engine as CoreEngine, simd_scan
 
     rng = np.random.default_rng(n)
@@ -109,17 +110,25 @@ def test_list_build_scalar_and_simd_scan_agree_and_match_brute_force(n, phi, pol
     had = simd_scan()
     lists = []
     try:
-        for simd in (False, True):
-            simd_scan(simd)
+        for kind in ("scalar", "avx2", "avx512"):
+            if simd_scan(kind) != kind:
+                continue        # not on this CPU
             e = CoreEngine(pos, np.zeros((n, 2)), r, np.ones(n), box, 1.0, 0.0, 0.0,
                            0.0, 0.0, False, skin, 1)
             lists.append(e.list_arrays())
             wrapped = np.asarray(e.positions)
+            # a list of exactly its pairs' slots: the last rows have no spare slots
+            # for the vector passes' full stores and take the scalar loop
+            e.reserve(e.n_pairs)
+            e.build_now()
+            assert e.capacity == e.n_pairs
+            lists.append(e.list_arrays())
     finally:
         simd_scan(had)
-    a, b = lists
-    for k in a:
-        assert np.array_equal(a[k], b[k]), k
+    a = lists[0]
+    for b in lists[1:]:
+        for k in a:
+            assert np.array_equal(a[k], b[k]), k
     rows = np.repeat(np.arange(n), np.diff(a["start"]))
     assert np.array_equal(a["prow"], rows)
     got = {(int(i), int(j), int(sx), int(sy))

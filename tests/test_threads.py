@@ -171,14 +171,16 @@ def _random_bl(n, seed):
     return gs.Packing(rng.uniform(0, box, (sc.n, 2)), r, box, scene=sc)
 
 
-@pytest.fixture(params=["every thread", "split"])
+@pytest.fixture(params=["chain", "split"])
 def lane_split(request):
-    """FIRE's team lane sums formed by every thread, or split between the threads (the
-    path above _fire_split_min particles, forced here at every N)."""
+    """FIRE's team lane sums as thread 0's chains continued by every thread over the
+    others' terms (every team of two), or split between the threads (the path from
+    _fire_split_min particles and 3 threads, forced here at every N and 2 threads)."""
     from granstoch._core._engine import _fire_split_min
-    old = _fire_split_min(10 ** 9 if request.param == "every thread" else 0)
+    old = (_fire_split_min(10 ** 9, 3) if request.param == "chain"
+           else _fire_split_min(0, 2))
     yield request.param
-    _fire_split_min(old)
+    _fire_split_min(*old)
 
 
 def test_fire_from_random_in_a_team_with_a_ragged_lane_tail(policy, lane_split):
@@ -502,11 +504,13 @@ def test_fire_ahead_rejects_a_non_boolean():
     assert _fire_ahead() == old
 
 
-def test_fire_split_min_rejects_a_negative_count():
+def test_fire_split_min_rejects_a_negative_count_and_a_team_of_one():
     from granstoch._core._engine import _fire_split_min
     old = _fire_split_min()
     with pytest.raises(ValueError, match="-1"):
         _fire_split_min(-1)
+    with pytest.raises(ValueError, match="threads.*1"):
+        _fire_split_min(None, 1)
     assert _fire_split_min() == old
 
 

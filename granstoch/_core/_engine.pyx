@@ -309,6 +309,7 @@ cdef extern from "gs_threads.h":
     void gs_record(Sys* s, int w, int team, double sec, long steps, int bailed) noexcept nogil
     int gs_bal_shuffle
     long gs_fire_split_min
+    int gs_fire_split_nt
     double gs_chunk_s
     int gs_ov_writes
     int gs_fire_ahead
@@ -338,6 +339,7 @@ cdef extern from "gs_rigid.h":
 
 cdef extern from "gs_build.h":
     int gs_scan_simd_ok() noexcept nogil
+    int gs_scan_avx2_init() noexcept nogil
     int gs_simd_scan
     double gs_build_scratch
     long gs_build_team_n
@@ -345,20 +347,37 @@ cdef extern from "gs_build.h":
     void gs_cell_order(long n, const double* pos, double box, long nc, long* key,
                        long* cnt, long* perm) noexcept nogil
 
-# 1: the list build scans candidates with AVX-512 (gs_build.h; the same list)
-gs_simd_scan = gs_scan_simd_ok()
+# the list build's candidate scan (gs_build.h; the same list from each): 1 AVX-512,
+# 2 AVX2, 0 the scalar loop; the widest this CPU has
+_SCANS = {"scalar": 0, "avx512": 1, "avx2": 2}
+_scan_ok = {"scalar": True, "avx512": bool(gs_scan_simd_ok()),
+            "avx2": bool(gs_scan_avx2_init())}
+_SCAN_NAMES = {v: k for k, v in _SCANS.items()}
+_WIDEST_SCAN = _SCANS[next(k for k in ("avx512", "avx2", "scalar") if _scan_ok[k])]
+gs_simd_scan = _WIDEST_SCAN
 
 
-def simd_scan(enable=None):
-    """Whether list builds scan candidates with AVX-512 (the same list either way).
+def simd_scan(kind=None):
+    """The candidate scan of list builds: ``"avx512"``, ``"avx2"`` or ``"scalar"``.
 
-    ``enable`` False forces the scalar loop, True restores it where the CPU has it;
-    returns the setting in force.
+    Each gives the same list, slot for slot.  ``kind`` None leaves the setting, False
+    or ``"scalar"`` forces the scalar loop, True restores the widest this CPU has, and
+    ``"avx2"`` or ``"avx512"`` takes that one where the CPU has it (else the setting
+    stays); returns the scan in force.  Not thread-safe: for tests and benchmarks,
+    between engine calls.
     """
     global gs_simd_scan
-    if enable is not None:
-        gs_simd_scan = gs_scan_simd_ok() if enable else 0
-    return bool(gs_simd_scan)
+    if kind is True:
+        gs_simd_scan = _WIDEST_SCAN
+    elif kind is False:
+        gs_simd_scan = 0
+    elif kind is not None:
+        if kind not in _SCANS:
+            raise ValueError(f"kind must be one of {sorted(_SCANS)}, True, False or "
+                             f"None, got {kind!r}")
+        if _scan_ok[kind]:
+            gs_simd_scan = _SCANS[kind]
+    return _SCAN_NAMES[gs_simd_scan]
 
 # 1: the pair loops, the MD step's fused second kick and drift and the frictional
 # half-step passes run their hand-written AVX2 forms (gs_avx2.h, the reference loops'
@@ -1019,16 +1038,19 @@ def _chunk_seconds(seconds=None):
     return old
 
 
-def _fire_split_min(n=None):
-    """Tests and benchmarks only: the particle count from which the FIRE team splits its
-    lane sums between the threads (one more barrier per sum, each thread reading a share
-    of the terms) instead of every thread forming all of them; returns the old value
-    (``n`` None: unchanged).  Both give the same bits.  Not thread-safe: between engine
+def _fire_split_min(n=None, threads=None):
+    """Tests and benchmarks only: the particle count and the thread count from which
+    the FIRE team splits its lane sums between the threads (one more barrier per sum,
+    each thread reading a share of the terms) instead of every thread continuing thread
+    0's lane chains (gs_threads.h, "the chain"); returns the old ``(n, threads)``
+    (None: unchanged).  Both give the same bits.  Not thread-safe: between engine
     calls."""
-    global gs_fire_split_min
-    old = gs_fire_split_min
+    global gs_fire_split_min, gs_fire_split_nt
+    old = (gs_fire_split_min, gs_fire_split_nt)
     if n is not None:
         gs_fire_split_min = check_int("n", n, 0)
+    if threads is not None:
+        gs_fire_split_nt = check_int("threads", threads, 2)
     return old
 
 
@@ -1249,9 +1271,12 @@ cdef class Engine:
         self.wpos = np.empty((n, 2))
         self.wrapk = np.empty((n, 2), dtype=np.int8)
         self.start = np.zeros(n + 1, dtype=np.intc)
-        self.cnext = np.empty(n, dtype=np.intc)
+        # the cell arrays with 8 entries of padding (GS_SCAN_PAD: the AVX2 scan reads
+        # whole passes of four past a range's end, and never uses what it read there)
+        self.cnext = np.zeros(n + 8, dtype=np.intc)
         self.ccell = np.empty(n, dtype=np.intc)
-        self.cpk = np.empty(3 * n)
+        self.cpk = np.empty(3 * n + 8)
+        self.cpk[3 * n:] = 0.0
         self.nthreads = _team_size(min(64, max(1, int(nthreads))))
         self.s.n = n
         self.s.L = box

@@ -1,4 +1,5 @@
-/* The candidate scan of granstoch's neighbour-list build (plain C, plus AVX-512).
+/* The candidate scan of granstoch's neighbour-list build (plain C, plus AVX-512 and
+   AVX2).
 
    For every particle i, the candidates of the 9 cells around it (ids cid[k], wrapped
    coordinates cx[k], cy[k] and radii cr[k], cell by cell in cell order) are tested
@@ -14,8 +15,9 @@
    masked loads, a compress of the hit ids into the row), so the list is the same,
    slot for slot (no FMA: the build runs with -ffp-contract=off).  About six candidates
    per range at the packings' densities: one masked pass each.  gs_scan_simd_ok() says
-   whether this CPU has it; elsewhere (other CPUs, compilers, architectures) the scalar
-   scan runs. */
+   whether this CPU has it.  gs_scan_cells_v2 runs them four at a time with AVX2 (a
+   byte shuffle from a table packs the hit ids), the same list again; elsewhere
+   (other CPUs, compilers, architectures) the scalar scan runs. */
 #ifndef GRANSTOCH_GS_BUILD_H
 #define GRANSTOCH_GS_BUILD_H
 
@@ -314,15 +316,119 @@ static long gs_scan_cells_v4(const Sys* s, long nc, long i0, long i1, long cnt, 
 }
 #endif
 
-/* 1: the scan runs gs_scan_cells_v4 (set at import where the CPU has AVX-512; the
-   simd_scan hook of _engine.pyx) */
+#if (defined(__GNUC__) || defined(__clang__)) && defined(__x86_64__)
+/* The same tests four candidates at a time with AVX2 (x86-64 CPUs without AVX-512,
+   such as AMD Zen 3, where the scalar loop's ~25 instructions per candidate, about
+   two thirds of a build's time, were the build's cost: 14 ms at N = 131072).
+   Each range runs whole passes of four: the lanes beyond the range read the padding
+   of the cell arrays (GS_SCAN_PAD entries) and take partner id 0, so j > i fails
+   there; the double tests are the scalar
+   ones operation for operation (no FMA, <: ordered), the hit ids are packed to the
+   front of a 128-bit register by a byte shuffle from a table (AVX2 has no compress)
+   and stored with all four lanes, so a range takes this path only with 4 slots to
+   spare beyond its candidates.  The list is the scalar one, slot for slot. */
+#define GS_HAVE_SCAN_V2 1
+/* entries past the end of cnext and of cpk (each of its three blocks read as one) that a
+   pass may read: the two passes of a range at the last cell */
+#define GS_SCAN_PAD 8
+
+/* gs_lanes_on + 4 - m: the 32-bit lanes 0..m-1 of a mask set (m = 0..4); the
+   64-bit lanes of the same mask are its sign-extension */
+static const int gs_lanes_on[8] = {-1, -1, -1, -1, 0, 0, 0, 0};
+/* the byte shuffle that packs the 32-bit lanes set in a 4-bit mask to the front */
+static unsigned char gs_pack4[16][16] __attribute__((aligned(16)));
+
+/* whether this CPU has AVX2 (and the pack table, filled here, once) */
+static int gs_scan_avx2_init(void)
+{
+    int m, l, q, o;
+    __builtin_cpu_init();
+    if (!__builtin_cpu_supports("avx2"))
+        return 0;
+    for (m = 0; m < 16; m++) {
+        for (o = 0; o < 16; o++)
+            gs_pack4[m][o] = 0x80;
+        for (l = 0, o = 0; l < 4; l++)
+            if (m >> l & 1)
+                for (q = 0; q < 4; q++)
+                    gs_pack4[m][o++] = (unsigned char)(4 * l + q);
+    }
+    return 1;
+}
+
+/* one pass: candidates kk..kk+3 of a range ending at kend (the lanes at or beyond kend
+   take partner id 0, so j > i fails there; their doubles are whatever follows in the
+   arrays, padded for this, and are never used) */
+#define GS_PASS_V2(kk, kend)                                                           \
+    {                                                                                  \
+        long m_ = (kend) - (kk);                                                       \
+        m_ = m_ < 0 ? 0 : (m_ < 4 ? m_ : 4);                                            \
+        __m128i t_ = _mm_loadu_si128((const __m128i*)(gs_lanes_on + 4 - m_));          \
+        __m256d ddx = _mm256_sub_pd(_mm256_add_pd(_mm256_loadu_pd(cx + (kk)), vsxl), vxi); \
+        __m256d ddy = _mm256_sub_pd(_mm256_add_pd(_mm256_loadu_pd(cy + (kk)), vsyl), vyi); \
+        __m256d rc = _mm256_add_pd(_mm256_add_pd(vri, _mm256_loadu_pd(cr + (kk))), vskin); \
+        __m256d d2 = _mm256_add_pd(_mm256_mul_pd(ddx, ddx), _mm256_mul_pd(ddy, ddy));  \
+        int hd = _mm256_movemask_pd(_mm256_cmp_pd(d2, _mm256_mul_pd(rc, rc), _CMP_LT_OQ)); \
+        __m128i j_ = _mm_and_si128(_mm_loadu_si128((const __m128i*)(cid + (kk))), t_); \
+        int h_ = hd & _mm_movemask_ps(_mm_castsi128_ps(_mm_cmpgt_epi32(j_, vi)));       \
+        _mm_storeu_si128((__m128i*)(tnbr + cnt),                                       \
+                         _mm_shuffle_epi8(j_, _mm_load_si128((const __m128i*)gs_pack4[h_]))); \
+        memcpy(tsh + 2 * cnt, &pat, 8);                                                \
+        _mm_storeu_si128((__m128i*)(prow + cnt), vi);                                  \
+        cnt += __builtin_popcount((unsigned)h_);                                       \
+    }
+
+/* a range: two passes whatever its length (most ranges hold 3 to 8 candidates: no
+   loop branch to mispredict there), then passes of four for the rest */
+#define GS_RANGE_V2(i_, k0_, k1_, sx_, sy_, sxl_, syl_)                                \
+    if (cnt + (k1_ - k0_) + 4 <= cap) {                                                \
+        const __m256d vsxl = _mm256_set1_pd(sxl_), vsyl = _mm256_set1_pd(syl_);        \
+        /* the image shift (sx, sy) of four slots, as four 16-bit words (sx first) */   \
+        const unsigned long long pat = 0x0001000100010001ULL                          \
+            * (unsigned)((unsigned char)(sx_) | ((unsigned)(unsigned char)(sy_) << 8)); \
+        long k_ = k0_;                                                                 \
+        GS_PASS_V2(k_, k1_)                                                            \
+        GS_PASS_V2(k_ + 4, k1_)                                                        \
+        for (k_ += 8; k_ < k1_; k_ += 4)                                               \
+            GS_PASS_V2(k_, k1_)                                                        \
+    } else {                                                                           \
+        GS_RANGE_SCALAR(i_, k0_, k1_, sx_, sy_, sxl_, syl_);                           \
+    }
+
+__attribute__((target("avx2")))
+static long gs_scan_cells_v2(const Sys* s, long nc, long i0, long i1, long cnt, long cap,
+        int* tstart, int* tnbr, signed char* tsh, int* prow)
+{
+    __m256d vxi, vyi, vri, vskin;
+    __m128i vi;
+#define GS_RANGE_V2_I(i_, k0_, k1_, sx_, sy_, sxl_, syl_)                              \
+    vxi = _mm256_set1_pd(xi); vyi = _mm256_set1_pd(yi); vri = _mm256_set1_pd(ri);     \
+    vskin = _mm256_set1_pd(skin); vi = _mm_set1_epi32((int)(i_));                      \
+    GS_RANGE_V2(i_, k0_, k1_, sx_, sy_, sxl_, syl_)
+    GS_SCAN_CELLS_BODY(GS_RANGE_V2_I)
+#undef GS_RANGE_V2_I
+}
+#else
+static int gs_scan_avx2_init(void) { return 0; }
+static long gs_scan_cells_v2(const Sys* s, long nc, long i0, long i1, long cnt, long cap,
+        int* tstart, int* tnbr, signed char* tsh, int* prow)
+{
+    return gs_scan_cells(s, nc, i0, i1, cnt, cap, tstart, tnbr, tsh, prow);
+}
+#endif
+
+/* the candidate scan in force: 0 the scalar loop, 1 gs_scan_cells_v4 (AVX-512), 2
+   gs_scan_cells_v2 (AVX2); set at import to the widest this CPU has (the simd_scan
+   hook of _engine.pyx) */
 static int gs_simd_scan = 0;
 
 static inline long gs_scan_rows(const Sys* s, long nc, long i0, long i1, long cnt,
         long cap, int* tstart, int* tnbr, signed char* tsh, int* prow)
 {
-    if (gs_simd_scan)
+    if (gs_simd_scan == 1)
         return gs_scan_cells_v4(s, nc, i0, i1, cnt, cap, tstart, tnbr, tsh, prow);
+    if (gs_simd_scan == 2)
+        return gs_scan_cells_v2(s, nc, i0, i1, cnt, cap, tstart, tnbr, tsh, prow);
     return gs_scan_cells(s, nc, i0, i1, cnt, cap, tstart, tnbr, tsh, prow);
 }
 
@@ -459,8 +565,9 @@ static long gs_build_team_n = 0;
      3. the rows of thread t start after those of threads 0..t-1: it copies its rows
         there (or, where they did not fit its slice, scans them again in place) and
         shifts their row starts;
-     4. its particles' springs (frictional), positions, reference positions and
-        per-pair radii; thread 0 the transposed list (teams) and the totals.
+     4. its particles' springs (frictional);
+     5. thread 0 the transposed list (teams) and the totals, the others (or the one
+        thread) the positions, reference positions and per-pair radii of all.
    The counts the threads share make every thread take the same decisions (OVERFLOW
    included).  Thread 0 adds the build's seconds to s->tbuild.  A team's caller
    passes a barrier after the call before anyone reads the list. */
@@ -559,7 +666,7 @@ static int gs_list_build(Sys* s, double* pos, int t, int nt, long p0, long p1,
         }
         gs_bsync(bar, ls);
     }
-    /* 4. this thread's particles: springs, positions, per-pair radii */
+    /* 4. this thread's particles' springs (frictional) */
     k0 = tstart[p0];
     k1 = tstart[p1];
     if (fr) {
@@ -572,15 +679,32 @@ static int gs_list_build(Sys* s, double* pos, int t, int nt, long p0, long p1,
         memcpy(s->nbr + k0, s->nbr2 + k0, (k1 - k0) * sizeof(int));
         memcpy(s->sh + 2 * k0, s->sh2 + 2 * k0, 2 * (k1 - k0));
         memcpy(s->hist + 2 * k0, s->hist2 + 2 * k0, 2 * (k1 - k0) * sizeof(double));
+        /* the transpose below reads every thread's rows */
+        gs_bsync(bar, ls);
     }
-    memcpy(pos + 2 * p0, s->wpos + 2 * p0, 2 * (p1 - p0) * sizeof(double));
-    memcpy(s->ref + 2 * p0, s->wpos + 2 * p0, 2 * (p1 - p0) * sizeof(double));
-    gs_pair_radii(k1 - k0, s->prow + k0, s->nbr + k0, s->rad, s->prs + k0);
-    gs_bsync(bar, ls);
-    if (t == 0) {
-        if (s->nthr > 1)
-            /* the transposed list (from which the team collects its incoming pairs) */
+    /* 5. positions, reference positions and per-pair radii; in a team thread 0 forms
+       the transposed list meanwhile (from which the team collects its incoming pairs;
+       serial, 1.6 ms at N = 131072, which the other thread spent waiting when both
+       first wrote their own particles' share, 0.7 ms) and the others share the whole
+       of step 5, by particles and by pairs */
+    if (nt > 1 && t == 0) {
+        gs_transpose(n, tot, s->nbr, s->tstart, s->tk, s->tfill);
+    } else {
+        long q0 = 0, q1 = n, a0 = 0, a1 = tot;
+        if (nt > 1) {
+            q0 = n * (t - 1) / (nt - 1);
+            q1 = n * t / (nt - 1);
+            a0 = tot * (t - 1) / (nt - 1);
+            a1 = tot * t / (nt - 1);
+        }
+        memcpy(pos + 2 * q0, s->wpos + 2 * q0, 2 * (q1 - q0) * sizeof(double));
+        memcpy(s->ref + 2 * q0, s->wpos + 2 * q0, 2 * (q1 - q0) * sizeof(double));
+        gs_pair_radii(a1 - a0, s->prow + a0, s->nbr + a0, s->rad, s->prs + a0);
+        if (nt == 1 && s->nthr > 1)
+            /* a team's engine building on one thread */
             gs_transpose(n, tot, s->nbr, s->tstart, s->tk, s->tfill);
+    }
+    if (t == 0) {
         s->rmax_ref = rmax;
         s->rmax_cur = rmax;
         s->npairs = tot;

@@ -1054,7 +1054,12 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
    the lanes 8 t / nt .. 8 (t + 1) / nt - 1), each publishes its lane sums and a second
    barrier lets every thread add the same eight in the same tree.  At N = 131072 every
    thread reading all the terms (3 x 8 N bytes), half of them written by the other core
-   in the same iteration, took about a tenth of the 2-thread iteration. */
+   in the same iteration, took about a tenth of the 2-thread iteration.
+   That is now the form of the rare passes (the first terms of a block, a kick pass
+   after a reset) and of the force pass's terms in teams of gs_fire_split_nt (3) or
+   more threads above gs_fire_split_min; the force pass of every other team forms them
+   as "the chain" (gs_fire_chain_own below): thread 0's lanes in registers, continued
+   by every thread over the later threads' terms. */
 #define GS_FIRE_SPLIT_MIN 32768
 /* 1: FIRE's force passes form the next kick ahead (gs_fire_terms_kick_part; the team's
    gs_fire_terms_range); 0 (tests, benchmarks): every iteration its own kick pass */
@@ -1063,6 +1068,9 @@ static int gs_fire_ahead = 1;
    team), for tests */
 static long gs_fire_ahead_n = 0;
 static long gs_fire_split_min = GS_FIRE_SPLIT_MIN;
+/* and from this many threads (3: a team of two never splits; tests may lower it) */
+#define GS_FIRE_SPLIT_NT 3
+static int gs_fire_split_nt = GS_FIRE_SPLIT_NT;
 
 /* the slot of particle q's term in a lane-major array of lanes of length M */
 static inline long gs_lm(long q, long M)
@@ -1119,6 +1127,127 @@ static inline void gs_fire_totals(gs_team* tm, int split, long n, long M, int t,
     gs_bar_timed(&tm->bar, ls, waited);
     for (u = 0; u < c; u++)
         out[u] = gs_lanes_total(tm->lanes[j + u]);
+}
+
+/* FIRE's terms in a team that does not split its lane sums (the "chain": below
+   gs_fire_split_min particles or gs_fire_split_nt threads, so every team of two).
+   Thread 0 owns particles 0..b1-1, so its lanes start at 0.0 as one thread's do: it
+   forms its terms into eight lane accumulators per field in its force pass (the
+   one-thread gs_fire_terms_part / gs_fire_terms_kick_part: vector adds, no stores)
+   and publishes them in tm->lanes[1..3]; every later thread stores its particles'
+   terms, tc[q], tc[n + q] and tc[2 n + q] (F.v, |F|^2, |v'|^2), contiguous by particle.
+   After the barrier every thread continues thread 0's chains over the stored terms
+   b1..n-1 (lane q % 8, ascending q): the chains of one thread over all particles, so
+   the one-thread bits, with no further barrier, no lane-major record stores (eight
+   store streams, scalar) and thread 0's half of the terms never leaving its core.
+   Before this, a team of two formed every term into records and the lane sums after
+   the barrier, split between the threads above 32768 particles with a second barrier
+   (at N = 8192 on the AMD EPYC guest the terms, lane sums and that barrier's wait
+   took 45 % of the team's FIRE pass). */
+__attribute__((always_inline)) static inline double gs_fire_store_body(long p0, long p1,
+        const double* restrict frc, const double* restrict vel,
+        const double* restrict invm, int kick, double dts, double* restrict spec,
+        double* restrict tP, double* restrict tF, double* restrict tV)
+{
+    double am2 = 0.0;
+    long q;
+    #pragma omp simd reduction(max:am2)
+    for (q = p0; q < p1; q++) {
+        /* the arithmetic of gs_fire_terms_body, term for term */
+        double fx = frc[2 * q], fy = frc[2 * q + 1];
+        double f2 = fx * fx + fy * fy;
+        double a2 = f2 * invm[q] * invm[q];
+        am2 = a2 > am2 ? a2 : am2;
+        tP[q] = fx * vel[2 * q] + fy * vel[2 * q + 1];
+        tF[q] = f2;
+        if (kick) {
+            double vx = vel[2 * q] + dts * fx * invm[q];
+            double vy = vel[2 * q + 1] + dts * fy * invm[q];
+            spec[2 * q] = vx;
+            spec[2 * q + 1] = vy;
+            tV[q] = vx * vx + vy * vy;
+        }
+    }
+    return am2;
+}
+
+GS_CLONES static double gs_fire_store(long p0, long p1, const double* restrict frc,
+        const double* restrict vel, const double* restrict invm, double* restrict tc,
+        long n)
+{
+    return gs_fire_store_body(p0, p1, frc, vel, invm, 0, 0.0, NULL, tc, tc + n, NULL);
+}
+
+GS_CLONES static double gs_fire_store_kick(long p0, long p1, const double* restrict frc,
+        const double* restrict vel, const double* restrict invm, double dts,
+        double* restrict spec, double* restrict tc, long n)
+{
+    return gs_fire_store_body(p0, p1, frc, vel, invm, 1, dts, spec, tc, tc + n,
+                              tc + 2 * n);
+}
+
+/* acc[8 u + l] += x[u n + q] for the particles q = a..b-1 of lane l = q % 8, ascending
+   q, fields u < c (the chains of gs_fire_terms_body, continued) */
+GS_CLONES static void gs_fire_chain(long a, long b, long n, int c,
+                                    const double* restrict x, double* restrict acc)
+{
+    long q, i, l, head = (a + 7) / 8 * 8;
+    int u;
+    if (head > b)
+        head = b;
+    for (u = 0; u < c; u++) {
+        const double* restrict y = x + u * n;
+        double* restrict w = acc + 8 * u;
+        for (q = a; q < head; q++)
+            w[q % 8] += y[q];
+        for (i = head; i + 8 <= b; i += 8) {
+            #pragma omp simd
+            for (l = 0; l < 8; l++)
+                w[l] += y[i + l];
+        }
+        for (q = i > head ? i : head; q < b; q++)
+            w[q % 8] += y[q];
+    }
+}
+
+/* thread t's terms of particles p0..p1-1 for the chain (above; spec: the kick formed
+   ahead with step dts, else NULL); returns the range's max |F/m|^2 */
+static double gs_fire_chain_own(gs_team* tm, const Sys* s, const double* vel, int t,
+                                long p0, long p1, double dts, double* spec)
+{
+    double am2;
+    if (t > 0)
+        return spec ? gs_fire_store_kick(p0, p1, s->frc, vel, s->invm, dts, spec,
+                                         s->ftmp, s->n)
+                    : gs_fire_store(p0, p1, s->frc, vel, s->invm, s->ftmp, s->n);
+    {
+        double sp[8] = {0.0}, sf[8] = {0.0}, sv[8] = {0.0};
+        int l;
+        am2 = spec ? gs_fire_terms_kick_part(p0, p1, s->frc, vel, s->invm, sp, sf, 0.0,
+                                             dts, spec, sv)
+                   : gs_fire_terms_part(p0, p1, s->frc, vel, s->invm, sp, sf, 0.0);
+        for (l = 0; l < 8; l++) {
+            tm->lanes[1][l] = sp[l];
+            tm->lanes[2][l] = sf[l];
+            tm->lanes[3][l] = sv[l];
+        }
+    }
+    return am2;
+}
+
+/* after the barrier that follows every thread's gs_fire_chain_own: the totals of the
+   first c (2 or 3) fields, thread 0's lanes continued over the terms b1..n-1 */
+static void gs_fire_chain_totals(const gs_team* tm, const Sys* s, long b1, int c,
+                                 double* out)
+{
+    double acc[24];
+    int u, l;
+    for (u = 0; u < c; u++)
+        for (l = 0; l < 8; l++)
+            acc[8 * u + l] = tm->lanes[1 + u][l];
+    gs_fire_chain(b1, s->n, s->n, c, s->ftmp, acc);
+    for (u = 0; u < c; u++)
+        out[u] = gs_lanes_total(acc + 8 * u);
 }
 
 /* v += dt F/m on particles p0..p1-1 (vel: the velocities in use); v2 lane-major (lanes
@@ -1231,7 +1360,8 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
            iteration, on the same decision) */
         double *vc = s->vel, *vs = s->vel2, *vt, dts, vn2s = 0.0;
         int ahead = 0;
-        int split = nt > 1 && n >= gs_fire_split_min;
+        int split = nt > 1 && nt >= gs_fire_split_nt && n >= gs_fire_split_min;
+        long b1;    /* thread 0's range end of the last terms (the chains' seam) */
         __atomic_store_n(&tm.bar.n, nt, __ATOMIC_RELAXED);
         if (!res && c.sums_ok) {
             P = c.P;
@@ -1335,8 +1465,13 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
                 if (dts > c.dt_max)
                     dts = c.dt_max;
             }
-            tm.slot[t].v[2] = gs_fire_terms_range(s, vc, p0, p1, tq, M, dts,
-                                                  ahead ? vs : NULL);
+            if (split)
+                tm.slot[t].v[2] = gs_fire_terms_range(s, vc, p0, p1, tq, M, dts,
+                                                      ahead ? vs : NULL);
+            else
+                tm.slot[t].v[2] = gs_fire_chain_own(&tm, s, vc, t, p0, p1, dts,
+                                                    ahead ? vs : NULL);
+            b1 = b[1];      /* the seam of these terms, whatever the rebalance does */
             tm.slot[t].v[3] = c.iteration > f->iteration ? gs_slow(waited, t_step) : 0.0;
             /* the window's last iteration: its busy time so far (the end barrier
                left out, as for MD, where the window closes at a step's first one) */
@@ -1359,7 +1494,9 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
                 t_prev = 0.0;   /* the next window starts at the next iteration */
             }
             c.iteration += 1;
-            if (ahead)
+            if (!split)
+                gs_fire_chain_totals(&tm, s, b1, ahead ? 3 : 2, tot);
+            else if (ahead)
                 gs_fire_totals(&tm, split, n, M, t, nt, tq, 3, 3, 1, tot, &ls, &waited);
             else
                 gs_fire_totals(&tm, split, n, M, t, nt, tq, 3, 2, 1, tot, &ls, &waited);
