@@ -13,7 +13,10 @@ packing tiled is relaxed).  Workloads, each at every thread count, interleaved (
 * ``compress``: ``Compressor(4e-5, relaxer=FIRE(threads=T), tol=1e-6).compress`` wall
   time and FIRE iterations;
 * ``prepare``: ``prepare(Scene.preset("BL", n=N), x_target=1e-3, threads=T)`` wall time
-  (N <= --prepare-max only: it grows faster than N);
+  (N <= --prepare-max only: it grows faster than N); with ``--paired-prepare`` one
+  prepare per N whose every FIRE relaxation runs with each thread count in turn (the
+  packings checked to be the same bits), each count's time the sum of its
+  relaxations' plus the shared rest, and the median ratio per relaxation;
 * ``fresh``: FIRE iterations of the same re-relaxation on independent packings relaxed
   from random (N <= --fresh-max), since a tiled packing needs as many iterations as
   its tile.
@@ -114,6 +117,62 @@ def time_prepare(n, threads):
     return time.perf_counter() - t0
 
 
+def paired_fire(counts):
+    """A FIRE relaxer that runs every relaxation once with each thread count of
+    ``counts`` (the order reversed from one relaxation to the next), checks that the
+    packings are the same bits, keeps each count's seconds in ``.seconds`` and returns
+    the last count's result: one ``prepare`` then times every thread count on the same
+    relaxations, side by side, so that a slow spell of the host (this guest's last
+    seconds to minutes) weighs on every count alike instead of on one whole run."""
+    from granstoch.engine.minimize import FIRE
+
+    class PairedFIRE(FIRE):
+        def __init__(self):
+            super().__init__()
+            self.counts = tuple(counts)
+            self.seconds = {t: [] for t in self.counts}
+
+        def relax(self, packing, *a, **kw):
+            k = len(self.seconds[self.counts[0]])
+            out = {}
+            for t in (self.counts if k % 2 == 0 else self.counts[::-1]):
+                self.threads = t
+                t0 = time.perf_counter()
+                out[t] = super().relax(packing, *a, **kw)
+                self.seconds[t].append(time.perf_counter() - t0)
+            ref = out[self.counts[0]].packing
+            for t in self.counts[1:]:
+                got = out[t].packing
+                if not (np.array_equal(got.positions, ref.positions)
+                        and out[t].steps == out[self.counts[0]].steps):
+                    raise AssertionError(f"FIRE with {t} threads did not give the bits of "
+                                         f"{self.counts[0]} thread(s)")
+            return out[self.counts[-1]]
+
+    return PairedFIRE()
+
+
+def time_prepare_paired(n, threads):
+    """{t: dict(wall, relax_s, relaxations, ratio_median)}: one prepare, every
+    relaxation run with each count (paired_fire); a count's wall time is its
+    relaxations' seconds plus the time outside them (shared, counted for each)."""
+    from granstoch.engine.prepare import prepare
+    from granstoch.engine.scene import Scene
+    fire = paired_fire(threads)
+    t0 = time.perf_counter()
+    prepare(Scene.preset("BL", n=n), x_target=1e-3, relaxer=fire)
+    total = time.perf_counter() - t0
+    outside = total - sum(sum(v) for v in fire.seconds.values())
+    t1 = threads[0]
+    out = {}
+    for t in threads:
+        ratios = [a / b for a, b in zip(fire.seconds[t1], fire.seconds[t])]
+        out[t] = dict(wall=sum(fire.seconds[t]) + outside, relax_s=fire.seconds[t],
+                      relaxations=len(fire.seconds[t]), outside_s=outside,
+                      ratio_median=statistics.median(ratios), paired=True)
+    return out
+
+
 def fresh_iterations(n):
     """FIRE iterations of the re-relaxation on an independent packing (relaxed from
     random, cached as the reference packing is)."""
@@ -139,7 +198,7 @@ def measure(n, threads, repeats, args):
                 w, it = time_compress(pc, t)
                 runs[t]["cw"].append(w)
                 runs[t]["it"].append(it)
-            if n <= args.prepare_max and rep == 0:
+            if n <= args.prepare_max and rep == 0 and not args.paired_prepare:
                 runs[t]["pw"].append(time_prepare(n, t))
     for t in threads:
         m = runs[t]
@@ -155,6 +214,8 @@ def measure(n, threads, repeats, args):
                                       fire_iterations=m["it"][0])
         if m["pw"]:
             out["prepare"][t] = dict(wall=m["pw"][0])
+    if n <= args.prepare_max and args.paired_prepare:
+        out["prepare"] = time_prepare_paired(n, threads)
     if n <= args.fresh_max:
         out["fresh_fire_iterations"] = fresh_iterations(n)
     return out
@@ -170,6 +231,10 @@ def print_row(r, threads):
             continue
         vals = " / ".join(f"{d[t][name]:.4g}" for t in threads if t in d)
         sp = " / ".join(f"{d[t1][name] / d[t][name]:.2f}x" for t in threads[1:] if t in d)
+        if key == "prepare" and d[t1].get("paired"):
+            key = "prepare (paired)"
+            sp += " per relaxation " + " / ".join(f"{d[t]['ratio_median']:.2f}x"
+                                                  for t in threads[1:] if t in d)
         cells.append(f"{key} {vals} {unit} ({sp})")
         if key == "md":
             calls = " / ".join(f"{d[t]['call_ns_per_particle_step']:.4g}" for t in threads
@@ -241,6 +306,10 @@ def main(argv=None):
     ap.add_argument("--policy", choices=("auto", "fixed"), default="auto")
     ap.add_argument("--prepare-max", type=int, default=32768)
     ap.add_argument("--fresh-max", type=int, default=32768)
+    ap.add_argument("--paired-prepare", action="store_true",
+                    help="one prepare per N that runs each relaxation with every thread "
+                         "count in turn (same bits checked), instead of one whole "
+                         "prepare per count")
     ap.add_argument("--skip-md", action="store_true")
     ap.add_argument("--skip-compress", action="store_true")
     ap.add_argument("--no-host-state", action="store_true",
