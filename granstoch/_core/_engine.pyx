@@ -382,14 +382,16 @@ def simd_scan(kind=None):
 # 1: the pair loops, the MD step's fused second kick and drift and the frictional
 # half-step passes run their hand-written AVX2 forms (gs_avx2.h, the reference loops'
 # bits): the default on a CPU with AVX2 but no AVX-512, where the compiler's pair loops
-# run one pair at a time
+# run one pair at a time, and on an AMD CPU with AVX-512, where its loops' gathers are
+# slower than the AVX2 forms' loads
 gs_use_avx2 = gs_avx2_default()
 
 
 def avx2_loops(enable=None):
     """Whether the hot loops run their hand-written AVX2 forms (the same bits).
 
-    The default where the CPU has AVX2 but not AVX-512.  ``enable`` False forces the
+    The default where the CPU has AVX2 but not AVX-512, and on AMD CPUs with AVX-512
+    (slow gathers).  ``enable`` False forces the
     reference loops, True the AVX2 forms wherever the CPU has AVX2 (also beside
     AVX-512, for tests), None leaves it; returns the setting in force.  Not
     thread-safe: for tests, between engine calls.

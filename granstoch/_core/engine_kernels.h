@@ -191,7 +191,8 @@ GS_CLONES static double gs_pairs_fr_ref(long k0, long k1, const double* restrict
 }
 
 /* The pair loops every caller uses: the reference loops above, or on a CPU with AVX2
-   but no AVX-512 their four-pairs-at-a-time form (gs_avx2.h), with the same bits.
+   but no AVX-512 (or an AMD CPU with it) their four-pairs-at-a-time form (gs_avx2.h),
+   with the same bits.
    gs_use_avx2: 0 the reference loops, 1 the AVX2 ones (pair loops, the MD step's
    fused second kick and drift, the frictional half-step passes); set once when the
    engine module is imported (gs_avx2_default), switched only by tests. */

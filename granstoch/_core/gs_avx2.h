@@ -1,4 +1,4 @@
-/* The engine's hottest loops with AVX2, for x86-64 CPUs without AVX-512.
+/* The engine's hottest loops with AVX2, for x86-64 CPUs without AVX-512 (and AMD's with it).
 
    GCC vectorizes the pair loops of engine_kernels.h (gs_pairs_nf_ref, gs_pairs_fr_ref)
    only where it may gather the partners' positions: its AVX-512 clone does, but for
@@ -19,7 +19,12 @@
    for byte.
 
    gs_avx2_ok() says whether this CPU can run these loops (AVX2) and takes them by
-   default (no AVX-512F).  The callers' entry points in engine_kernels.h (gs_pairs_nf,
+   default: without AVX-512F, and on AMD CPUs with it, whose gathers are slow too (on a
+   2-core AMD EPYC Zen 4 guest, family 25 model 17, the compiler's AVX-512 clones,
+   which gather, ran one-thread MD at N = 8192 1.16x (frictionless), 1.41x (damped)
+   and 1.33x (frictional) slower than these loops, FIRE and DampedMD re-relaxations
+   1.20x and 1.32x: medians of 5 alternations in one process).  Intel CPUs with
+   AVX-512 keep the compiler's clones, as measured on the developers' Xeon.  The callers' entry points in engine_kernels.h (gs_pairs_nf,
    gs_pairs_fr, gs_kick2_drift_to, gs_kick_drift_fr, gs_unpack_kick2_fr) dispatch on
    gs_use_avx2, which the engine sets once at import and a test may switch. */
 #ifndef GRANSTOCH_GS_AVX2_H
@@ -31,13 +36,16 @@
 #define GS_HAVE_AVX2 1
 
 /* 1 if this CPU can run these loops (AVX2); 2 if it also takes them by default (no
-   AVX-512F, where the compiler's loops gather) */
+   AVX-512F, where the compiler's loops run one pair at a time, or an AMD CPU, where
+   its AVX-512 loops' gathers are slower than these loops' loads) */
 static int gs_avx2_ok(void)
 {
     __builtin_cpu_init();
     if (!__builtin_cpu_supports("avx2"))
         return 0;
-    return __builtin_cpu_supports("avx512f") ? 1 : 2;
+    if (!__builtin_cpu_supports("avx512f") || __builtin_cpu_is("amd"))
+        return 2;
+    return 1;
 }
 
 #define GS_X4 __attribute__((target("avx2")))
