@@ -304,6 +304,42 @@ def _state_bytes(p):
     return [np.ascontiguousarray(a).tobytes() for a in arrays]
 
 
+def _cpuinfo():
+    """(vendor, flags) of the first CPU in /proc/cpuinfo; None where there is none."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            text = f.read()
+    except OSError:
+        return None
+    vendor = flags = None
+    for line in text.splitlines():
+        key, _, value = line.partition(":")
+        if key.strip() == "vendor_id" and vendor is None:
+            vendor = value.strip()
+        elif key.strip() == "flags" and flags is None:
+            flags = set(value.split())
+    return (vendor, flags) if vendor and flags is not None else None
+
+
+@pytest.mark.skipif(_cpuinfo() is None, reason="no /proc/cpuinfo to read the CPU from")
+def test_the_default_loops_follow_the_cpu():
+    # the hand-written AVX2 loops by default where the compiler's are slower: a CPU
+    # with AVX2 but no AVX-512 (its loops run one pair at a time) and an AMD CPU with
+    # AVX-512 (its loops gather; 1.16-1.41x slower on a Zen 4); the compiler's loops
+    # on an Intel CPU with AVX-512 and wherever AVX2 is missing.  Read from
+    # /proc/cpuinfo here, in a fresh interpreter (the setting of import time)
+    import subprocess
+    import sys
+
+    vendor, flags = _cpuinfo()
+    want = "avx2" in flags and ("avx512f" not in flags or vendor == "AuthenticAMD")
+    got = subprocess.run(
+        [sys.executable, "-c",
+         "from granstoch._core._engine import avx2_loops; print(avx2_loops())"],
+        capture_output=True, text=True, check=True).stdout.strip()
+    assert got == str(want), (vendor, sorted(f for f in flags if f.startswith("avx")))
+
+
 @pytest.mark.skipif(not _avx2_available(), reason="this CPU has no AVX2")
 def test_avx2_loops_give_the_reference_loops_bits():
     """The hand-written AVX2 loops (gs_avx2.h: pair loops four pairs at a time, the
