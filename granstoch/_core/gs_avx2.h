@@ -1,4 +1,5 @@
-/* The engine's hottest loops with AVX2, for x86-64 CPUs without AVX-512 (and AMD's with it).
+/* The engine's hottest loops with AVX2, for x86-64 CPUs without AVX-512 and AMD
+   CPUs with it.
 
    GCC vectorizes the pair loops of engine_kernels.h (gs_pairs_nf_ref, gs_pairs_fr_ref)
    only where it may gather the partners' positions: its AVX-512 clone does, but for
@@ -24,9 +25,11 @@
    which gather, ran one-thread MD at N = 8192 1.16x (frictionless), 1.41x (damped)
    and 1.33x (frictional) slower than these loops, FIRE and DampedMD re-relaxations
    1.20x and 1.32x: medians of 5 alternations in one process).  Intel CPUs with
-   AVX-512 keep the compiler's clones, as measured on the developers' Xeon.  The callers' entry points in engine_kernels.h (gs_pairs_nf,
-   gs_pairs_fr, gs_kick2_drift_to, gs_kick_drift_fr, gs_unpack_kick2_fr) dispatch on
-   gs_use_avx2, which the engine sets once at import and a test may switch. */
+   AVX-512 keep the compiler's clones, which the developers' Xeon ran for every figure
+   measured there (these loops were never timed on it).  The callers' entry points in
+   engine_kernels.h (gs_pairs_nf, gs_pairs_fr, gs_kick2_drift_to, gs_kick_drift_fr,
+   gs_unpack_kick2_fr) dispatch on gs_use_avx2, which the engine sets once at import
+   and a test may switch. */
 #ifndef GRANSTOCH_GS_AVX2_H
 #define GRANSTOCH_GS_AVX2_H
 
