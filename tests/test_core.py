@@ -340,6 +340,33 @@ def test_the_default_loops_follow_the_cpu():
     assert got == str(want), (vendor, sorted(f for f in flags if f.startswith("avx")))
 
 
+def _loops_with_env(value):
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, GRANSTOCH_PAIR_LOOPS=value)
+    return subprocess.run(
+        [sys.executable, "-c",
+         "from granstoch._core._engine import avx2_loops; print(avx2_loops())"],
+        capture_output=True, text=True, env=env)
+
+
+def test_pair_loops_environment_variable_overrides_the_cpu_choice():
+    # "compiler" takes the reference loops whatever the CPU; "avx2" the AVX2 forms
+    # where the CPU has AVX2 (else a clear error); anything else names itself
+    out = _loops_with_env("compiler")
+    assert out.returncode == 0 and out.stdout.strip() == "False", out.stderr
+    out = _loops_with_env("avx2")
+    if _avx2_available():
+        assert out.returncode == 0 and out.stdout.strip() == "True", out.stderr
+    else:
+        assert out.returncode != 0 and "no AVX2" in out.stderr
+    out = _loops_with_env("fastest")
+    assert out.returncode != 0
+    assert "GRANSTOCH_PAIR_LOOPS" in out.stderr and "'fastest'" in out.stderr
+
+
 @pytest.mark.skipif(not _avx2_available(), reason="this CPU has no AVX2")
 def test_avx2_loops_give_the_reference_loops_bits():
     """The hand-written AVX2 loops (gs_avx2.h: pair loops four pairs at a time, the

@@ -383,15 +383,32 @@ def simd_scan(kind=None):
 # half-step passes run their hand-written AVX2 forms (gs_avx2.h, the reference loops'
 # bits): the default on a CPU with AVX2 but no AVX-512, where the compiler's pair loops
 # run one pair at a time, and on an AMD CPU with AVX-512, where its loops' gathers are
-# slower than the AVX2 forms' loads
-gs_use_avx2 = gs_avx2_default()
+# slower than the AVX2 forms' loads; ``GRANSTOCH_PAIR_LOOPS`` ("avx2", "compiler" or
+# "auto", the default) overrides the choice for the process, e.g. to time both on a CPU
+# where only one has been measured
+def _pair_loops_at_import():
+    raw = os.environ.get("GRANSTOCH_PAIR_LOOPS", "").strip().lower()
+    if raw in ("", "auto"):
+        return gs_avx2_default()
+    if raw == "compiler":
+        return 0
+    if raw == "avx2":
+        if not gs_avx2_usable():
+            raise ValueError("GRANSTOCH_PAIR_LOOPS='avx2', but this CPU has no AVX2")
+        return 1
+    raise ValueError(f"GRANSTOCH_PAIR_LOOPS must be 'auto', 'avx2' or 'compiler', "
+                     f"got {raw!r}")
+
+
+gs_use_avx2 = _pair_loops_at_import()
 
 
 def avx2_loops(enable=None):
     """Whether the hot loops run their hand-written AVX2 forms (the same bits).
 
     The default where the CPU has AVX2 but not AVX-512, and on AMD CPUs with AVX-512
-    (slow gathers).  ``enable`` False forces the
+    (slow gathers); the environment variable ``GRANSTOCH_PAIR_LOOPS`` ("avx2",
+    "compiler") sets it for a whole process at import.  ``enable`` False forces the
     reference loops, True the AVX2 forms wherever the CPU has AVX2 (also beside
     AVX-512, for tests), None leaves it; returns the setting in force.  Not
     thread-safe: for tests, between engine calls.
