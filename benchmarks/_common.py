@@ -179,15 +179,35 @@ def summarize(runs, keys):
 
 
 def machine():
+    """The machine a figure was measured on: platform, Python, CPU count, the CPU's name,
+    vendor, family and model (the name alone, "AMD EPYC", said nothing of which Zen),
+    its x86 vector extensions, and which compiled loops the engine chose on it."""
     info = dict(platform=platform.platform(), python=platform.python_version(),
                 cpus=os.cpu_count())
+    keys = {"model name": "cpu", "vendor_id": "cpu_vendor", "cpu family": "cpu_family",
+            "model": "cpu_model", "flags": "flags"}
     try:
         with open("/proc/cpuinfo") as fh:
             for line in fh:
-                if line.startswith("model name"):
-                    info["cpu"] = line.split(":", 1)[1].strip()
-                    break
+                key, _, value = line.partition(":")
+                key = key.strip()
+                if key in keys and keys[key] not in info:
+                    info[keys[key]] = value.strip()
+                if line.strip() == "":
+                    break       # the first CPU only
     except OSError:
+        pass
+    flags = set(info.pop("flags", "").split())
+    info["isa"] = sorted(f for f in flags if f in ("avx", "avx2", "fma", "avx512f"))
+    name = info.get("cpu")
+    if name and "cpu_family" in info and "cpu_model" in info:
+        info["cpu"] = (f"{name} (family {info['cpu_family']} model {info['cpu_model']}, "
+                       f"{'AVX-512' if 'avx512f' in flags else 'no AVX-512'})")
+    try:
+        from granstoch._core._engine import avx2_loops, simd_scan
+        info["engine_loops"] = dict(pair_loops="avx2" if avx2_loops() else "compiler",
+                                    list_scan=simd_scan())
+    except ImportError:
         pass
     try:
         info["loadavg_at_start"] = os.getloadavg()
