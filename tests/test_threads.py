@@ -462,6 +462,26 @@ def test_a_bailed_team_chunk_counts_as_at_most_twice_one_thread():
         pytest.approx(11.2e-9, rel=1e-12)
 
 
+def test_a_team_found_slower_by_a_young_estimate_is_timed_again_soon():
+    """The thread choice (gs_pick), by hand: the slower choice is timed again after
+    every = clamp(0.25 (r - 1) / 0.03, 8, 256) chunks of the faster (r the ratio of the
+    estimates), but a team found slower in fewer than 3 timed chunks after 2 (a cold
+    first team chunk must not lock the team out for 8); one thread's estimate keeps the
+    normal schedule."""
+    from granstoch._core._engine import _pick_chunk
+    # nothing timed yet: the team first, then one thread
+    assert _pick_chunk(0.0, 0.0, 0, 0) == 1
+    assert _pick_chunk(0.0, 9e-9, 0, 1) == 0
+    # the team slower (16 against 13 ns: every = 8), its estimate from one chunk
+    assert [_pick_chunk(13e-9, 16e-9, k, 1) for k in range(4)] == [0, 0, 1, 1]
+    # ... and from three: one thread until 8 chunks have run
+    assert [_pick_chunk(13e-9, 16e-9, k, 3) for k in (2, 7, 8)] == [0, 0, 1]
+    # the team faster (8 against 20 ns: every = 12), from one chunk or five: one
+    # thread is timed again after 12 team chunks either way
+    for young in (1, 5):
+        assert [_pick_chunk(20e-9, 8e-9, k, young) for k in (2, 11, 12)] == [1, 1, 0]
+
+
 @pytest.mark.parametrize("threads", [1, 2])
 def test_fire_kick_formed_ahead_gives_the_kick_pass_bits(policy, lane_split, threads):
     """FIRE's force pass forms the next iteration's kick ahead (its step size predicted

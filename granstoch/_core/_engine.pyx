@@ -269,6 +269,7 @@ cdef extern from "gs_threads.h":
         double est1[2]
         double estT[2]
         long since[2]
+        long measT[2]
         double tbuild
         long steps1[2]
         long stepsT[2]
@@ -307,6 +308,7 @@ cdef extern from "gs_threads.h":
     void gs_overlaps_own(Sys* s, const double* pos, long p0, long p1) noexcept nogil
     int gs_team_here(const Sys* s) noexcept nogil
     void gs_record(Sys* s, int w, int team, double sec, long steps, int bailed) noexcept nogil
+    int gs_pick(const Sys* s, int w) noexcept nogil
     int gs_bal_shuffle
     long gs_fire_split_min
     int gs_fire_split_nt
@@ -911,7 +913,8 @@ cdef int _fire_iterations(Sys* s, long until, double tol, FireCtl* f,
 # thread-count policy of the multi-threaded engines: 0 = "auto" (timed chunks, one
 # thread or the team, whichever is faster), 1 = "fixed" (always the team)
 # measured seconds per particle-step, kept across engines of the same size and team:
-# {(threads, N.bit_length()): (est1 md, est1 fire, estT md, estT fire, since md, fire)}
+# {(threads, N.bit_length()): (est1 md, est1 fire, estT md, estT fire, since md, fire,
+#  timed team chunks behind estT md, fire)}
 _RATES = {}
 
 
@@ -962,6 +965,20 @@ def set_range_policy(policy):
     old = "moving" if gs_bal_on else "equal"
     gs_bal_on = 1 if policy == "moving" else 0
     return old
+
+
+def _pick_chunk(double est1, double estT, long since, long measT):
+    """Tests only: the thread-count choice (gs_pick) for the next chunk from the
+    estimates [s per particle-step], the chunks run since the slower choice was last
+    timed and the timed team chunks behind ``estT``; returns 1 (the team) or 0 (one
+    thread)."""
+    cdef Sys s
+    memset(&s, 0, sizeof(Sys))
+    s.est1[0] = est1
+    s.estT[0] = estT
+    s.since[0] = since
+    s.measT[0] = measT
+    return gs_pick(&s, 0)
 
 
 def _record_chunk(double est1, double estT, long since, int team, double sec, long steps,
@@ -1314,6 +1331,7 @@ cdef class Engine:
         self.s.last_mode = 0
         self.s.est1[0] = self.s.est1[1] = self.s.estT[0] = self.s.estT[1] = 0.0
         self.s.since[0] = self.s.since[1] = 0
+        self.s.measT[0] = self.s.measT[1] = 0
         self.s.tbuild = 0.0
         self.s.serial_only = 0
         self.s.steps1[0] = self.s.steps1[1] = self.s.stepsT[0] = self.s.stepsT[1] = 0
@@ -1690,12 +1708,14 @@ cdef class Engine:
         if r is not None and self.s.est1[0] == 0.0 and self.s.estT[0] == 0.0 \
                 and self.s.est1[1] == 0.0 and self.s.estT[1] == 0.0:
             self.s.est1[0], self.s.est1[1], self.s.estT[0], self.s.estT[1] = r[:4]
-            self.s.since[0], self.s.since[1] = r[4:]
+            self.s.since[0], self.s.since[1] = r[4:6]
+            self.s.measT[0], self.s.measT[1] = r[6:]
 
     def _save_rates(self):
         if self.nthreads > 1:
             _RATES[self._rate_key()] = (self.s.est1[0], self.s.est1[1], self.s.estT[0],
-                                        self.s.estT[1], self.s.since[0], self.s.since[1])
+                                        self.s.estT[1], self.s.since[0], self.s.since[1],
+                                        self.s.measT[0], self.s.measT[1])
 
     @property
     def thread_rates(self):

@@ -131,6 +131,9 @@ typedef struct gs_sys {
     double est1[2];
     double estT[2];
     long since[2];
+    /* timed team chunks behind estT (gs_record; gs_pick trusts fewer than GS_TRUST
+       little) */
+    long measT[2];
     /* seconds spent in neighbour-list builds (serial in both choices, so a chunk's
        timing leaves them out), and steps run with one thread / with the team */
     double tbuild;
@@ -1561,6 +1564,19 @@ static double gs_chunk_s = GS_CHUNK_S;   /* tests may shorten the chunks */
 #define GS_GUESS_S 1.5e-8
 
 
+/* A team found slower than one thread in fewer than GS_TRUST timed chunks is timed
+   again after GS_TRUST_EVERY one-thread chunks, not after 8 or more: a team's first
+   timed chunks can be slow for reasons that do not last (a vCPU descheduled for a
+   moment; a bailed first chunk counts up to 2 x the 15 ns guess), and with one-thread
+   chunks of 16 ms, 8 of them were half of a 2000-step run at N = 8192.  On the AMD
+   EPYC Zen 4 guest the first auto run of each size in a process (bench_thread_choice.py
+   workloads) ran 1.50 s against the fixed team's 1.12 s at N = 131072 and 0.229 s
+   against 0.134 s at 8192 (the team's first estimate 16.1 ns, 7.7 ns later).  Only the
+   team's young estimate is retimed early: doing the same for one thread's (the team
+   faster) cost a FIRE re-relaxation at N = 8192, 25 ms, a tenth of its time. */
+#define GS_TRUST 3
+#define GS_TRUST_EVERY 2
+
 /* 1: run the next chunk with the team, 0: with one thread */
 static int gs_pick(const Sys* s, int w)
 {
@@ -1578,6 +1594,8 @@ static int gs_pick(const Sys* s, int w)
         every = 8;
     if (every > 256)
         every = 256;     /* about 4 s of chunks: a core lost for a moment comes back */
+    if (!best && s->measT[w] < GS_TRUST)
+        every = GS_TRUST_EVERY;   /* the team slower, by a young estimate */
     return s->since[w] >= every ? !best : best;
 }
 
@@ -1656,6 +1674,8 @@ static void gs_record(Sys* s, int w, int team, double sec, long steps, int baile
             x = 1.5 * *e;
         *e = 0.6 * *e + 0.4 * x;
     }
+    if (team)
+        s->measT[w] += 1;
     if (team == best)
         s->since[w] += 1;
     else
