@@ -206,7 +206,7 @@ typedef struct {
     int count;
     int sense;
     char pad[64 - 3 * sizeof(int)];
-} __attribute__((aligned(64))) gs_bar;
+} gs_bar;
 
 static inline void gs_relax_cpu(void)
 {
@@ -261,10 +261,8 @@ static inline double gs_slow(double waited, double t_step)
     return (waited > GS_SLOW_S && waited > 0.5 * (gs_now() - t_step)) ? 1.0 : 0.0;
 }
 
-/* per-thread slots of partial results, one cache line each (aligned: the team's
-   state lives on the calling thread's stack, where a plain 64-byte struct may start
-   anywhere 8-byte aligned and two threads' slots then share a line) */
-typedef struct { double v[8]; } __attribute__((aligned(64))) gs_slot;
+/* per-thread slots of partial results, one cache line each */
+typedef struct { double v[8]; } gs_slot;
 
 static inline int gs_tid(void)
 {
@@ -554,8 +552,7 @@ typedef struct {
     int bflag;      /* rescaling MD: thread 0's decision to build */
     int out_st;     /* status of the call (thread 0) */
     long done;
-    /* FIRE's lane sums, each lane from its thread (a line each) */
-    double lanes[4][8] __attribute__((aligned(64)));
+    double lanes[4][8];     /* FIRE's lane sums, each lane from its thread */
 } gs_team;
 
 /* a list build by the team of a block, of the positions pos: thread 0 runs pre (the
