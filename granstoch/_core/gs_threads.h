@@ -261,7 +261,11 @@ static inline double gs_slow(double waited, double t_step)
     return (waited > GS_SLOW_S && waited > 0.5 * (gs_now() - t_step)) ? 1.0 : 0.0;
 }
 
-/* per-thread slots of partial results, one cache line each */
+/* per-thread slots of partial results, 64 bytes each; not aligned to cache lines (on
+   the calling thread's stack two threads' slots may share one): aligning them, the
+   barrier and FIRE's lane sums measured no gain on the AMD EPYC Zen 4 guest (fixed
+   team at N = 8192, 16 alternating process pairs: 1 / 2 threads median 1.50x aligned
+   against 1.59x as here, within the host's spread) */
 typedef struct { double v[8]; } gs_slot;
 
 static inline int gs_tid(void)
