@@ -119,18 +119,7 @@ def main(argv=None):
     if args.fresh:
         fresh(args.fresh)
         return 0
-    pos, r, box = C.base_arrays(verbose=False)
-    big, small = tiled(pos, r, box, 4), tiled(pos, r, box, 1)
-    ref = gs.Packing(pos, r, box, scene=gs.Scene.preset("BL", n=len(r)))
-
-    def compress(th):
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)
-            gs.Compressor(4e-5, relaxer=gs.FIRE(threads=th), tol=1e-6).compress(ref)
-
-    work = {"md_131072": lambda th: gs.run_nve(big, 1000, threads=th),
-            "md_8192": lambda th: gs.run_nve(small, 2000, threads=th),
-            "compress_8192": compress}
+    work = _workloads()
     times = {}
     load0 = os.getloadavg()
     combos = [(p, r) for p in ("auto", "fixed") for r in ("moving", "equal")]
