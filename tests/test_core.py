@@ -321,6 +321,22 @@ def _cpuinfo():
     return (vendor, flags) if vendor and flags is not None else None
 
 
+def _loops_with_env(value):
+    """avx2_loops() at import in a fresh interpreter with GRANSTOCH_PAIR_LOOPS=value
+    (unset for None); the finished process."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "GRANSTOCH_PAIR_LOOPS"}
+    if value is not None:
+        env["GRANSTOCH_PAIR_LOOPS"] = value
+    return subprocess.run(
+        [sys.executable, "-c",
+         "from granstoch._core._engine import avx2_loops; print(avx2_loops())"],
+        capture_output=True, text=True, env=env)
+
+
 @pytest.mark.skipif(_cpuinfo() is None, reason="no /proc/cpuinfo to read the CPU from")
 def test_the_default_loops_follow_the_cpu():
     # the hand-written AVX2 loops by default where the compiler's are slower: a CPU
@@ -328,28 +344,12 @@ def test_the_default_loops_follow_the_cpu():
     # AVX-512 (its loops gather; 1.16-1.41x slower on a Zen 4); the compiler's loops
     # on an Intel CPU with AVX-512 and wherever AVX2 is missing.  Read from
     # /proc/cpuinfo here, in a fresh interpreter (the setting of import time)
-    import subprocess
-    import sys
-
     vendor, flags = _cpuinfo()
     want = "avx2" in flags and ("avx512f" not in flags or vendor == "AuthenticAMD")
-    got = subprocess.run(
-        [sys.executable, "-c",
-         "from granstoch._core._engine import avx2_loops; print(avx2_loops())"],
-        capture_output=True, text=True, check=True).stdout.strip()
+    out = _loops_with_env(None)
+    assert out.returncode == 0, out.stderr
+    got = out.stdout.strip()
     assert got == str(want), (vendor, sorted(f for f in flags if f.startswith("avx")))
-
-
-def _loops_with_env(value):
-    import os
-    import subprocess
-    import sys
-
-    env = dict(os.environ, GRANSTOCH_PAIR_LOOPS=value)
-    return subprocess.run(
-        [sys.executable, "-c",
-         "from granstoch._core._engine import avx2_loops; print(avx2_loops())"],
-        capture_output=True, text=True, env=env)
 
 
 def test_pair_loops_environment_variable_overrides_the_cpu_choice():
