@@ -294,6 +294,20 @@ def _each_avx2_loops(fn):
         avx2_loops(had)
 
 
+def _each_pull(fn):
+    """fn() with the scatter, then with the pull form of the force pass."""
+    from granstoch._core._engine import pull_scatter
+    had = pull_scatter()
+    try:
+        out = []
+        for on in (False, True):
+            assert pull_scatter(on) == on
+            out.append(fn())
+        return out
+    finally:
+        pull_scatter(had)
+
+
 def _state_bytes(p):
     h = p.history
     arrays = [p.positions, p.velocities, p.radii]
@@ -417,3 +431,54 @@ def test_avx2_loops_give_the_reference_loops_bits():
             bn, tol=1e-12, max_steps=300, raise_on_failure=False,
             require_jammed=False).packing)
         assert _state_bytes(a) == _state_bytes(b)
+
+
+def test_the_pull_form_gives_the_scatters_bits():
+    """The one-thread frictionless force pass in its pull form (each particle collects
+    its pairs' forces in a register, engine_kernels.h gs_pull) against the scatter,
+    byte for byte: MD with the conservative and the damped law, background damping,
+    FIRE (with the kick formed ahead), a team engine's one-thread chunks and its team
+    steps, an odd N and a tiny one; and the pull form is what ran (pull_slots > 0)."""
+    import granstoch as gs
+    from granstoch._core._engine import pull_scatter
+    from granstoch.engine.core import Engine, Mode, time_step
+    from granstoch.engine.md import run_nve
+    from granstoch.engine.packing import Packing
+    from granstoch.engine.scene import Scene
+
+    rng = np.random.default_rng(11)
+    for n in (37, 601):
+        r = rng.uniform(0.3, 0.6, n)
+        box = float(np.sqrt(np.pi * np.sum(r ** 2) / 0.88))
+        pos = rng.uniform(0, box, (n, 2))
+        vel = rng.normal(0, 3e-2, (n, 2))
+        bl = Packing(pos, r, box, scene=Scene.preset("BL", n=n), velocities=vel)
+        e = Engine(bl, 1)
+        assert pull_scatter() and e._core.pull_slots > 0
+        pull_scatter(False)
+        try:
+            assert e._core.pull_slots == 0
+        finally:
+            pull_scatter(True)
+        for threads in (1, 2):
+            a, b = _each_pull(lambda: run_nve(bl, 150, threads=threads,
+                                              sample_every=150).packing)
+            assert _state_bytes(a) == _state_bytes(b)
+
+        def damped_md():
+            e = Engine(bl, 1)
+            e.compute_forces(Mode.DAMPED)
+            e.run_md(150, time_step(bl.scene), Mode.DAMPED, damping=0.3)
+            return bl.replace(positions=e.positions, velocities=e.velocities)
+
+        a, b = _each_pull(damped_md)
+        assert _state_bytes(a) == _state_bytes(b)
+        f0, f1 = _each_pull(lambda: gs.evaluate_forces(bl)[0])
+        assert f0.tobytes() == f1.tobytes() and np.any(f0 != 0)
+        for relaxer in (gs.FIRE(), gs.DampedMD(background_damping=0.3)):
+            a, b = _each_pull(
+                lambda: relaxer.relax(bl, tol=1e-12, max_steps=300,
+                                      raise_on_failure=False,
+                                      require_jammed=False).packing)
+            assert _state_bytes(a) == _state_bytes(b)
+

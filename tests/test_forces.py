@@ -295,3 +295,29 @@ def test_kernels_ship_as_a_c_header():
     h = resources.files("granstoch._core").joinpath("engine_kernels.h")
     text = h.read_text()
     assert "gs_pairs_nf" in text and "#ifndef GRANSTOCH_ENGINE_KERNELS_H" in text
+
+
+def test_a_particle_with_too_many_slots_keeps_the_scatter_and_its_forces():
+    """A large disk among small ones has more partner and row pairs than the pull form
+    of the force pass holds (12 slots): its engine keeps the scatter (pull_slots 0),
+    and both the forces of that engine and of a bidisperse one that pulls (pull_slots
+    > 0) match the direct sum over all pairs."""
+    rng = np.random.default_rng(3)
+    n = 300
+    r = np.full(n, 0.5)
+    r[0] = 3.0
+    box = 24.0
+    pos = rng.uniform(0, box, (n, 2))
+    vel = rng.normal(0, 1e-2, (n, 2))
+    scene = Scene(n=n, restitution=0.5)
+    p = Packing(pos, r, box, velocities=vel, scene=scene)
+    assert Engine(p, 1)._core.pull_slots == 0
+    f, _ = evaluate_forces(p)
+    ref = brute_forces(p.positions, vel, r, box, scene.k_n, scene.eta_n_eff)
+    assert np.abs(f[0]).max() > 0 and np.allclose(f, ref, rtol=1e-10, atol=1e-12)
+    r[0] = 0.7
+    p = Packing(pos, r, box, velocities=vel, scene=scene)
+    assert Engine(p, 1)._core.pull_slots > 0
+    f, _ = evaluate_forces(p)
+    ref = brute_forces(p.positions, vel, r, box, scene.k_n, scene.eta_n_eff)
+    assert np.abs(f).max() > 0 and np.allclose(f, ref, rtol=1e-10, atol=1e-12)

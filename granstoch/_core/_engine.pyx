@@ -169,6 +169,20 @@ cdef extern from "engine_kernels.h":
                      int fr, const double* rad, const double* trq, const double* invI,
                      const double* omg, double* out) noexcept nogil
     int gs_all_finite(long m, const double* a) noexcept nogil
+    int gs_pull_index(long n, long m, const int* start, const int* nbr, int* nin,
+                      int* fill, int* ell, int wmax, double* pfa) noexcept nogil
+    double gs_forces_nf_pull(long n, long m, const double* pos, const double* vel,
+                             const double* prs, const int* row, const int* nbr,
+                             const signed char* sh, double L, double kn, double etan,
+                             int damped, double* pov, double* fb, double* pfa,
+                             const int* ell, const int* nin, int w) noexcept nogil
+    double gs_forces_nf_fire_pull(long n, long m, const double* pos, const double* vel,
+                                  const double* prs, const int* row, const int* nbr,
+                                  const signed char* sh, double L, double kn,
+                                  double* pov, double* fb, const double* invm,
+                                  double* am2, double* out, double dts, double* spec,
+                                  double* pfa, const int* ell, const int* nin,
+                                  int w) noexcept nogil
     double gs_forces_nf_fire(long n, long m, const double* pos, const double* vel,
                              const double* prs, const int* row, const int* nbr,
                              const signed char* sh, double L, double kn, double* pov,
@@ -231,6 +245,11 @@ cdef extern from "gs_threads.h":
         double* pfs
         double* pov
         double* pyt
+        double* pfa
+        int* ell
+        int* nin
+        int ellw
+        int ell_state
         int* chead
         int* cnext
         int* ccell
@@ -477,8 +496,57 @@ cdef void _rows_frictionless(Sys* s, long i0, long i1, double* fb, bint damped,
     """
     cdef const int* start = s.start
     cdef double* pov = NULL if s.ov_skip else s.pov
+    if i0 == 0 and i1 == s.n and _pull_ready(s):
+        acc[2] = gs_forces_nf_pull(s.n, start[s.n], s.pos, s.vel, s.prs, s.prow, s.nbr,
+                                   s.sh, s.L, s.kn, s.etan, damped, pov, fb, s.pfa,
+                                   s.ell, s.nin, s.ellw)
+        return
     acc[2] = gs_forces_nf(start[i0], start[i1], s.pos, s.vel, s.prs, s.prow, s.nbr,
                           s.sh, s.L, s.kn, s.etan, damped, pov, fb)
+
+
+# the pull form of the one-thread frictionless force pass (engine_kernels.h): 1 where
+# an engine has its arrays (pull_scatter switches it, for tests and benchmarks)
+cdef int gs_pull_on = 1
+# the most slots (partner pairs plus own row's pairs) of any particle for the pull
+# form; a list with more keeps the scatter.  Bidisperse packings near jamming have 7
+# at most (N = 8192, skin 0.2): one slot costs about as much as two pairs' scatter
+cdef enum:
+    GS_PULL_WMAX = 12
+# the largest engine that holds the pull form's arrays (20 bytes a pair, 4 GS_PULL_WMAX
+# a particle).  Above it the per-pair forces no longer stay in the caches between the
+# pair loop and the pull: one-thread MD on a 2-core AMD EPYC Zen 4 guest (32 MB L3),
+# pull against scatter, alternating in one process: 1.16x faster at N = 8192, 1.14x at
+# 73728, 1.04x at 131072, 0.88x at 204800 and 0.84x at 294912
+cdef long GS_PULL_MAX_N = 131072
+
+
+cdef inline bint _pull_ready(Sys* s) noexcept nogil:
+    """Whether the one-thread frictionless force pass runs in the pull form now; forms
+    its slots on first use after a build (gs_pull_index, O(pairs))."""
+    cdef int w
+    if s.ell == NULL or not gs_pull_on:
+        return False
+    if s.ell_state == 0:
+        w = gs_pull_index(s.n, s.start[s.n], s.start, s.nbr, s.nin, s.nin + s.n, s.ell,
+                          GS_PULL_WMAX, s.pfa)
+        s.ellw = w
+        s.ell_state = 1 if w > 0 else -1
+    return s.ell_state == 1
+
+
+def pull_scatter(enable=None):
+    """Whether one-thread frictionless force passes collect each particle's force in a
+    register from per-pair forces (the "pull" form; the same bits as the scatter).
+
+    On by default for engines that hold its arrays (see ``Engine``); ``enable`` False
+    keeps the scatter in every engine, None leaves it; returns the setting.  Not
+    thread-safe: for tests and benchmarks, between engine calls.
+    """
+    global gs_pull_on
+    if enable is not None:
+        gs_pull_on = 1 if enable else 0
+    return gs_pull_on == 1
 
 
 cdef void _rows_frictional(Sys* s, long i0, long i1, double* f4, double dt,
@@ -579,10 +647,17 @@ cdef void _forces_nf_clean_fire(Sys* s, double* sums, double* am2, double dts,
     sum of |v'|^2."""
     if s.frictional:
         memset(s.trq, 0, s.n * sizeof(double))
-    s.ncont = <long>gs_forces_nf_fire(s.n, s.start[s.n], s.pos, s.vel, s.prs, s.prow,
-                                      s.nbr, s.sh, s.L, s.kn,
-                                      NULL if s.ov_skip else s.pov, s.frc, s.invm, am2,
-                                      sums, dts, spec)
+    if _pull_ready(s):
+        s.ncont = <long>gs_forces_nf_fire_pull(s.n, s.start[s.n], s.pos, s.vel, s.prs,
+                                               s.prow, s.nbr, s.sh, s.L, s.kn,
+                                               NULL if s.ov_skip else s.pov, s.frc,
+                                               s.invm, am2, sums, dts, spec, s.pfa,
+                                               s.ell, s.nin, s.ellw)
+    else:
+        s.ncont = <long>gs_forces_nf_fire(s.n, s.start[s.n], s.pos, s.vel, s.prs,
+                                          s.prow, s.nbr, s.sh, s.L, s.kn,
+                                          NULL if s.ov_skip else s.pov, s.frc, s.invm,
+                                          am2, sums, dts, spec)
     s.last_mode = 0
     s.sums_dirty = 1
 
@@ -1282,6 +1357,8 @@ cdef class Engine:
     cdef object start, nbr, sh, hist, start2, nbr2, sh2, hist2, chead, cnext
     cdef object prow, pf, prs, pfs, pov, pyt, pos2
     cdef object fbuf, ftmp, f4, ccell, cpk, tstart, tk, xk, xo, tfill, bsh
+    cdef object pfa, ell, nin
+    cdef bint pull
     cdef readonly int nthreads
 
     def __init__(self, positions, velocities, radii, masses, double box, double kn,
@@ -1349,6 +1426,11 @@ cdef class Engine:
         self.fbuf = self.frc
         # frictional force + torque accumulators (N, 4) of the one-thread scatter
         self.f4 = np.zeros((n, 4)) if frictional else np.zeros(1)
+        # the pull form's slots and partner counts (the one-thread frictionless force
+        # pass, _pull_ready); engines above GS_PULL_MAX_N keep the scatter
+        self.pull = n <= GS_PULL_MAX_N
+        self.ell = np.empty(n * GS_PULL_WMAX if self.pull else 1, dtype=np.intc)
+        self.nin = np.empty(2 * n if self.pull else 1, dtype=np.intc)
         # transposed list (partner -> pairs) of the multi-threaded blocks
         self.tstart = np.zeros(n + 1 if self.nthreads > 1 else 1, dtype=np.intc)
         self.tfill = np.zeros(n if self.nthreads > 1 else 1, dtype=np.intc)
@@ -1392,11 +1474,14 @@ cdef class Engine:
         self.prow = np.empty(cap, dtype=np.intc)
         # per-pair forces: only the frictional team's outgoing pairs use them (one
         # thread, and each thread of a team, scatters each block from an L1 buffer:
-        # gs_forces_nf, gs_forces_own, gs_fr_own)
+        # gs_forces_nf, gs_forces_own, gs_fr_own; the pull form has its own, pfa)
         team = self.nthreads > 1
         self.pf = np.empty(2 * cap if team and self.s.frictional else 2)
         self.prs = np.empty(cap)
         self.pov = np.empty(cap)
+        # the pull form's per-pair forces (and the +0.0 pair after the last)
+        self.pfa = np.empty(2 * cap + 2 if self.pull else 2)
+        self.s.ell_state = 0
         old_tk = self.tk if keep else None
         self.tk = np.empty(cap if self.nthreads > 1 else 1, dtype=np.intc)
         # the team's incoming pairs, each thread in the part of tk's index range that
@@ -1471,6 +1556,12 @@ cdef class Engine:
         self.s.pfs = &pfs[0]
         self.s.pov = &pov[0]
         self.s.pyt = &pyt[0]
+        cdef double[::1] pfa = self.pfa
+        cdef int[::1] ell = self.ell
+        cdef int[::1] nin = self.nin
+        self.s.pfa = &pfa[0]
+        self.s.ell = &ell[0] if self.pull else NULL
+        self.s.nin = &nin[0]
         cdef double[::1] fbuf = self.fbuf.reshape(-1)
         cdef double[::1] f4 = self.f4.reshape(-1)
         cdef double[::1] ftmp = self.ftmp
@@ -1539,6 +1630,14 @@ cdef class Engine:
     @property
     def capacity(self):
         return self.s.cap
+
+    @property
+    def pull_slots(self):
+        """The slot width of the pull form that this engine's one-thread frictionless
+        force passes run with the current list (forming it if needed), or 0 where they
+        keep the scatter (no pull arrays, a particle with too many slots, or
+        :func:`pull_scatter` off)."""
+        return self.s.ellw if _pull_ready(&self.s) else 0
 
     def build_now(self):
         """Rebuild the neighbour list now (reallocating as needed)."""

@@ -8,7 +8,10 @@
    a row-by-row loop would (one thread, and each thread of a team on its range of
    rows: block by block through a small buffer, see gs_forces_nf here and
    gs_forces_own / gs_fr_own in gs_threads.h), so
-   the forces are bit-for-bit those of the scalar kernel (no FMA contraction:
+   the forces are bit-for-bit those of the scalar kernel; the one-thread frictionless
+   pass of an engine up to 131072 particles instead lets every particle collect its
+   pairs' forces in that order in a register (the pull form, gs_forces_nf_pull), with
+   the same bits (no FMA contraction:
    -ffp-contract=off; vector sqrt and division are correctly rounded like the scalar
    ones).  On x86-64 with GCC the loops are compiled for AVX-512, AVX2 and baseline,
    picked at load time (target_clones); on a CPU with AVX2 but no AVX-512 the pair
@@ -29,6 +32,7 @@
 
 #include <limits.h>
 #include <math.h>
+#include <string.h>
 #if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
 #define GS_CLONES __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
 #else
@@ -883,6 +887,176 @@ static double gs_forces_nf_fire(long n, long m, const double* pos, const double*
         a2 = spec ? gs_fire_terms_kick_part(done, n, fb, vel, invm, sp, sf, a2, dts, spec,
                                             sv)
                   : gs_fire_terms_part(done, n, fb, vel, invm, sp, sf, a2);
+    out[0] = gs_lanes_total(sp);
+    out[1] = gs_lanes_total(sf);
+    if (spec)
+        out[2] = gs_lanes_total(sv);
+    *am2 = a2;
+    return nco;
+}
+
+/* ------------------------------------------------ the pull form of the force pass
+   The one-thread frictionless force pass in two steps: the pair loop writes every
+   pair's force to a per-pair array pfa (2 m doubles, then a +0.0 pair at 2 m), and
+   each particle then collects ("pulls") its own from it in a register: first the
+   pairs where it is the partner (+f, ascending pair index), then its own row's pairs
+   (-f, in list order).  That is the order in which gs_scatter adds them on every
+   particle (a partner always lies above its row, so all its partner pairs come before
+   its row's), so the forces are bit for bit the same; what goes is gs_scatter's
+   read-modify-write of every particle through memory, where each add waits for the
+   store of the one before (store-to-load forwarding): most of the scatter's samples,
+   and 30-40 % of an MD step at N = 8192.
+
+   The slots of particle p are ell[p w .. p w + w - 1] (w: the most slots of any
+   particle in this list), offsets into pfa in doubles: nin[p] partner pairs, then its
+   row's, then the +0.0 pair (2 m) for the rest; a partner slot adds, a later one
+   subtracts (x + (-f) is x - f exactly, and x - (+0.0) == x for every x), so the pull
+   runs w slots on every particle without a branch per slot (a slot adds or
+   subtracts by a select, not a branch).  gs_pull_index forms
+   ell and nin after each list build (the engine does it on first use); it returns 0
+   (the engine keeps the scatter) where a particle has more than wmax slots. */
+static int gs_pull_index(long n, long m, const int* restrict start,
+        const int* restrict nbr, int* restrict nin, int* restrict fill,
+        int* restrict ell, int wmax, double* restrict pfa)
+{
+    long p, k;
+    int w = 0;
+    memset(nin, 0, n * sizeof(int));
+    for (k = 0; k < m; k++)
+        nin[nbr[k]]++;
+    for (p = 0; p < n; p++) {
+        int t = nin[p] + (start[p + 1] - start[p]);
+        w = t > w ? t : w;
+    }
+    if (w == 0 || w > wmax)
+        return 0;
+    for (p = 0; p < n * (long)w; p++)
+        ell[p] = (int)(2 * m);
+    for (p = 0; p < n; p++)
+        fill[p] = (int)(p * w);
+    for (k = 0; k < m; k++)
+        ell[fill[nbr[k]]++] = (int)(2 * k);
+    for (p = 0; p < n; p++)
+        for (k = start[p]; k < start[p + 1]; k++)
+            ell[fill[p]++] = (int)(2 * k);
+    pfa[2 * m] = 0.0;
+    pfa[2 * m + 1] = 0.0;
+    return w;
+}
+
+/* fb[p] += the pulled forces of particles p0..p1-1 (slot by slot as described), for
+   a width w known to the compiler (gs_pull: one loop per width, unrolled, so a
+   particle's slots run without a loop branch and the next particle's overlap them) */
+#if defined(__GNUC__)
+static inline __attribute__((always_inline)) void gs_pull_w(long p0, long p1,
+        const int* restrict ell, const int* restrict nin, const int w,
+        const double* restrict pfa, double* restrict fb)
+{
+    long p;
+    for (p = p0; p < p1; p++) {
+        const int* e = ell + p * w;
+        int ni = nin[p], s;
+        gs_v2 acc;
+        __builtin_memcpy(&acc, fb + 2 * p, sizeof acc);
+        for (s = 0; s < w; s++) {
+            gs_v2 f;
+            __builtin_memcpy(&f, pfa + e[s], sizeof f);
+            gs_v2 a = acc + f, b = acc - f;
+            acc = s < ni ? a : b;
+        }
+        __builtin_memcpy(fb + 2 * p, &acc, sizeof acc);
+    }
+}
+#else
+static void gs_pull_w(long p0, long p1, const int* ell, const int* nin, int w,
+                      const double* pfa, double* fb)
+{
+    long p;
+    int s;
+    for (p = p0; p < p1; p++) {
+        const int* e = ell + p * w;
+        double ax = fb[2 * p], ay = fb[2 * p + 1];
+        for (s = 0; s < w; s++) {
+            const double* f = pfa + e[s];
+            ax = s < nin[p] ? ax + f[0] : ax - f[0];
+            ay = s < nin[p] ? ay + f[1] : ay - f[1];
+        }
+        fb[2 * p] = ax;
+        fb[2 * p + 1] = ay;
+    }
+}
+#endif
+
+static void gs_pull(long p0, long p1, const int* ell, const int* nin, int w,
+                    const double* pfa, double* fb)
+{
+    switch (w) {
+#define GS_PULL_CASE(W_) case W_: gs_pull_w(p0, p1, ell, nin, W_, pfa, fb); return;
+    GS_PULL_CASE(1) GS_PULL_CASE(2) GS_PULL_CASE(3) GS_PULL_CASE(4)
+    GS_PULL_CASE(5) GS_PULL_CASE(6) GS_PULL_CASE(7) GS_PULL_CASE(8)
+    GS_PULL_CASE(9) GS_PULL_CASE(10) GS_PULL_CASE(11) GS_PULL_CASE(12)
+#undef GS_PULL_CASE
+    default: gs_pull_w(p0, p1, ell, nin, w, pfa, fb);
+    }
+}
+
+/* gs_forces_nf over all rows, in the pull form: block by block the pair loop into
+   pfa, then the pull of every particle whose pairs are all done (those below the
+   next block's first row), while the block's forces are still in L1.  pov: per-pair
+   overlaps or NULL as there; fb is added to as there.  Returns the contacts. */
+static double gs_forces_nf_pull(long n, long m, const double* pos, const double* vel,
+        const double* prs, const int* row, const int* nbr, const signed char* sh,
+        double L, double kn, double etan, int damped, double* pov, double* fb,
+        double* pfa, const int* ell, const int* nin, int w)
+{
+    double nco = 0.0;
+    long k, kb, done = 0, upto;
+    for (k = 0; k < m; k = kb) {
+        kb = k + GS_BLK < m ? k + GS_BLK : m;
+        nco += gs_pairs_nf(k, kb, pos, vel, prs, row, nbr, sh, L, kn, etan, damped,
+                           pfa + 2 * k, pov ? pov + k : NULL);
+        upto = kb < m ? row[kb] : n;
+        if (upto > done) {
+            gs_pull(done, upto, ell, nin, w, pfa, fb);
+            done = upto;
+        }
+    }
+    if (done < n)
+        gs_pull(done, n, ell, nin, w, pfa, fb);
+    return nco;
+}
+
+/* gs_forces_nf_fire in the pull form (the same bits): FIRE's terms of each particle
+   summed right after its pull */
+static double gs_forces_nf_fire_pull(long n, long m, const double* pos,
+        const double* vel, const double* prs, const int* row, const int* nbr,
+        const signed char* sh, double L, double kn, double* pov, double* fb,
+        const double* invm, double* am2, double* out, double dts, double* spec,
+        double* pfa, const int* ell, const int* nin, int w)
+{
+    double nco = 0.0, sp[GS_LANES] = {0.0}, sf[GS_LANES] = {0.0};
+    double sv[GS_LANES] = {0.0};
+    double a2 = 0.0;
+    long k, kb, done = 0, upto;
+    for (k = 0; k < m; k = kb) {
+        kb = k + GS_BLK < m ? k + GS_BLK : m;
+        nco += gs_pairs_nf(k, kb, pos, vel, prs, row, nbr, sh, L, kn, 0.0, 0,
+                           pfa + 2 * k, pov ? pov + k : NULL);
+        upto = kb < m ? row[kb] : n;
+        if (upto > done) {
+            gs_pull(done, upto, ell, nin, w, pfa, fb);
+            a2 = spec ? gs_fire_terms_kick_part(done, upto, fb, vel, invm, sp, sf, a2, dts,
+                                                spec, sv)
+                      : gs_fire_terms_part(done, upto, fb, vel, invm, sp, sf, a2);
+            done = upto;
+        }
+    }
+    if (done < n) {
+        gs_pull(done, n, ell, nin, w, pfa, fb);
+        a2 = spec ? gs_fire_terms_kick_part(done, n, fb, vel, invm, sp, sf, a2, dts, spec,
+                                            sv)
+                  : gs_fire_terms_part(done, n, fb, vel, invm, sp, sf, a2);
+    }
     out[0] = gs_lanes_total(sp);
     out[1] = gs_lanes_total(sf);
     if (spec)

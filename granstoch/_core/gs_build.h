@@ -708,6 +708,7 @@ static int gs_list_build(Sys* s, double* pos, int t, int nt, long p0, long p1,
         s->rmax_ref = rmax;
         s->rmax_cur = rmax;
         s->npairs = tot;
+        s->ell_state = 0;
         s->nbuilds += 1;
         if (nt > 1)
             gs_build_team_n += 1;

@@ -90,6 +90,16 @@ typedef struct gs_sys {
     double* pfs;
     double* pov;
     double* pyt;
+    /* the pull form of the one-thread frictionless force pass (engine_kernels.h,
+       gs_pull_index): per-pair forces (2 cap + 2), the slots (n x GS_PULL_WMAX; NULL:
+       this engine keeps the scatter), partner counts and a fill scratch (2 n), the
+       slots' width; ell_state 0: to be formed (every build), 1 formed, -1 this list
+       keeps the scatter */
+    double* pfa;
+    int* ell;
+    int* nin;
+    int ellw;
+    int ell_state;
     int* chead;
     int* cnext;
     int* ccell;
