@@ -222,13 +222,13 @@ static inline double gs_pairs_nf(long k0, long k1, const double* pos, const doub
         double L, double kn, double etan, int damped, double* pf, double* pov)
 {
     double junk[GS_BLK];
-    if (!pov)
-        pov = junk;
 #ifdef GS_HAVE_AVX2
-    if (gs_use_avx2 == 1)
+    if (gs_use_avx2 == 1)   /* takes pov NULL itself */
         return gs_pairs_nf_x4(k0, k1, pos, vel, prs, row, nbr, sh, L, kn, etan, damped,
                               pf, pov);
 #endif
+    if (!pov)
+        pov = junk;
     return gs_pairs_nf_ref(k0, k1, pos, vel, prs, row, nbr, sh, L, kn, etan, damped, pf,
                            pov);
 }

@@ -54,7 +54,7 @@ static int gs_avx2_ok(void)
 #define GS_X4 __attribute__((target("avx2")))
 
 /* (a[2 p], a[2 p + 1]) of the particles p = q[0..3]: x and y as two vectors */
-GS_X4 static inline void gs_x4_xy(const double* a, int q0, int q1, int q2, int q3,
+GS_X4 static inline void gs_x4_xy(const double* a, long q0, long q1, long q2, long q3,
                                   __m256d* x, __m256d* y)
 {
     __m256d a02 = _mm256_insertf128_pd(_mm256_castpd128_pd256(_mm_loadu_pd(a + 2 * q0)),
@@ -135,18 +135,33 @@ GS_X4 static inline void gs_x4_images(const signed char* sh, long k, double L,
     __m256d dy = _mm256_sub_pd(_mm256_add_pd(yj, oy), yi);                             \
     __m256d d2 = _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy))
 
-/* gs_pairs_nf_ref, four pairs at a time (same arguments, same outputs) */
-GS_X4 static double gs_pairs_nf_x4(long k0, long k1, const double* restrict pos,
-        const double* restrict vel, const double* restrict prs,
-        const int* restrict row, const int* restrict nbr,
+/* gs_pairs_nf_ref, four pairs at a time (same arguments, same outputs).  The body is
+   formed for each law and for pov wanted or not (gs_pairs_nf_x4 picks one), with the
+   indices widened on load and the contacts counted in a vector: with the law tested
+   in the loop, int indices doubled and then widened, and a popcount per group, GCC
+   kept several loop values on the stack (2-3 % slower, one thread MD at N = 8192) */
+GS_X4 static inline __attribute__((always_inline)) double gs_pairs_nf_x4_body(
+        long k0, long k1, const double* restrict pos, const double* restrict vel,
+        const double* restrict prs, const int* restrict row, const int* restrict nbr,
         const signed char* restrict sh, double L, double kn, double etan,
-        int damped, double* restrict pf, double* restrict pov)
+        const int damped, double* restrict pf, double* restrict pov)
 {
     const __m256d one = _mm256_set1_pd(1.0), vkn = _mm256_set1_pd(kn),
                   veta = _mm256_set1_pd(etan);
-    long k, kend = k0 + ((k1 - k0) & ~3L), nco = 0;
+    long k, kend = k0 + ((k1 - k0) & ~3L);
+    long long cn[4];
+    __m256i cnt = _mm256_setzero_si256();
+    double junk[4];
     for (k = k0; k < kend; k += 4) {
-        GS_X4_SEP(k);
+        long i0 = row[k], i1 = row[k + 1], i2 = row[k + 2], i3 = row[k + 3];
+        long j0 = nbr[k], j1 = nbr[k + 1], j2 = nbr[k + 2], j3 = nbr[k + 3];
+        __m256d xi, yi, xj, yj, ox, oy;
+        gs_x4_xy(pos, i0, i1, i2, i3, &xi, &yi);
+        gs_x4_xy(pos, j0, j1, j2, j3, &xj, &yj);
+        gs_x4_images(sh, k, L, &ox, &oy);
+        __m256d dx = _mm256_sub_pd(_mm256_add_pd(xj, ox), xi);
+        __m256d dy = _mm256_sub_pd(_mm256_add_pd(yj, oy), yi);
+        __m256d d2 = _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy));
         __m256d rs = _mm256_loadu_pd(prs + k);
         __m256d d = _mm256_sqrt_pd(d2);
         __m256d invd = _mm256_div_pd(one, d);
@@ -164,12 +179,30 @@ GS_X4 static double gs_pairs_nf_x4(long k0, long k1, const double* restrict pos,
         __m256d c = _mm256_cmp_pd(d2, _mm256_mul_pd(rs, rs), _CMP_LT_OQ);
         gs_x4_store_xy(pf + 2 * (k - k0), _mm256_and_pd(c, _mm256_mul_pd(fn, dx)),
                        _mm256_and_pd(c, _mm256_mul_pd(fn, dy)));
-        _mm256_storeu_pd(pov + (k - k0), _mm256_and_pd(c, ov));
-        nco += __builtin_popcount((unsigned)_mm256_movemask_pd(c));
+        if (pov)
+            _mm256_storeu_pd(pov + (k - k0), _mm256_and_pd(c, ov));
+        cnt = _mm256_sub_epi64(cnt, _mm256_castpd_si256(c));   /* a contact: -1 */
     }
-    return (double)nco + gs_pairs_nf_ref(kend, k1, pos, vel, prs, row, nbr, sh, L, kn,
-                                         etan, damped, pf + 2 * (kend - k0),
-                                         pov + (kend - k0));
+    _mm256_storeu_si256((__m256i*)cn, cnt);
+    return (double)(cn[0] + cn[1] + cn[2] + cn[3])
+           + gs_pairs_nf_ref(kend, k1, pos, vel, prs, row, nbr, sh, L, kn, etan, damped,
+                             pf + 2 * (kend - k0), pov ? pov + (kend - k0) : junk);
+}
+
+GS_X4 static double gs_pairs_nf_x4(long k0, long k1, const double* restrict pos,
+        const double* restrict vel, const double* restrict prs,
+        const int* restrict row, const int* restrict nbr,
+        const signed char* restrict sh, double L, double kn, double etan,
+        int damped, double* restrict pf, double* restrict pov)
+{
+    if (damped)
+        return gs_pairs_nf_x4_body(k0, k1, pos, vel, prs, row, nbr, sh, L, kn, etan, 1,
+                                   pf, pov);
+    if (pov)
+        return gs_pairs_nf_x4_body(k0, k1, pos, vel, prs, row, nbr, sh, L, kn, etan, 0,
+                                   pf, pov);
+    return gs_pairs_nf_x4_body(k0, k1, pos, vel, prs, row, nbr, sh, L, kn, etan, 0, pf,
+                               NULL);
 }
 
 /* gs_pairs_fr_ref, four pairs at a time (same arguments, same outputs), in chunks of
