@@ -437,10 +437,11 @@ def test_the_pull_form_gives_the_scatters_bits():
     """The one-thread frictionless force pass in its pull form (each particle collects
     its pairs' forces in a register, engine_kernels.h gs_pull) against the scatter,
     byte for byte: MD with the conservative and the damped law, background damping,
-    FIRE (with the kick formed ahead), a team engine's one-thread chunks and its team
-    steps, an odd N and a tiny one; and the pull form is what ran (pull_slots > 0)."""
+    FIRE (with the kick formed ahead), teams of two and three threads (each thread
+    pulls its own particles' forces, gs_forces_own), an odd N and a tiny one; and the
+    pull form is what ran (pull_slots > 0)."""
     import granstoch as gs
-    from granstoch._core._engine import pull_scatter
+    from granstoch._core._engine import pull_scatter, set_thread_policy
     from granstoch.engine.core import Engine, Mode, time_step
     from granstoch.engine.md import run_nve
     from granstoch.engine.packing import Packing
@@ -460,10 +461,18 @@ def test_the_pull_form_gives_the_scatters_bits():
             assert e._core.pull_slots == 0
         finally:
             pull_scatter(True)
-        for threads in (1, 2):
-            a, b = _each_pull(lambda: run_nve(bl, 150, threads=threads,
-                                              sample_every=150).packing)
+        old = set_thread_policy("fixed")    # the team runs every step of threads=2
+        try:
+            for threads in (1, 2, 3):
+                a, b = _each_pull(lambda: run_nve(bl, 150, threads=threads,
+                                                  sample_every=150).packing)
+                assert _state_bytes(a) == _state_bytes(b)
+            a, b = _each_pull(lambda: gs.FIRE(threads=2).relax(
+                bl, tol=1e-12, max_steps=300, raise_on_failure=False,
+                require_jammed=False).packing)
             assert _state_bytes(a) == _state_bytes(b)
+        finally:
+            set_thread_policy(old)
 
         def damped_md():
             e = Engine(bl, 1)

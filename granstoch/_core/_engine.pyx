@@ -169,6 +169,8 @@ cdef extern from "engine_kernels.h":
                      int fr, const double* rad, const double* trq, const double* invI,
                      const double* omg, double* out) noexcept nogil
     int gs_all_finite(long m, const double* a) noexcept nogil
+    int gs_pull_on
+    enum: GS_PULL_WMAX
     int gs_pull_index(long n, long m, const int* start, const int* nbr, int* nin,
                       int* fill, int* ell, int wmax, double* pfa) noexcept nogil
     double gs_forces_nf_pull(long n, long m, const double* pos, const double* vel,
@@ -248,6 +250,7 @@ cdef extern from "gs_threads.h":
         double* pfa
         int* ell
         int* nin
+        int* ellt
         int ellw
         int ell_state
         int* chead
@@ -505,14 +508,6 @@ cdef void _rows_frictionless(Sys* s, long i0, long i1, double* fb, bint damped,
                           s.sh, s.L, s.kn, s.etan, damped, pov, fb)
 
 
-# the pull form of the one-thread frictionless force pass (engine_kernels.h): 1 where
-# an engine has its arrays (pull_scatter switches it, for tests and benchmarks)
-cdef int gs_pull_on = 1
-# the most slots (partner pairs plus own row's pairs) of any particle for the pull
-# form; a list with more keeps the scatter.  Bidisperse packings near jamming have 7
-# at most (N = 8192, skin 0.2): one slot costs about as much as two pairs' scatter
-cdef enum:
-    GS_PULL_WMAX = 12
 # the largest engine that holds the pull form's arrays (20 bytes a pair, 4 GS_PULL_WMAX
 # a particle).  Above it the per-pair forces no longer stay in the caches between the
 # pair loop and the pull: one-thread MD on a 2-core AMD EPYC Zen 4 guest (32 MB L3),
@@ -1357,7 +1352,7 @@ cdef class Engine:
     cdef object start, nbr, sh, hist, start2, nbr2, sh2, hist2, chead, cnext
     cdef object prow, pf, prs, pfs, pov, pyt, pos2
     cdef object fbuf, ftmp, f4, ccell, cpk, tstart, tk, xk, xo, tfill, bsh
-    cdef object pfa, ell, nin
+    cdef object pfa, ell, nin, ellt
     cdef bint pull
     cdef readonly int nthreads
 
@@ -1430,7 +1425,10 @@ cdef class Engine:
         # pass, _pull_ready); engines above GS_PULL_MAX_N keep the scatter
         self.pull = n <= GS_PULL_MAX_N
         self.ell = np.empty(n * GS_PULL_WMAX if self.pull else 1, dtype=np.intc)
-        self.nin = np.empty(2 * n if self.pull else 1, dtype=np.intc)
+        # the team's slots (gs_pull_index_team, gs_threads.h)
+        self.ellt = np.empty(n * GS_PULL_WMAX if self.pull and self.nthreads > 1 else 1,
+                             dtype=np.intc)
+        self.nin = np.empty(3 * n if self.pull else 1, dtype=np.intc)
         # transposed list (partner -> pairs) of the multi-threaded blocks
         self.tstart = np.zeros(n + 1 if self.nthreads > 1 else 1, dtype=np.intc)
         self.tfill = np.zeros(n if self.nthreads > 1 else 1, dtype=np.intc)
@@ -1479,8 +1477,11 @@ cdef class Engine:
         self.pf = np.empty(2 * cap if team and self.s.frictional else 2)
         self.prs = np.empty(cap)
         self.pov = np.empty(cap)
-        # the pull form's per-pair forces (and the +0.0 pair after the last)
+        # the pull form's per-pair forces and the +0.0 pair after the last (which every
+        # build writes; a resize without one here)
         self.pfa = np.empty(2 * cap + 2 if self.pull else 2)
+        if self.pull and k:
+            self.pfa[2 * self.s.npairs:2 * self.s.npairs + 2] = 0.0
         self.s.ell_state = 0
         old_tk = self.tk if keep else None
         self.tk = np.empty(cap if self.nthreads > 1 else 1, dtype=np.intc)
@@ -1559,8 +1560,10 @@ cdef class Engine:
         cdef double[::1] pfa = self.pfa
         cdef int[::1] ell = self.ell
         cdef int[::1] nin = self.nin
+        cdef int[::1] ellt = self.ellt
         self.s.pfa = &pfa[0]
         self.s.ell = &ell[0] if self.pull else NULL
+        self.s.ellt = &ellt[0] if self.pull and self.nthreads > 1 else NULL
         self.s.nin = &nin[0]
         cdef double[::1] fbuf = self.fbuf.reshape(-1)
         cdef double[::1] f4 = self.f4.reshape(-1)

@@ -915,6 +915,12 @@ static double gs_forces_nf_fire(long n, long m, const double* pos, const double*
    subtracts by a select, not a branch).  gs_pull_index forms
    ell and nin after each list build (the engine does it on first use); it returns 0
    (the engine keeps the scatter) where a particle has more than wmax slots. */
+static int gs_pull_on = 1;   /* 0: every engine keeps the scatter (tests, benchmarks) */
+/* the most slots (partner pairs plus own row's pairs) of any particle for the pull
+   form; a list with more keeps the scatter.  Bidisperse packings near jamming have 7
+   at most (N = 8192, skin 0.2) */
+#define GS_PULL_WMAX 12
+
 static int gs_pull_index(long n, long m, const int* restrict start,
         const int* restrict nbr, int* restrict nin, int* restrict fill,
         int* restrict ell, int wmax, double* restrict pfa)

@@ -709,6 +709,11 @@ static int gs_list_build(Sys* s, double* pos, int t, int nt, long p0, long p1,
         s->rmax_cur = rmax;
         s->npairs = tot;
         s->ell_state = 0;
+        if (s->ell || s->ellt) {
+            /* the pull form's +0.0 pair after the last (engine_kernels.h) */
+            s->pfa[2 * tot] = 0.0;
+            s->pfa[2 * tot + 1] = 0.0;
+        }
         s->nbuilds += 1;
         if (nt > 1)
             gs_build_team_n += 1;

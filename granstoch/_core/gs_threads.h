@@ -97,7 +97,8 @@ typedef struct gs_sys {
        keeps the scatter */
     double* pfa;
     int* ell;
-    int* nin;
+    int* nin;           /* 3 n: partner counts, fill scratch, the team's counts */
+    int* ellt;          /* the team's slots (gs_pull_index_team; NULL: none) */
     int ellw;
     int ell_state;
     int* chead;
@@ -361,6 +362,8 @@ typedef struct {
     long base;      /* they sit in xk[base .. base + n) */
     long n;
     long nout;      /* frictional: outgoing pairs, xo[start[p0] .. + nout) */
+    long pbuild;    /* s->nbuilds + 1 when the pull slots were formed (0: never) */
+    int pw;         /* their width (0: this thread keeps the scatter) */
 } gs_xin;
 
 /* incoming pairs of particles p0..p1-1: for each particle (ascending) the pairs
@@ -387,6 +390,44 @@ static void gs_xin_update(const Sys* s, long p0, long p1, gs_xin* x)
     }
 }
 
+/* The pull form (engine_kernels.h, gs_forces_nf_pull) for a thread of a team: its
+   particles p0..p1-1 get their incoming pairs (rows before p0) added first, as in the
+   scatter form, and then pull the rest: their partner pairs from this thread's rows
+   (ascending pair index) and their own rows'.  So the slots of particle p are those of
+   the one-thread form without the pairs of rows before p0, at ellt[p0 WMAX + (p - p0)
+   w], partner counts at nin[2 n + p]; formed from the transposed list after each
+   build, by each thread for its own particles.  Returns the width w, 0 where a
+   particle has more than wmax slots (this thread keeps the scatter). */
+static int gs_pull_index_team(const Sys* s, long p0, long p1, int wmax)
+{
+    long p, a, k, k0 = s->start[p0], m = s->npairs;
+    int w = 0;
+    int* e0 = s->ellt + p0 * (long)wmax;
+    int* cin = s->nin + 2 * s->n;
+    for (p = p0; p < p1; p++) {
+        int c = 0, t;
+        for (a = s->tstart[p]; a < s->tstart[p + 1]; a++)
+            c += s->tk[a] >= k0;
+        cin[p] = c;
+        t = c + (s->start[p + 1] - s->start[p]);
+        w = t > w ? t : w;
+    }
+    if (w == 0 || w > wmax)
+        return 0;
+    for (p = p0; p < p1; p++) {
+        int* e = e0 + (p - p0) * w;
+        int c = 0;
+        for (a = s->tstart[p]; a < s->tstart[p + 1]; a++)
+            if (s->tk[a] >= k0)
+                e[c++] = 2 * s->tk[a];
+        for (k = s->start[p]; k < s->start[p + 1]; k++)
+            e[c++] = (int)(2 * k);
+        while (c < w)
+            e[c++] = (int)(2 * m);
+    }
+    return w;
+}
+
 /* forces of modes 0/1 on particles p0..p1-1 into s->frc (steps 1-3 above); pair
    loop over this thread's rows; returns its contacts.  ``clean``: this thread's part
    of s->frc is zero already (its fused kick or FIRE move left it so) */
@@ -397,6 +438,10 @@ static double gs_forces_own(Sys* s, const double* pos, int damped, long p0, long
     double* fb = s->frc;
     long a, k, kb, k1 = s->start[p1];
     gs_xin_update(s, p0, p1, x);
+    if (s->ellt && gs_pull_on && x->pbuild != s->nbuilds + 1) {
+        x->pw = gs_pull_index_team(s, p0, p1, GS_PULL_WMAX);
+        x->pbuild = s->nbuilds + 1;
+    }
     if (!clean)
         memset(fb + 2 * p0, 0, 2 * (p1 - p0) * sizeof(double));
     for (a = x->base; a < x->base + x->n; a++) {
@@ -405,6 +450,25 @@ static double gs_forces_own(Sys* s, const double* pos, int damped, long p0, long
         gs_pair_nf1(s, pos, q, damped, f);
         fb[2 * j] += f[0];
         fb[2 * j + 1] += f[1];
+    }
+    if (s->ellt && gs_pull_on && x->pw > 0) {
+        const int* e0 = s->ellt + p0 * (long)GS_PULL_WMAX - p0 * (long)x->pw;
+        const int* cin = s->nin + 2 * s->n;
+        long done = p0, upto;
+        for (k = s->start[p0]; k < k1; k = kb) {
+            kb = k + GS_BLK < k1 ? k + GS_BLK : k1;
+            nco += gs_pairs_nf(k, kb, pos, s->vel, s->prs, s->prow, s->nbr, s->sh,
+                               s->L, s->kn, s->etan, damped, s->pfa + 2 * k,
+                               keep_ov ? s->pov + k : NULL);
+            upto = kb < k1 ? s->prow[kb] : p1;
+            if (upto > done) {
+                gs_pull(done, upto, e0, cin, x->pw, s->pfa, fb);
+                done = upto;
+            }
+        }
+        if (done < p1)
+            gs_pull(done, p1, e0, cin, x->pw, s->pfa, fb);
+        return nco;
     }
     for (k = s->start[p0]; k < k1; k = kb) {
         kb = k + GS_BLK < k1 ? k + GS_BLK : k1;
@@ -738,12 +802,12 @@ void gs_forces_par(Sys* s, int mode, double dt)
             memset(s->trq + p0, 0, (p1 - p0) * sizeof(double));
         gs_bar_wait(&tm.bar, &ls);
         if (mode == 2) {
-            gs_xin x = {0, 0, 0, 0};
+            gs_xin x = {0, 0, 0, 0, 0, 0};
             gs_fr_outgoing(s, dt, p0, p1, &x);
             gs_bar_wait(&tm.bar, &ls);
             tm.slot[t].v[0] = gs_fr_own(s, dt, p0, p1, &x, 0, 1);
         } else {
-            gs_xin x = {0, 0, 0, 0};
+            gs_xin x = {0, 0, 0, 0, 0, 0};
             tm.slot[t].v[0] = gs_forces_own(s, s->pos, mode == 1, p0, p1, &x, 0, 1);
         }
         gs_bar_wait(&tm.bar, &ls);   /* every slot written before thread 0 sums */
@@ -819,7 +883,7 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
            which holds the positions again when the block ends */
         int dbl = fuse && mode == 0 && s->pos2 != 0;
         double *pc = s->pos, *pn = s->pos2, *pown = s->pos;
-        gs_xin xin = {0, 0, 0, 0};
+        gs_xin xin = {0, 0, 0, 0, 0, 0};
         __atomic_store_n(&tm.bar.n, nt, __ATOMIC_RELAXED);
         while (dn < nsteps) {
             double t_step = gs_now();
@@ -862,6 +926,7 @@ int gs_md_block_par(Sys* s, long nsteps, double dt, double gam, int mode, int co
                     p1 = b[t + 1];
                     np = p1 - p0;
                     xin.build = 0;      /* its incoming (and outgoing) pairs again */
+                    xin.pbuild = 0;     /* and its pull slots */
                     /* the fused passes of every thread left every force (and
                        frictional accumulator) zero, so the flags could stay; cleared
                        so that no future path relies on that */
@@ -1356,7 +1421,7 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
         long b[GS_MAXTHR + 1];
         gs_split_start(s, nt, b);
         long n = s->n, p0 = b[t], p1 = b[t + 1];
-        gs_xin xin = {0, 0, 0, 0};
+        gs_xin xin = {0, 0, 0, 0, 0, 0};
         /* busy seconds and iterations of the open window (see gs_rebalance) */
         double busy = s->bal_busy[t], t_prev = 0.0, waited = 0.0;
         long wsteps = s->bal_steps;
@@ -1504,6 +1569,7 @@ int gs_fire_block_par(Sys* s, long until, double tol, FireCtl* f, int resume,
                     p0 = b[t];
                     p1 = b[t + 1];
                     xin.build = 0;
+                    xin.pbuild = 0;
                     clean = 0;
                 }
                 busy = 0.0;
