@@ -332,7 +332,8 @@ GS_X4 static void gs_kick2_drift_x4(long n, double h, double c2, double dt, doub
     const __m256d vh = _mm256_set1_pd(h), vc2 = _mm256_set1_pd(c2),
                   vdt = _mm256_set1_pd(dt), vgam = _mm256_set1_pd(gam),
                   zero = _mm256_setzero_pd();
-    __m256d am2 = zero, vm2 = zero, m2 = zero;
+    /* av2: (|a_i|^2, |v_i|^2, |a_i+1|^2, |v_i+1|^2) maxima, one hadd for both */
+    __m256d av2 = zero, m2 = zero;
     long i;
     for (i = 0; i < n; i += 2) {
         /* (1/m_i, 1/m_i, 1/m_i+1, 1/m_i+1) */
@@ -343,8 +344,7 @@ GS_X4 static void gs_kick2_drift_x4(long n, double h, double c2, double dt, doub
         /* gs_k21: v <- (v + h a) c2 */
         __m256d v = _mm256_mul_pd(_mm256_add_pd(_mm256_loadu_pd(vel + 2 * i),
                                                 _mm256_mul_pd(vh, a)), vc2);
-        am2 = _mm256_max_pd(_mm256_hadd_pd(_mm256_mul_pd(a, a), _mm256_mul_pd(a, a)), am2);
-        vm2 = _mm256_max_pd(_mm256_hadd_pd(_mm256_mul_pd(v, v), _mm256_mul_pd(v, v)), vm2);
+        av2 = _mm256_max_pd(_mm256_hadd_pd(_mm256_mul_pd(a, a), _mm256_mul_pd(v, v)), av2);
         /* gs_kd1_to: v <- v + h (a - gam v), x <- x + dt v */
         v = _mm256_add_pd(v, _mm256_mul_pd(vh, _mm256_sub_pd(a, _mm256_mul_pd(vgam, v))));
         __m256d x = _mm256_add_pd(_mm256_loadu_pd(pin + 2 * i), _mm256_mul_pd(vdt, v));
@@ -353,8 +353,12 @@ GS_X4 static void gs_kick2_drift_x4(long n, double h, double c2, double dt, doub
         __m256d d = _mm256_sub_pd(x, _mm256_loadu_pd(ref + 2 * i));
         m2 = _mm256_max_pd(_mm256_hadd_pd(_mm256_mul_pd(d, d), _mm256_mul_pd(d, d)), m2);
     }
-    out[0] = gs_x4_hmax(am2);
-    out[1] = gs_x4_hmax(vm2);
+    {
+        double t[4];
+        _mm256_storeu_pd(t, av2);
+        out[0] = t[2] > t[0] ? t[2] : t[0];
+        out[1] = t[3] > t[1] ? t[3] : t[1];
+    }
     out[2] = gs_x4_hmax(m2);
 }
 
