@@ -281,17 +281,25 @@ def _avx2_available():
 
 
 def _each_avx2_loops(fn):
-    """fn() with the reference loops, then with their AVX2 forms."""
-    from granstoch._core._engine import avx2_loops
-    had = avx2_loops()
+    """fn() with the reference loops, then with their AVX2 forms (and, on a CPU with
+    AVX-512, with the frictionless pair loop eight pairs at a time as well)."""
+    from granstoch._core._engine import avx2_loops, x8_pair_loop
+    had, had8 = avx2_loops(), x8_pair_loop()
     try:
         out = []
-        for on in (False, True):
+        for on, x8 in ((False, False), (True, False), (True, True)):
             assert avx2_loops(on) == on
+            if x8_pair_loop(x8) != x8:
+                continue        # no AVX-512 here
             out.append(fn())
         return out
     finally:
         avx2_loops(had)
+        x8_pair_loop(had8)
+
+
+def _all_same(values, key=lambda v: v):
+    return all(key(v) == key(values[0]) for v in values[1:])
 
 
 def _each_pull(fn):
@@ -384,10 +392,11 @@ def test_pair_loops_environment_variable_overrides_the_cpu_choice():
 @pytest.mark.skipif(not _avx2_available(), reason="this CPU has no AVX2")
 def test_avx2_loops_give_the_reference_loops_bits():
     """The hand-written AVX2 loops (gs_avx2.h: pair loops four pairs at a time, the
-    MD step's second kick and drift two particles a vector) against the compiler's
+    MD step's second kick and drift two particles a vector) and, where the CPU has
+    AVX-512, the frictionless pair loop eight pairs at a time, against the compiler's
     loops, byte for byte: conservative and damped frictionless forces, frictional
     steps with springs that slide (mu small, fast particles) and cross the boundary,
-    pair counts not a multiple of 4 and an odd N (the scalar tails)."""
+    pair counts not a multiple of 4 or 8 and an odd N (the tails)."""
     import granstoch as gs
     from granstoch.engine.core import Engine, Mode, time_step
     from granstoch.engine.md import run_nve
@@ -401,36 +410,33 @@ def test_avx2_loops_give_the_reference_loops_bits():
         pos = rng.uniform(0, box, (n, 2))
         vel = rng.normal(0, 3e-2, (n, 2))
         bl = Packing(pos, r, box, scene=Scene.preset("BL", n=n), velocities=vel)
-        a, b = _each_avx2_loops(lambda: run_nve(bl, 150, sample_every=150).packing)
-        assert _state_bytes(a) == _state_bytes(b)
+        runs = _each_avx2_loops(lambda: run_nve(bl, 150, sample_every=150).packing)
+        assert len(runs) >= 2 and _all_same(runs, _state_bytes)
         def damped_md():   # the fused second kick and drift with background damping
             e = Engine(bl, 1)
             e.compute_forces(Mode.DAMPED)
             e.run_md(150, time_step(bl.scene), Mode.DAMPED, damping=0.3)
             return bl.replace(positions=e.positions, velocities=e.velocities)
 
-        a, b = _each_avx2_loops(damped_md)
-        assert _state_bytes(a) == _state_bytes(b)
-        f0, f1 = _each_avx2_loops(lambda: gs.evaluate_forces(bl)[0])
-        assert f0.tobytes() == f1.tobytes() and np.any(f0 != 0)
+        assert _all_same(_each_avx2_loops(damped_md), _state_bytes)
+        fs = _each_avx2_loops(lambda: gs.evaluate_forces(bl)[0])
+        assert _all_same(fs, lambda f: f.tobytes()) and np.any(fs[0] != 0)
         # conservative law; damped law, with background damping too
         for relaxer in (gs.FIRE(), gs.DampedMD(), gs.DampedMD(background_damping=0.3)):
-            a, b = _each_avx2_loops(
+            assert _all_same(_each_avx2_loops(
                 lambda: relaxer.relax(bl, tol=1e-12, max_steps=300,
                                       raise_on_failure=False,
-                                      require_jammed=False).packing)
-            assert _state_bytes(a) == _state_bytes(b)
+                                      require_jammed=False).packing), _state_bytes)
         scene = Scene.preset("BN", n=n).replace(mu=0.05)
         bn = Packing(pos, r, box, scene=scene, velocities=vel,
                      omegas=rng.normal(0, 5e-2, n))
-        a, b = _each_avx2_loops(lambda: run_nve(bn, 150).packing)
-        assert a.history is not None and len(a.history[0]) > n // 2
-        assert _state_bytes(a) == _state_bytes(b)
+        runs = _each_avx2_loops(lambda: run_nve(bn, 150).packing)
+        assert runs[0].history is not None and len(runs[0].history[0]) > n // 2
+        assert _all_same(runs, _state_bytes)
         relaxer = gs.DampedMD(background_damping=0.3)   # frictional half steps, gam > 0
-        a, b = _each_avx2_loops(lambda: relaxer.relax(
+        assert _all_same(_each_avx2_loops(lambda: relaxer.relax(
             bn, tol=1e-12, max_steps=300, raise_on_failure=False,
-            require_jammed=False).packing)
-        assert _state_bytes(a) == _state_bytes(b)
+            require_jammed=False).packing), _state_bytes)
 
 
 def test_the_pull_form_gives_the_scatters_bits():

@@ -122,6 +122,8 @@ _keep_heap_at_import()
 # Pair and particle kernels in plain C: granstoch/_core/engine_kernels.h (read it as C).
 cdef extern from "engine_kernels.h":
     int gs_use_avx2
+    int gs_use_x8
+    int gs_x8_ok() noexcept nogil
     int gs_avx2_default() noexcept nogil
     int gs_avx2_usable() noexcept nogil
     long gs_listed_contacts(long m, const double* pos, const double* prs,
@@ -425,6 +427,24 @@ def _pair_loops_at_import():
 
 
 gs_use_avx2 = _pair_loops_at_import()
+# with the AVX2 loops on a CPU with AVX-512 (F, DQ): the frictionless pair loop eight
+# pairs at a time (gs_pairs_nf_x8, the same bits)
+gs_use_x8 = 1 if (gs_use_avx2 == 1 and gs_x8_ok()) else 0
+
+
+def x8_pair_loop(enable=None):
+    """Whether the hand-written frictionless pair loop runs eight pairs at a time with
+    AVX-512 (gs_avx2.h, the same bits as four at a time).
+
+    On by default where the AVX2 loops run (:func:`avx2_loops`) on a CPU with AVX-512F
+    and AVX-512DQ (an AMD Zen 4, say); ``enable`` False keeps four at a time, True
+    takes eight wherever the CPU can, None leaves it; returns the setting in force.
+    Not thread-safe: for tests and benchmarks, between engine calls.
+    """
+    global gs_use_x8
+    if enable is not None:
+        gs_use_x8 = 1 if (enable and gs_x8_ok()) else 0
+    return gs_use_x8 == 1
 
 
 def avx2_loops(enable=None):

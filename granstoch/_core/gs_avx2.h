@@ -189,7 +189,138 @@ GS_X4 static inline __attribute__((always_inline)) double gs_pairs_nf_x4_body(
                              pf + 2 * (kend - k0), pov ? pov + (kend - k0) : junk);
 }
 
-GS_X4 static double gs_pairs_nf_x4(long k0, long k1, const double* restrict pos,
+/* The frictionless pair loop eight pairs at a time with AVX-512 (an AMD CPU with it,
+   where the AVX2 loops are the default: gs_use_x8, set at import).  Zen 4 runs a
+   512-bit operation as two 256-bit halves, so the arithmetic costs the same per pair;
+   what it saves is instructions (the AVX2 loop is bound by issuing them, not by its
+   square roots and divisions): 8 pairs' positions come in as two 512-bit vectors of
+   four (x, y) pairs each, split into x and y by one unpack, which leaves the pairs
+   in the lane order 0 4 1 5 2 6 3 7; the per-pair sums and shifts are put in that
+   order, and the forces come out of the unpack of (fx, fy) back in pair order.
+   Operation for operation the reference loop (correctly rounded vector sqrt and
+   division, no FMA; a non-contact's outputs +0.0 through the zero-masked products),
+   so the bits are the same.  Pair loop alone at N = 8192 on the Zen 4 guest: 2.87
+   against 3.88 ns per particle for the AVX2 loop (a standalone C timing). */
+static int gs_use_x8 = 0;
+
+static int gs_x8_ok(void)
+{
+    __builtin_cpu_init();
+    return __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512dq");
+}
+
+#define GS_X8 __attribute__((target("avx2,avx512f,avx512dq")))
+
+/* (x, y) of particles q0..q3 as one vector x0 y0 x1 y1 x2 y2 x3 y3 */
+GS_X8 static inline __m512d gs_x8_ld4(const double* a, long q0, long q1, long q2, long q3)
+{
+    __m512d v = _mm512_castpd128_pd512(_mm_loadu_pd(a + 2 * q0));
+    v = _mm512_insertf64x2(v, _mm_loadu_pd(a + 2 * q1), 1);
+    v = _mm512_insertf64x2(v, _mm_loadu_pd(a + 2 * q2), 2);
+    return _mm512_insertf64x2(v, _mm_loadu_pd(a + 2 * q3), 3);
+}
+
+/* x and y of particles q[0..7] in the lane order 0 4 1 5 2 6 3 7 */
+GS_X8 static inline void gs_x8_xy(const double* a, const int* q, __m512d* x, __m512d* y)
+{
+    __m512d lo = gs_x8_ld4(a, q[0], q[1], q[2], q[3]);
+    __m512d hi = gs_x8_ld4(a, q[4], q[5], q[6], q[7]);
+    *x = _mm512_unpacklo_pd(lo, hi);
+    *y = _mm512_unpackhi_pd(lo, hi);
+}
+
+GS_X8 static inline __attribute__((always_inline)) double gs_pairs_nf_x8_body(
+        long k0, long k1, const double* restrict pos, const double* restrict vel,
+        const double* restrict prs, const int* restrict row, const int* restrict nbr,
+        const signed char* restrict sh, double L, double kn, double etan,
+        const int damped, double* restrict pf, double* restrict pov)
+{
+    const __m512d one = _mm512_set1_pd(1.0), vkn = _mm512_set1_pd(kn),
+                  veta = _mm512_set1_pd(etan), vl = _mm512_set1_pd(L);
+    /* pair order -> lane order, and back */
+    const __m512i to_lanes = _mm512_setr_epi64(0, 4, 1, 5, 2, 6, 3, 7);
+    const __m512i to_pairs = _mm512_setr_epi64(0, 2, 4, 6, 1, 3, 5, 7);
+    /* the 16 one-byte shifts (sx, sy of each pair) widened: x then y, lane order */
+    const __m512i shifts = _mm512_setr_epi32(0, 8, 2, 10, 4, 12, 6, 14,
+                                             1, 9, 3, 11, 5, 13, 7, 15);
+    long k, kend = k0 + ((k1 - k0) & ~7L), nco = 0;
+    for (k = k0; k < kend; k += 8) {
+        __m512d xi, yi, xj, yj, ox, oy;
+        gs_x8_xy(pos, row + k, &xi, &yi);
+        gs_x8_xy(pos, nbr + k, &xj, &yj);
+        long long w0, w1;
+        memcpy(&w0, sh + 2 * k, 8);
+        memcpy(&w1, sh + 2 * k + 8, 8);
+        if (__builtin_expect((w0 | w1) == 0, 1)) {
+            ox = _mm512_setzero_pd();
+            oy = ox;
+        } else {
+            __m512i s = _mm512_permutexvar_epi32(shifts, _mm512_cvtepi8_epi32(
+                _mm_loadu_si128((const __m128i*)(sh + 2 * k))));
+            ox = _mm512_mul_pd(_mm512_cvtepi32_pd(_mm512_castsi512_si256(s)), vl);
+            oy = _mm512_mul_pd(_mm512_cvtepi32_pd(_mm512_extracti64x4_epi64(s, 1)), vl);
+        }
+        __m512d dx = _mm512_sub_pd(_mm512_add_pd(xj, ox), xi);
+        __m512d dy = _mm512_sub_pd(_mm512_add_pd(yj, oy), yi);
+        __m512d d2 = _mm512_add_pd(_mm512_mul_pd(dx, dx), _mm512_mul_pd(dy, dy));
+        __m512d rs = _mm512_permutexvar_pd(to_lanes, _mm512_loadu_pd(prs + k));
+        __m512d d = _mm512_sqrt_pd(d2);
+        __m512d invd = _mm512_div_pd(one, d);
+        __m512d ov = _mm512_sub_pd(rs, d);
+        __m512d fn = _mm512_mul_pd(vkn, ov);
+        if (damped) {
+            __m512d vxi, vyi, vxj, vyj;
+            gs_x8_xy(vel, row + k, &vxi, &vyi);
+            gs_x8_xy(vel, nbr + k, &vxj, &vyj);
+            __m512d vn = _mm512_add_pd(_mm512_mul_pd(_mm512_sub_pd(vxj, vxi), dx),
+                                       _mm512_mul_pd(_mm512_sub_pd(vyj, vyi), dy));
+            fn = _mm512_sub_pd(fn, _mm512_mul_pd(_mm512_mul_pd(veta, vn), invd));
+        }
+        fn = _mm512_mul_pd(fn, invd);
+        __mmask8 c = _mm512_cmp_pd_mask(d2, _mm512_mul_pd(rs, rs), _CMP_LT_OQ);
+        __m512d fx = _mm512_maskz_mul_pd(c, fn, dx), fy = _mm512_maskz_mul_pd(c, fn, dy);
+        _mm512_storeu_pd(pf + 2 * (k - k0), _mm512_unpacklo_pd(fx, fy));
+        _mm512_storeu_pd(pf + 2 * (k - k0) + 8, _mm512_unpackhi_pd(fx, fy));
+        if (pov)
+            _mm512_storeu_pd(pov + (k - k0),
+                             _mm512_permutexvar_pd(to_pairs, _mm512_maskz_mov_pd(c, ov)));
+        nco += __builtin_popcount((unsigned)c);
+    }
+    return (double)nco;
+}
+
+GS_X4 static double gs_pairs_nf_x4_only(long k0, long k1, const double* restrict pos,
+        const double* restrict vel, const double* restrict prs,
+        const int* restrict row, const int* restrict nbr,
+        const signed char* restrict sh, double L, double kn, double etan,
+        int damped, double* restrict pf, double* restrict pov);
+
+/* the eight-pair loop over the multiples of 8, the AVX2 loop over the rest */
+GS_X8 static double gs_pairs_nf_x8(long k0, long k1, const double* restrict pos,
+        const double* restrict vel, const double* restrict prs,
+        const int* restrict row, const int* restrict nbr,
+        const signed char* restrict sh, double L, double kn, double etan,
+        int damped, double* restrict pf, double* restrict pov)
+{
+    long kend = k0 + ((k1 - k0) & ~7L);
+    double nco;
+    if (damped)
+        nco = gs_pairs_nf_x8_body(k0, kend, pos, vel, prs, row, nbr, sh, L, kn, etan, 1,
+                                  pf, pov);
+    else if (pov)
+        nco = gs_pairs_nf_x8_body(k0, kend, pos, vel, prs, row, nbr, sh, L, kn, etan, 0,
+                                  pf, pov);
+    else
+        nco = gs_pairs_nf_x8_body(k0, kend, pos, vel, prs, row, nbr, sh, L, kn, etan, 0,
+                                  pf, NULL);
+    if (kend < k1)
+        nco += gs_pairs_nf_x4_only(kend, k1, pos, vel, prs, row, nbr, sh, L, kn, etan,
+                                   damped, pf + 2 * (kend - k0),
+                                   pov ? pov + (kend - k0) : NULL);
+    return nco;
+}
+
+GS_X4 static double gs_pairs_nf_x4_only(long k0, long k1, const double* restrict pos,
         const double* restrict vel, const double* restrict prs,
         const int* restrict row, const int* restrict nbr,
         const signed char* restrict sh, double L, double kn, double etan,
@@ -203,6 +334,20 @@ GS_X4 static double gs_pairs_nf_x4(long k0, long k1, const double* restrict pos,
                                    pf, pov);
     return gs_pairs_nf_x4_body(k0, k1, pos, vel, prs, row, nbr, sh, L, kn, etan, 0, pf,
                                NULL);
+}
+
+/* gs_pairs_nf_x4: the eight-pair loop where gs_use_x8, else the four-pair one */
+GS_X4 static double gs_pairs_nf_x4(long k0, long k1, const double* restrict pos,
+        const double* restrict vel, const double* restrict prs,
+        const int* restrict row, const int* restrict nbr,
+        const signed char* restrict sh, double L, double kn, double etan,
+        int damped, double* restrict pf, double* restrict pov)
+{
+    if (gs_use_x8)
+        return gs_pairs_nf_x8(k0, k1, pos, vel, prs, row, nbr, sh, L, kn, etan, damped,
+                              pf, pov);
+    return gs_pairs_nf_x4_only(k0, k1, pos, vel, prs, row, nbr, sh, L, kn, etan, damped,
+                               pf, pov);
 }
 
 /* gs_pairs_fr_ref, four pairs at a time (same arguments, same outputs), in chunks of
@@ -459,5 +604,7 @@ GS_X4 static void gs_unpack_kick2_fr_x4(long n, double h, double c2,
 }
 #else
 static int gs_avx2_ok(void) { return 0; }
+static int gs_x8_ok(void) { return 0; }
+static int gs_use_x8 = 0;
 #endif
 #endif
