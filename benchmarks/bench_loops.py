@@ -5,8 +5,10 @@
 
 Every choice gives the same bits, so the engine picks by CPU: the pair loops (and the
 MD step's fused second kick and drift, the frictional half-step passes) in their
-hand-written AVX2 forms or as the compiler's clones (AVX-512 where the CPU has it:
-``GRANSTOCH_PAIR_LOOPS`` or ``granstoch._core._engine.avx2_loops``), and the list
+hand-written AVX2 forms (``avx2``; ``avx2-x8`` with the frictionless pair loop eight
+pairs at a time where the CPU has AVX-512, ``x8_pair_loop``) or as the compiler's
+clones (AVX-512 where the CPU has it: ``GRANSTOCH_PAIR_LOOPS`` or
+``granstoch._core._engine.avx2_loops``), and the list
 build's candidate scan scalar, AVX2 or AVX-512 (``simd_scan``).  On a CPU where a
 default was never measured (an Intel CPU with AVX-512 for the pair loops, see
 ``docs/guide/performance.rst``), this says which to take.
@@ -33,19 +35,27 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import _common as C  # noqa: E402
 from granstoch._core._engine import Engine as CoreEngine  # noqa: E402
-from granstoch._core._engine import avx2_loops, simd_scan  # noqa: E402
+from granstoch._core._engine import avx2_loops, simd_scan, x8_pair_loop  # noqa: E402
 from granstoch.engine.core import spatial_order  # noqa: E402
 
 
+def _loop_name():
+    if not avx2_loops():
+        return "compiler"
+    return "avx2-x8" if x8_pair_loop() else "avx2"
+
+
 def _loop_choices():
-    """The pair-loop choices this CPU can run, the default first."""
-    default = avx2_loops()
-    can_avx2 = avx2_loops(True)
-    avx2_loops(default)
-    names = {True: "avx2", False: "compiler"}
-    out = [names[default]]
-    if can_avx2 and names[not default] not in out:
-        out.append(names[not default])
+    """The pair-loop choices this CPU can run, the default first: the compiler's
+    loops, the AVX2 ones, and the AVX2 ones with the frictionless pair loop eight
+    pairs at a time (AVX-512)."""
+    had, had8 = avx2_loops(), x8_pair_loop()
+    out = [_loop_name()]
+    for name in ("avx2-x8", "avx2", "compiler"):
+        if name not in out and _set_loops(name):
+            out.append(name)
+    avx2_loops(had)
+    x8_pair_loop(had8)
     return out
 
 
@@ -62,7 +72,11 @@ def _scan_choices():
 
 
 def _set_loops(name):
-    avx2_loops(name == "avx2")
+    """Switch to the named choice; whether this CPU can run it."""
+    ok = avx2_loops(name != "compiler") == (name != "compiler")
+    if name != "compiler":
+        ok = ok and x8_pair_loop(name == "avx2-x8") == (name == "avx2-x8")
+    return ok
 
 
 def _quartiles(x):
@@ -112,7 +126,7 @@ def run(rounds, threads):
             work[f"build_{len(r) * k * k} t{th}"] = ("scans", build)
     samples = {name: {c: [] for c in (loops if kind == "loops" else scans)}
                for name, (kind, _) in work.items()}
-    had_loops, had_scan = avx2_loops(), simd_scan()
+    had_loops, had_x8, had_scan = avx2_loops(), x8_pair_loop(), simd_scan()
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)
@@ -128,6 +142,7 @@ def run(rounds, threads):
                 C.log(f"round {rd + 1}/{rounds}")
     finally:
         avx2_loops(had_loops)
+        x8_pair_loop(had_x8)
         simd_scan(had_scan)
     summary = {}
     for name, by in samples.items():
