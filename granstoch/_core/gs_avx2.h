@@ -19,6 +19,10 @@
    multiple of 4, an odd particle count); tests/test_core.py compares the two byte
    for byte.
 
+   Where the CPU also has AVX-512 (an AMD Zen 4), the frictionless pair loop runs
+   eight pairs at a time instead (gs_pairs_nf_x8, below; gs_use_x8), with the same
+   bits.
+
    gs_avx2_ok() says whether this CPU can run these loops (AVX2) and takes them by
    default: without AVX-512F, and on AMD CPUs with it, whose gathers are slow too (on a
    2-core AMD EPYC Zen 4 guest, family 25 model 17, the compiler's AVX-512 clones,
