@@ -389,6 +389,28 @@ def test_pair_loops_environment_variable_overrides_the_cpu_choice():
     assert "GRANSTOCH_PAIR_LOOPS" in out.stderr and "'fastest'" in out.stderr
 
 
+def _random_bl(rng, n):
+    """A random (unrelaxed, overlapping) BL packing of n disks at phi = 0.88 with
+    velocities: pairs across the box edges, contacts and gaps in the list."""
+    from granstoch.engine.packing import Packing
+    from granstoch.engine.scene import Scene
+    r = rng.uniform(0.3, 0.6, n)
+    box = float(np.sqrt(np.pi * np.sum(r ** 2) / 0.88))
+    pos = rng.uniform(0, box, (n, 2))
+    vel = rng.normal(0, 3e-2, (n, 2))
+    return Packing(pos, r, box, scene=Scene.preset("BL", n=n), velocities=vel)
+
+
+def _damped_md(bl, steps=150):
+    """Damped-law MD with background damping (the fused second kick and drift with
+    gam > 0) straight on an engine; the packing after it."""
+    from granstoch.engine.core import Engine, Mode, time_step
+    e = Engine(bl, 1)
+    e.compute_forces(Mode.DAMPED)
+    e.run_md(steps, time_step(bl.scene), Mode.DAMPED, damping=0.3)
+    return bl.replace(positions=e.positions, velocities=e.velocities)
+
+
 @pytest.mark.skipif(not _avx2_available(), reason="this CPU has no AVX2")
 def test_avx2_loops_give_the_reference_loops_bits():
     """The hand-written AVX2 loops (gs_avx2.h: pair loops four pairs at a time, the
@@ -398,27 +420,17 @@ def test_avx2_loops_give_the_reference_loops_bits():
     steps with springs that slide (mu small, fast particles) and cross the boundary,
     pair counts not a multiple of 4 or 8 and an odd N (the tails)."""
     import granstoch as gs
-    from granstoch.engine.core import Engine, Mode, time_step
     from granstoch.engine.md import run_nve
     from granstoch.engine.packing import Packing
     from granstoch.engine.scene import Scene
 
     rng = np.random.default_rng(7)
     for n in (37, 500):
-        r = rng.uniform(0.3, 0.6, n)
-        box = float(np.sqrt(np.pi * np.sum(r ** 2) / 0.88))
-        pos = rng.uniform(0, box, (n, 2))
-        vel = rng.normal(0, 3e-2, (n, 2))
-        bl = Packing(pos, r, box, scene=Scene.preset("BL", n=n), velocities=vel)
+        bl = _random_bl(rng, n)
+        pos, r, box, vel = bl.positions, bl.radii, bl.box, bl.velocities
         runs = _each_avx2_loops(lambda: run_nve(bl, 150, sample_every=150).packing)
         assert len(runs) >= 2 and _all_same(runs, _state_bytes)
-        def damped_md():   # the fused second kick and drift with background damping
-            e = Engine(bl, 1)
-            e.compute_forces(Mode.DAMPED)
-            e.run_md(150, time_step(bl.scene), Mode.DAMPED, damping=0.3)
-            return bl.replace(positions=e.positions, velocities=e.velocities)
-
-        assert _all_same(_each_avx2_loops(damped_md), _state_bytes)
+        assert _all_same(_each_avx2_loops(lambda: _damped_md(bl)), _state_bytes)
         fs = _each_avx2_loops(lambda: gs.evaluate_forces(bl)[0])
         assert _all_same(fs, lambda f: f.tobytes()) and np.any(fs[0] != 0)
         # conservative law; damped law, with background damping too
@@ -448,18 +460,12 @@ def test_the_pull_form_gives_the_scatters_bits():
     pull form is what ran (pull_slots > 0)."""
     import granstoch as gs
     from granstoch._core._engine import pull_scatter, set_thread_policy
-    from granstoch.engine.core import Engine, Mode, time_step
+    from granstoch.engine.core import Engine
     from granstoch.engine.md import run_nve
-    from granstoch.engine.packing import Packing
-    from granstoch.engine.scene import Scene
 
     rng = np.random.default_rng(11)
     for n in (37, 601):
-        r = rng.uniform(0.3, 0.6, n)
-        box = float(np.sqrt(np.pi * np.sum(r ** 2) / 0.88))
-        pos = rng.uniform(0, box, (n, 2))
-        vel = rng.normal(0, 3e-2, (n, 2))
-        bl = Packing(pos, r, box, scene=Scene.preset("BL", n=n), velocities=vel)
+        bl = _random_bl(rng, n)
         e = Engine(bl, 1)
         assert pull_scatter() and e._core.pull_slots > 0
         pull_scatter(False)
@@ -480,13 +486,7 @@ def test_the_pull_form_gives_the_scatters_bits():
         finally:
             set_thread_policy(old)
 
-        def damped_md():
-            e = Engine(bl, 1)
-            e.compute_forces(Mode.DAMPED)
-            e.run_md(150, time_step(bl.scene), Mode.DAMPED, damping=0.3)
-            return bl.replace(positions=e.positions, velocities=e.velocities)
-
-        a, b = _each_pull(damped_md)
+        a, b = _each_pull(lambda: _damped_md(bl))
         assert _state_bytes(a) == _state_bytes(b)
         f0, f1 = _each_pull(lambda: gs.evaluate_forces(bl)[0])
         assert f0.tobytes() == f1.tobytes() and np.any(f0 != 0)

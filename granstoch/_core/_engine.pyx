@@ -180,18 +180,12 @@ cdef extern from "engine_kernels.h":
                              const signed char* sh, double L, double kn, double etan,
                              int damped, double* pov, double* fb, double* pfa,
                              const int* ell, const int* nin, int w) noexcept nogil
-    double gs_forces_nf_fire_pull(long n, long m, const double* pos, const double* vel,
-                                  const double* prs, const int* row, const int* nbr,
-                                  const signed char* sh, double L, double kn,
-                                  double* pov, double* fb, const double* invm,
-                                  double* am2, double* out, double dts, double* spec,
-                                  double* pfa, const int* ell, const int* nin,
-                                  int w) noexcept nogil
     double gs_forces_nf_fire(long n, long m, const double* pos, const double* vel,
                              const double* prs, const int* row, const int* nbr,
                              const signed char* sh, double L, double kn, double* pov,
-                             double* fb, const double* invm, double* am2,
-                             double* out, double dts, double* spec) noexcept nogil
+                             double* fb, const double* invm, double* am2, double* out,
+                             double dts, double* spec, double* pfa, const int* ell,
+                             const int* nin, int w) noexcept nogil
     double gs_fire_kick(long n, double dt, double* vel, const double* frc,
                         const double* invm) noexcept nogil
     double gs_fire_move(long n, double c1, double c2, double dt, double* vel,
@@ -662,17 +656,12 @@ cdef void _forces_nf_clean_fire(Sys* s, double* sums, double* am2, double dts,
     sum of |v'|^2."""
     if s.frictional:
         memset(s.trq, 0, s.n * sizeof(double))
-    if _pull_ready(s):
-        s.ncont = <long>gs_forces_nf_fire_pull(s.n, s.start[s.n], s.pos, s.vel, s.prs,
-                                               s.prow, s.nbr, s.sh, s.L, s.kn,
-                                               NULL if s.ov_skip else s.pov, s.frc,
-                                               s.invm, am2, sums, dts, spec, s.pfa,
-                                               s.ell, s.nin, s.ellw)
-    else:
-        s.ncont = <long>gs_forces_nf_fire(s.n, s.start[s.n], s.pos, s.vel, s.prs,
-                                          s.prow, s.nbr, s.sh, s.L, s.kn,
-                                          NULL if s.ov_skip else s.pov, s.frc, s.invm,
-                                          am2, sums, dts, spec)
+    cdef bint pull = _pull_ready(s)
+    s.ncont = <long>gs_forces_nf_fire(s.n, s.start[s.n], s.pos, s.vel, s.prs, s.prow,
+                                      s.nbr, s.sh, s.L, s.kn,
+                                      NULL if s.ov_skip else s.pov, s.frc, s.invm, am2,
+                                      sums, dts, spec, s.pfa, s.ell if pull else NULL,
+                                      s.nin, s.ellw)
     s.last_mode = 0
     s.sums_dirty = 1
 

@@ -853,48 +853,6 @@ static double gs_fire_terms(long n, const double* frc, const double* vel,
     return am2;
 }
 
-/* The one-thread frictionless force pass of a FIRE iteration (gs_forces_nf) with
-   FIRE's sums taken as the particles' forces complete: after the pairs up to slot kb,
-   every particle below row[kb] has all its pairs (rows are in order and partners lie
-   above their row), so its terms are summed while its force is still in L1.  The same
-   bits as gs_forces_nf followed by gs_fire_terms.  Returns the contacts; am2 <- max
-   |F/m|^2, out[0] = sum F.v, out[1] = sum |F|^2; with spec (not NULL) also the next
-   kick formed ahead with step dts (gs_fire_terms_kick_part) into spec, out[2] = its
-   sum |v'|^2. */
-static double gs_forces_nf_fire(long n, long m, const double* pos, const double* vel,
-        const double* prs, const int* row, const int* nbr, const signed char* sh,
-        double L, double kn, double* pov, double* fb, const double* invm,
-        double* am2, double* out, double dts, double* spec)
-{
-    double buf[2 * GS_BLK], nco = 0.0, sp[GS_LANES] = {0.0}, sf[GS_LANES] = {0.0};
-    double sv[GS_LANES] = {0.0};
-    double a2 = 0.0;
-    long k, kb, done = 0, upto;
-    for (k = 0; k < m; k = kb) {
-        kb = k + GS_BLK < m ? k + GS_BLK : m;
-        nco += gs_pairs_nf(k, kb, pos, vel, prs, row, nbr, sh, L, kn, 0.0, 0, buf,
-                           pov ? pov + k : NULL);
-        gs_scatter(k, kb, row, nbr, buf, fb, LONG_MAX);
-        upto = kb < m ? row[kb] : n;
-        if (upto > done) {
-            a2 = spec ? gs_fire_terms_kick_part(done, upto, fb, vel, invm, sp, sf, a2, dts,
-                                                spec, sv)
-                      : gs_fire_terms_part(done, upto, fb, vel, invm, sp, sf, a2);
-            done = upto;
-        }
-    }
-    if (done < n)
-        a2 = spec ? gs_fire_terms_kick_part(done, n, fb, vel, invm, sp, sf, a2, dts, spec,
-                                            sv)
-                  : gs_fire_terms_part(done, n, fb, vel, invm, sp, sf, a2);
-    out[0] = gs_lanes_total(sp);
-    out[1] = gs_lanes_total(sf);
-    if (spec)
-        out[2] = gs_lanes_total(sv);
-    *am2 = a2;
-    return nco;
-}
-
 /* ------------------------------------------------ the pull form of the force pass
    The one-thread frictionless force pass in two steps: the pair loop writes every
    pair's force to a per-pair array pfa (2 m doubles, then a +0.0 pair at 2 m), and
@@ -1032,25 +990,36 @@ static double gs_forces_nf_pull(long n, long m, const double* pos, const double*
     return nco;
 }
 
-/* gs_forces_nf_fire in the pull form (the same bits): FIRE's terms of each particle
-   summed right after its pull */
-static double gs_forces_nf_fire_pull(long n, long m, const double* pos,
+/* The one-thread frictionless force pass of a FIRE iteration (gs_forces_nf) with
+   FIRE's sums taken as the particles' forces complete: after the pairs up to slot kb,
+   every particle below row[kb] has all its pairs (rows are in order and partners lie
+   above their row), so its terms are summed while its force is still in L1.  The same
+   bits as gs_forces_nf followed by gs_fire_terms.  Returns the contacts; am2 <- max
+   |F/m|^2, out[0] = sum F.v, out[1] = sum |F|^2; with spec (not NULL) also the next
+   kick formed ahead with step dts (gs_fire_terms_kick_part) into spec, out[2] = its
+   sum |v'|^2.
+   With ell (not NULL) in the pull form (gs_forces_nf_pull): the pair forces go to pfa
+   and each particle's terms are summed right after its pull; the same bits. */
+static double gs_forces_nf_fire(long n, long m, const double* pos,
         const double* vel, const double* prs, const int* row, const int* nbr,
         const signed char* sh, double L, double kn, double* pov, double* fb,
         const double* invm, double* am2, double* out, double dts, double* spec,
         double* pfa, const int* ell, const int* nin, int w)
 {
-    double nco = 0.0, sp[GS_LANES] = {0.0}, sf[GS_LANES] = {0.0};
+    double buf[2 * GS_BLK], nco = 0.0, sp[GS_LANES] = {0.0}, sf[GS_LANES] = {0.0};
     double sv[GS_LANES] = {0.0};
     double a2 = 0.0;
     long k, kb, done = 0, upto;
     for (k = 0; k < m; k = kb) {
         kb = k + GS_BLK < m ? k + GS_BLK : m;
         nco += gs_pairs_nf(k, kb, pos, vel, prs, row, nbr, sh, L, kn, 0.0, 0,
-                           pfa + 2 * k, pov ? pov + k : NULL);
+                           ell ? pfa + 2 * k : buf, pov ? pov + k : NULL);
+        if (!ell)
+            gs_scatter(k, kb, row, nbr, buf, fb, LONG_MAX);
         upto = kb < m ? row[kb] : n;
         if (upto > done) {
-            gs_pull(done, upto, ell, nin, w, pfa, fb);
+            if (ell)
+                gs_pull(done, upto, ell, nin, w, pfa, fb);
             a2 = spec ? gs_fire_terms_kick_part(done, upto, fb, vel, invm, sp, sf, a2, dts,
                                                 spec, sv)
                       : gs_fire_terms_part(done, upto, fb, vel, invm, sp, sf, a2);
@@ -1058,7 +1027,8 @@ static double gs_forces_nf_fire_pull(long n, long m, const double* pos,
         }
     }
     if (done < n) {
-        gs_pull(done, n, ell, nin, w, pfa, fb);
+        if (ell)
+            gs_pull(done, n, ell, nin, w, pfa, fb);
         a2 = spec ? gs_fire_terms_kick_part(done, n, fb, vel, invm, sp, sf, a2, dts, spec,
                                             sv)
                   : gs_fire_terms_part(done, n, fb, vel, invm, sp, sf, a2);
